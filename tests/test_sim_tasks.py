@@ -1,0 +1,64 @@
+"""The 40 tasks: the manifest matches the installed LIBERO, every task builds offline, lookups fail clearly."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vla4d_data import sim, tasks_manifest
+
+
+def test_manifest_matches_installed_libero():
+    assert tasks_manifest.load() == tasks_manifest.build_rows(), (
+        "manifests/tasks.json is stale: regenerate with `make tasks-manifest`"
+    )
+
+
+def test_manifest_has_the_40_tasks():
+    rows = tasks_manifest.load()
+    assert len(rows) == 40
+    for suite in sim.SUITES:
+        suite_rows = [r for r in rows if r.suite == suite]
+        assert [r.index for r in suite_rows] == list(range(10))
+        assert all(r.init_states == 50 and r.step_limit == sim.STEP_LIMITS[suite] for r in suite_rows)
+        assert all(r.language and r.bddl_file.endswith(".bddl") for r in suite_rows)
+
+
+def test_lookup_by_index_and_name_agree():
+    by_index = sim.get_task("libero_goal", 7)
+    assert sim.get_task("libero_goal", "7") == by_index
+    assert sim.get_task("libero_goal", by_index.name) == by_index
+    assert by_index.name == "turn_on_the_stove"
+
+
+def test_unknown_suite_lists_valid_suites():
+    with pytest.raises(sim.SimError) as err:
+        sim.get_task("libero_99", 0)
+    assert all(s in str(err.value) for s in sim.SUITES)
+
+
+def test_unknown_task_lists_valid_tasks():
+    with pytest.raises(sim.SimError) as err:
+        sim.get_task("libero_object", "pick_up_the_unicorn")
+    msg = str(err.value)
+    assert "pick_up_the_unicorn" in msg
+    assert "pick_up_the_ketchup_and_place_it_in_the_basket" in msg
+    with pytest.raises(sim.SimError, match="0-9"):
+        sim.get_task("libero_object", 10)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("suite", sim.SUITES)
+def test_every_task_builds_and_resets_to_init_state_0(suite):
+    rows = {r.name: r for r in tasks_manifest.load() if r.suite == suite}
+    for spec in sim.list_tasks([suite]):
+        with sim.LiberoSim(spec, sim.SimConfig(render=False)) as env:
+            assert env.state_dim == rows[spec.name].state_dim, spec.name
+            init = env.set_init_state(0)
+            np.testing.assert_array_equal(env.get_state(), init)
+            assert not env.check_success(), f"{spec.name} is already solved at init state 0"
+            p = env.proprio()
+            assert p.eef_pos.shape == (3,) and p.joint_pos.shape == (7,) and p.gripper_qpos.shape == (2,)
+            assert abs(np.linalg.norm(p.eef_quat) - 1) < 1e-9
+            env.step(np.zeros(7))  # physics runs
+            assert np.isfinite(env.get_state()).all()

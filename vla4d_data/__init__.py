@@ -1,0 +1,1 @@
+"""vla4d_data: LIBERO demonstrations in, spatiotemporal LeRobot datasets out."""

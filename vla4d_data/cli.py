@@ -1,0 +1,116 @@
+"""The ``vla4d`` command line. Commands are thin: they build a config and call a plain function."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from vla4d_data import sim, tasks_manifest
+
+app = typer.Typer(help="vla4d: spatiotemporal robot-learning data from LIBERO.", no_args_is_help=True)
+console = Console()
+
+
+def _fail(err: Exception) -> None:
+    console.print(f"[red]error:[/red] {err}", markup=True, highlight=False)
+    raise typer.Exit(code=2)
+
+
+@app.command()
+def tasks(
+    suite: Annotated[list[str] | None, typer.Option(help="Only these suites (repeatable).")] = None,
+    write: Annotated[Path | None, typer.Option(help="Write the manifest JSON to this path.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
+) -> None:
+    """List the 40 tasks (suite, index, name, instruction, scene, init states, state dim, step limit)."""
+    try:
+        suites = tuple(suite) if suite else sim.SUITES
+        for s in suites:
+            sim._check_suite(s)
+        rows = tasks_manifest.build_rows(suites)
+    except sim.SimError as err:
+        _fail(err)
+    if write:
+        path = tasks_manifest.write(rows, write)
+        console.print(f"wrote {len(rows)} tasks to {path}")
+        return
+    if as_json:
+        typer.echo(tasks_manifest.to_json(rows), nl=False)
+        return
+    table = Table(title=f"{len(rows)} LIBERO tasks")
+    for col in ("suite", "#", "instruction", "scene", "init", "dim", "limit"):
+        table.add_column(col)
+    for r in rows:
+        table.add_row(r.suite, str(r.index), r.language, r.scene, str(r.init_states), str(r.state_dim),
+                      str(r.step_limit))
+    console.print(table)
+
+
+def depth_to_colour(depth: "np.ndarray") -> "np.ndarray":  # noqa: F821
+    """Colour-maps metric depth (H, W) to RGB uint8 (near = warm), scaled to the 1st-99th percentile."""
+    import cv2
+    import numpy as np
+
+    lo, hi = np.percentile(depth, [1, 99])
+    norm = np.clip((depth - lo) / max(hi - lo, 1e-6), 0, 1)
+    bgr = cv2.applyColorMap(((1 - norm) * 255).astype(np.uint8), cv2.COLORMAP_TURBO)
+    return bgr[..., ::-1].copy()
+
+
+def run_snapshot(suite: str, task: str, out: Path, cfg: sim.SimConfig, init_state: int = 0) -> dict:
+    """Renders ``init_state`` of a task from every configured camera into PNGs; returns the summary."""
+    from PIL import Image
+
+    spec = sim.get_task(suite, task)
+    out.mkdir(parents=True, exist_ok=True)
+    with sim.LiberoSim(spec, cfg) as env:
+        env.set_init_state(init_state)
+        frames = env.render()
+    summary: dict = {"suite": spec.suite, "task": spec.name, "language": spec.language,
+                     "init_state": init_state, "image_convention": sim.IMAGE_CONVENTION,
+                     "depth_sample_offset": sim.DEPTH_SAMPLE_OFFSET, "cameras": {}, "versions": sim.versions()}
+    for cam, f in frames.items():
+        Image.fromarray(f.rgb).save(out / f"{cam}_rgb.png")
+        entry = {"rgb": f"{cam}_rgb.png", "K": f.K.tolist(), "T_world_cam": f.T_world_cam.tolist()}
+        if f.depth is not None:
+            Image.fromarray(depth_to_colour(f.depth)).save(out / f"{cam}_depth.png")
+            entry |= {"depth": f"{cam}_depth.png", "depth_min_m": float(f.depth.min()),
+                      "depth_max_m": float(f.depth.max())}
+        summary["cameras"][cam] = entry
+    (out / "snapshot.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+@app.command()
+def snapshot(
+    suite: Annotated[str, typer.Argument(help="libero_spatial, libero_object, libero_goal or libero_10")],
+    task: Annotated[str, typer.Argument(help="Task index (0-9) or full task name")],
+    out: Annotated[Path, typer.Option(help="Output folder")] = Path("out/snapshot"),
+    camera: Annotated[list[str] | None, typer.Option(help="Cameras (repeatable); default agentview, wrist")] = None,
+    height: Annotated[int, typer.Option(help="Image height (px)")] = 128,
+    width: Annotated[int, typer.Option(help="Image width (px)")] = 128,
+    init_state: Annotated[int, typer.Option(help="Benchmark init state to show")] = 0,
+) -> None:
+    """Write both views and a colour-mapped depth image of a task's init state as PNG."""
+    try:
+        cfg = sim.SimConfig(cameras=tuple(camera) if camera else sim.DEFAULT_CAMERAS, height=height, width=width)
+        summary = run_snapshot(suite, task, out, cfg, init_state)
+    except (sim.SimError, ValueError, IndexError) as err:
+        _fail(err)
+    console.print(f"[bold]{summary['task']}[/bold]  \"{summary['language']}\"")
+    for cam, e in summary["cameras"].items():
+        console.print(f"  {cam}: {out / e['rgb']}  {out / e.get('depth', '')}  "
+                      f"depth {e.get('depth_min_m', 0):.3f}-{e.get('depth_max_m', 0):.3f} m")
+
+
+def main() -> None:  # pragma: no cover
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
