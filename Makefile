@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.vla4d-setup-stamp
 REQS   := requirements/lock.txt requirements/sim.txt pyproject.toml scripts/setup.sh
 PYTEST_ARGS ?=
 
-.PHONY: setup sysdeps test test-fast snapshot tasks-manifest lint clean
+.PHONY: setup sysdeps test test-fast snapshot demos tasks-manifest lint clean
 
 setup: sysdeps $(STAMP)
 
@@ -31,6 +31,11 @@ TASK  ?= 0
 OUT   ?= out/snapshot
 snapshot: setup
 	$(VENV)/bin/vla4d snapshot $(SUITE) $(TASK) --out $(OUT)
+
+# Scripted-expert demos for all 40 tasks x 50 kept demos (resumable: a rerun keeps complete tasks).
+DEMOS ?= data/demos
+demos: setup
+	$(VENV)/bin/vla4d demos generate --out $(DEMOS) --num 50
 
 # Regenerate manifests/tasks.json from the installed LIBERO (checked in; a test compares them).
 tasks-manifest: setup

@@ -114,6 +114,6 @@ def test_missing_gl_gives_an_error_naming_the_packages():
     env = {k: v for k, v in os.environ.items() if k not in ("VLA4D_GL_OK", "DISPLAY", "WAYLAND_DISPLAY")}
     env["MUJOCO_GL"] = "glx"  # no X server here: a real GL failure
     code = "from vla4d_data import sim\ntry:\n    sim.select_gl_backend()\nexcept sim.SimError as e:\n    print(e)\n"
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120, check=False)
     assert "no headless OpenGL backend works" in out.stdout, out.stdout + out.stderr
     assert "libegl1" in out.stdout and "libosmesa6" in out.stdout

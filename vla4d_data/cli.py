@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
@@ -51,10 +52,9 @@ def tasks(
     console.print(table)
 
 
-def depth_to_colour(depth: "np.ndarray") -> "np.ndarray":  # noqa: F821
+def depth_to_colour(depth: np.ndarray) -> np.ndarray:
     """Colour-maps metric depth (H, W) to RGB uint8 (near = warm), scaled to the 1st-99th percentile."""
     import cv2
-    import numpy as np
 
     lo, hi = np.percentile(depth, [1, 99])
     norm = np.clip((depth - lo) / max(hi - lo, 1e-6), 0, 1)
@@ -106,6 +106,62 @@ def snapshot(
     for cam, e in summary["cameras"].items():
         console.print(f"  {cam}: {out / e['rgb']}  {out / e.get('depth', '')}  "
                       f"depth {e.get('depth_min_m', 0):.3f}-{e.get('depth_max_m', 0):.3f} m")
+
+
+demos_app = typer.Typer(help="Scripted-expert demonstrations in LIBERO's HDF5 format.", no_args_is_help=True)
+app.add_typer(demos_app, name="demos")
+
+
+@demos_app.command("generate")
+def demos_generate(
+    out: Annotated[Path, typer.Option(help="Output folder (<out>/<suite>/<task>_demo.hdf5)")] = Path("data/demos"),
+    suite: Annotated[list[str] | None, typer.Option(help="Suites (repeatable); default all four")] = None,
+    task: Annotated[list[str] | None, typer.Option(help="Task indices or names (repeatable); default all")] = None,
+    num: Annotated[int, typer.Option(help="Kept (successful) demos per task")] = 50,
+    seed: Annotated[int, typer.Option(help="Base seed")] = 0,
+    workers: Annotated[int, typer.Option(help="Worker processes (0 = one per core)")] = 0,
+    max_attempts: Annotated[int | None, typer.Option(help="Attempts per task (default 2*num+10)")] = None,
+) -> None:
+    """Generate demos with the scripted expert, in parallel, resumably; prints and writes a per-task report."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from vla4d_data import demos
+
+    try:
+        cfg = demos.DemosConfig(out=out, suites=tuple(suite) if suite else sim.SUITES,
+                                tasks=tuple(task) if task else (), num=num, seed=seed, workers=workers,
+                                max_attempts=max_attempts)
+        demos.select_tasks(cfg)
+    except (ValueError, sim.SimError) as err:
+        _fail(err)
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+    with Progress(*columns, console=console) as progress:
+        bars = {}
+
+        def on_event(kind: str, payload: dict) -> None:
+            if kind == "start":
+                bars["tasks"] = progress.add_task("tasks", total=payload["tasks"], completed=payload["skipped"])
+                bars["attempts"] = progress.add_task("attempts (kept)", total=payload["attempts_upper"])
+            elif kind == "attempt" and payload["success"]:
+                progress.advance(bars["attempts"])
+            elif kind == "done":
+                progress.advance(bars["tasks"])
+
+        summary = demos.run(cfg, on_event=on_event)
+    table = Table(title=f"demos in {out}  (report: {out / 'report.json'})")
+    for col in ("suite", "#", "task", "attempts", "ok", "rate", "mean len", "max len"):
+        table.add_column(col)
+    for r in summary["tasks"]:
+        lens = r["lengths"] or [0]
+        table.add_row(r["suite"], str(r["index"]), r["task"][:48], str(r["attempts"]), str(r["successes"]),
+                      f"{r['success_rate']:.0%}", f"{sum(lens) / len(lens):.0f}", str(max(lens)))
+    console.print(table)
+    for s, v in summary["suites"].items():
+        console.print(f"{s}: success {v['success_rate']:.1%} over {v['attempts']} attempts, "
+                      f"length mean {v['mean_length']} max {v['max_length']}")
+    if not summary["complete"]:
+        console.print(f"[red]incomplete tasks (rerun to retry):[/red] {', '.join(summary['incomplete'])}")
+        raise typer.Exit(code=1)
 
 
 def main() -> None:  # pragma: no cover
