@@ -553,6 +553,65 @@ class LiberoSim:
         """The BDDL goal as predicate lists, e.g. [["on", "akita_black_bowl_1", "plate_1"]]."""
         return [list(map(str, g)) for g in self._env.env.parsed_problem["goal_state"]]
 
+    def initial_predicates(self) -> list[list[str]]:
+        """The BDDL ``:init`` predicates, e.g. [["on", "akita_black_bowl_1", "main_table_plate_region"]]."""
+        return [list(map(str, g)) for g in self._env.env.parsed_problem["initial_state"]]
+
+    def regions(self) -> dict[str, dict]:
+        """The parsed BDDL regions, keyed by full site name: {"target", "ranges" [[x0, y0, x1, y1], ...],
+        "yaw_rotation"} (ranges are in the target's frame, as BDDL writes them)."""
+        out = {}
+        for name, r in self._env.env.parsed_problem["regions"].items():
+            out[name] = {"target": str(r["target"]), "ranges": [list(map(float, x)) for x in r["ranges"]],
+                         "yaw_rotation": list(map(float, r.get("yaw_rotation", [0, 0])))}
+        return out
+
+    def site_names(self) -> list[str]:
+        """Task sites that BDDL predicates may name (the env's ``object_sites_dict``)."""
+        return list(self._env.env.object_sites_dict)
+
+    def site_info(self, name: str) -> dict:
+        """A site's world pose and box size: {"pos" (3,), "xmat" (3, 3), "size" (3,) half extents as LIBERO's
+        predicates use them, "parent" (BDDL object name or ""), "joints" (joint names it is attached to)}."""
+        sid = self.model.site(name).id
+        so = self._env.env.object_sites_dict.get(name)
+        size = np.asarray(getattr(so, "size", None) if so is not None else self.model.site_size[sid],
+                          dtype=np.float64)
+        return {
+            "pos": self.data.site_xpos[sid].copy(),
+            "xmat": self.data.site_xmat[sid].reshape(3, 3).copy(),
+            "size": size.copy(),
+            "parent": str(getattr(so, "parent_name", "") or ""),
+            "joints": [str(j) for j in (getattr(so, "joints", None) or [])],
+        }
+
+    def joint_info(self, name: str) -> dict:
+        """A joint's {"qpos" float, "range" (2,), "type" ("slide"/"hinge"/...), "axis" (3,) world frame,
+        "anchor" (3,) world position} in the current state."""
+        j = self.model.joint(name)
+        jid = j.id
+        kind = {0: "free", 1: "ball", 2: "slide", 3: "hinge"}[int(self.model.jnt_type[jid])]
+        return {
+            "qpos": float(self.data.qpos[self.model.jnt_qposadr[jid]]),
+            "range": self.model.jnt_range[jid].copy(),
+            "type": kind,
+            "axis": self.data.xaxis[jid].copy(),
+            "anchor": self.data.xanchor[jid].copy(),
+        }
+
+    def object_joints(self, name: str) -> list[str]:
+        """The articulation joints of a BDDL object or fixture (e.g. a cabinet's drawer slides)."""
+        env = self._env.env
+        obj = env.objects_dict.get(name) or env.fixtures_dict.get(name)
+        return [str(j) for j in (getattr(obj, "joints", None) or [])] if obj is not None else []
+
+    def articulation_ranges(self, name: str) -> dict[str, list[float]]:
+        """LIBERO's open/close/turn-on ranges of an articulated object or fixture (empty if none)."""
+        env = self._env.env
+        obj = env.objects_dict.get(name) or env.fixtures_dict.get(name)
+        art = (getattr(obj, "object_properties", None) or {}).get("articulation", {}) if obj is not None else {}
+        return {k: list(map(float, v)) for k, v in art.items() if k.startswith("default_") and v}
+
     def close(self) -> None:
         self._env.close()
 

@@ -1,0 +1,272 @@
+"""Motion primitives: reach, grasp, lift, carry, place on / in, open / close, turn, push.
+
+Each primitive drives the arm closed-loop through :class:`Context` (one OSC_POSE action per 20 Hz step) and
+reads the scene live from the simulator; none of them edits the state.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import geometry as G
+from .controller import PoseServo
+from .scene import Scene
+
+OPEN, CLOSE = -1.0, 1.0
+TABLE_CLEAR = 0.011  # lowest grip-site height above the support (fingertips reach 1.2 cm below it)
+
+
+class EpisodeDone(Exception):
+    """Raised inside a primitive when the episode must stop (success held, or step budget spent)."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+class PrimitiveFailed(Exception):
+    pass
+
+
+@dataclass
+class Context:
+    env: object
+    rng: np.random.Generator
+    max_steps: int
+    servo: PoseServo = field(default_factory=PoseServo)
+    post_success_steps: int = 6
+    actions: list = field(default_factory=list)
+    states: list = field(default_factory=list)
+    phases: list = field(default_factory=list)
+    t_success: int | None = None
+    grip_cmd: float = OPEN
+    speed_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        self.scene = Scene(self.env)
+        self._open_steps = 0
+
+    @property
+    def t(self) -> int:
+        return len(self.actions)
+
+    @contextlib.contextmanager
+    def phase(self, name: str, **info):
+        start = self.t
+        entry = {"name": name, "start": start, **info}
+        self.phases.append(entry)
+        try:
+            yield entry
+        finally:
+            entry["end"] = self.t
+
+    # -- stepping ----------------------------------------------------------------------------------
+    def step(self, action: np.ndarray) -> None:
+        if self.t >= self.max_steps:
+            raise EpisodeDone("max_steps")
+        self.states.append(self.env.get_state())
+        self.actions.append(np.asarray(action, dtype=np.float64))
+        self.env.step(action)
+        self._open_steps = self._open_steps + 1 if action[6] < 0 else 0
+        if self.env.check_success():
+            if self.t_success is None:
+                self.t_success = self.t
+            if self.t - self.t_success >= self.post_success_steps and self._open_steps >= 3:
+                raise EpisodeDone("success")
+        else:
+            self.t_success = None
+
+    def servo_step(self, target_pos, target_yaw: float, vmax: float | None = None) -> None:
+        sc = self.scene
+        target_R = G.rot_z(target_yaw) @ G.R_DOWN
+        v = None if vmax is None else vmax * self.speed_scale
+        if v is None:
+            v = self.servo.limits.vmax * self.speed_scale
+        a = self.servo.action(sc.eef_pos(), sc.hand_R(), target_pos, target_R, self.grip_cmd, vmax=v)
+        self.step(a)
+
+    def current_yaw(self) -> float:
+        return G.yaw_of_down_rot(self.scene.hand_R() @ G.R_DOWN.T)
+
+    # -- basic moves -------------------------------------------------------------------------------
+    def move(self, target_pos, yaw: float | None = None, tol: float = 0.006, rot_tol: float = 0.06,
+             max_steps: int = 90, vmax: float | None = None, settle: bool = True) -> bool:
+        """Servo to ``target_pos`` (grip site) with the gripper pointing down at ``yaw``."""
+        yaw = self.current_yaw() if yaw is None else yaw
+        target_pos = np.asarray(target_pos, dtype=np.float64)
+        target_R = G.rot_z(yaw) @ G.R_DOWN
+        for _ in range(max_steps):
+            sc = self.scene
+            err = np.linalg.norm(target_pos - sc.eef_pos())
+            rerr = np.linalg.norm(G.mat_to_axisangle(target_R @ sc.hand_R().T))
+            slow = (not settle) or np.linalg.norm(self.servo.prev[:3]) < 0.25
+            if err < tol and rerr < rot_tol and slow:
+                return True
+            self.servo_step(target_pos, yaw, vmax)
+        return False
+
+    def hold(self, steps: int) -> None:
+        pos, yaw = self.scene.eef_pos(), self.current_yaw()
+        for _ in range(steps):
+            self.servo_step(pos, yaw)
+
+    def set_gripper(self, cmd: float, min_steps: int = 4, max_steps: int = 14) -> None:
+        """Closes/opens the gripper while holding the pose, until the fingers stop moving."""
+        self.grip_cmd = cmd
+        pos, yaw = self.scene.eef_pos(), self.current_yaw()
+        prev = self.scene.gripper_width()
+        still = 0
+        for i in range(max_steps):
+            self.servo_step(pos, yaw)
+            w = self.scene.gripper_width()
+            still = still + 1 if abs(w - prev) < 4e-4 else 0
+            prev = w
+            if i + 1 >= min_steps and still >= 2:
+                break
+
+
+# ------------------------------------------------------------------------------------------------------
+# Grasp planning
+# ------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Grasp:
+    pos: np.ndarray  # grip-site position at the grasp
+    yaw: float  # hand yaw (closing axis = rot_z(yaw) @ [0, -1, 0])
+    kind: str  # "centre" or "rim"
+    collisions: int
+
+
+def yaw_for_axis(axis_xy: np.ndarray, ref_yaw: float = 0.0) -> float:
+    """Hand yaw whose closing axis is along ``axis_xy`` (either sign), nearest to ``ref_yaw``."""
+    yaw = float(np.arctan2(axis_xy[0], -axis_xy[1]))
+    return ref_yaw + G.wrap_half_pi(yaw - ref_yaw)
+
+
+def footprint(points: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    """Narrowest horizontal direction of a point set: (angle, extents (narrow, wide), centre xy, narrow axis)."""
+    xy = points[:, :2]
+    best = None
+    for ang in np.deg2rad(np.arange(0, 180, 3)):
+        u = np.array([np.cos(ang), np.sin(ang)])
+        v = np.array([-u[1], u[0]])
+        pu, pv = xy @ u, xy @ v
+        wu, wv = pu.max() - pu.min(), pv.max() - pv.min()
+        if best is None or wu < best[0] - 1e-9:
+            c = u * (pu.max() + pu.min()) / 2 + v * (pv.max() + pv.min()) / 2
+            best = (wu, wv, c, u, ang)
+    wu, wv, c, u, ang = best
+    return ang, np.array([wu, wv]), c, u
+
+
+def plan_grasp(ctx: Context, obj: str, max_width: float = 0.072) -> Grasp:
+    sc = ctx.scene
+    pts = sc.points(obj)
+    box = G.Box(pts.min(0), pts.max(0))
+    h = box.size[2]
+    _, ext, c, u = footprint(pts)
+    ref = ctx.current_yaw()
+    cands: list[tuple[float, Grasp]] = []
+    if ext[0] <= max_width:
+        depth = float(np.clip(0.5 * h, 0.008, 0.03))
+        z = max(box.hi[2] - depth, box.lo[2] + TABLE_CLEAR)
+        for yaw in (yaw_for_axis(u, ref),):
+            pos = np.array([c[0], c[1], z])
+            cands.append((0.0, Grasp(pos, yaw, "centre", 0)))
+    # rim / edge grasps around the outline (bowls, mugs, pots, anything too wide to pinch whole)
+    ctr = box.center
+    for k in range(16):
+        ang = 2 * np.pi * k / 16
+        d = np.array([np.cos(ang), np.sin(ang)])
+        proj = (pts[:, :2] - ctr[:2]) @ d
+        r = proj.max()
+        inset = 0.012
+        pos = np.array([ctr[0] + d[0] * (r - inset), ctr[1] + d[1] * (r - inset), box.hi[2] - 0.022])
+        pos[2] = max(pos[2], box.lo[2] + TABLE_CLEAR)
+        yaw = yaw_for_axis(d, ref)
+        # prefer the side facing the robot (-x) and little wrist rotation
+        cost = 1.0 + 0.3 * (d[0] + 1) + 0.2 * abs(yaw - ref)
+        cands.append((cost, Grasp(pos, yaw, "rim", 0)))
+    scored = []
+    for cost, g in cands:
+        n = 0
+        for dz in (0.0, 0.04, 0.10):
+            n += sc.hand_collisions(g.pos + [0, 0, dz], g.yaw, exclude=(obj,))
+        scored.append((n > 0, cost + 0.05 * n, Grasp(g.pos, g.yaw, g.kind, n)))
+    scored.sort(key=lambda s: (s[0], s[1]))
+    return scored[0][2]
+
+
+# ------------------------------------------------------------------------------------------------------
+# Primitives
+# ------------------------------------------------------------------------------------------------------
+
+
+def travel_height(ctx: Context, a: np.ndarray, b: np.ndarray, hang: float, exclude: tuple[str, ...],
+                  margin: float = 0.04) -> float:
+    """Grip-site height that carries ``hang`` metres of hand+object below the site over the path a -> b."""
+    top = ctx.scene.corridor_top(a, b, radius=0.06, exclude=exclude)
+    return float(np.clip(top + hang + margin, 0.0, a[2] + 0.6))
+
+
+def pick(ctx: Context, obj: str) -> Grasp:
+    sc = ctx.scene
+    with ctx.phase("plan_grasp", obj=obj) as ph:
+        g = plan_grasp(ctx, obj)
+        ph.update(kind=g.kind, yaw=round(g.yaw, 3), collisions=g.collisions)
+    jitter = ctx.rng.uniform(-0.004, 0.004, size=2)
+    gpos = g.pos + np.array([jitter[0], jitter[1], 0.0])
+    start = sc.eef_pos()
+    above = gpos + np.array([0.0, 0.0, 0.08 + ctx.rng.uniform(0, 0.02)])
+    with ctx.phase("reach", obj=obj):
+        z_travel = max(above[2], travel_height(ctx, start, above, hang=0.03, exclude=(obj,)))
+        if start[2] < z_travel - 0.02:
+            ctx.move([start[0], start[1], z_travel], g.yaw, tol=0.02, settle=False, max_steps=40)
+        ctx.move([above[0], above[1], max(above[2], z_travel)], g.yaw, tol=0.01, settle=False)
+        ctx.move(above, g.yaw, tol=0.006, max_steps=40)
+    with ctx.phase("descend", obj=obj):
+        ctx.move(gpos, g.yaw, tol=0.004, vmax=0.007, max_steps=60)
+    with ctx.phase("grasp", obj=obj):
+        ctx.set_gripper(CLOSE, min_steps=6, max_steps=16)
+    with ctx.phase("lift", obj=obj) as ph:
+        p = sc.eef_pos()
+        ctx.move(p + [0, 0, 0.06], g.yaw, tol=0.01, vmax=0.008, settle=False, max_steps=30)
+        ph["width"] = round(sc.gripper_width(), 4)
+        if sc.gripper_width() < 0.004:
+            raise PrimitiveFailed(f"grasp of {obj} missed (gripper closed on nothing)")
+    return g
+
+
+def place(ctx: Context, obj: str, xy: np.ndarray, support_z: float, mode: str, exclude: tuple[str, ...],
+          drop: float = 0.01, min_z: float = -np.inf) -> None:
+    """Carries the held ``obj`` so its origin ends above ``xy`` and releases it with its bottom ``drop``
+    above ``support_z``."""
+    sc = ctx.scene
+    yaw = ctx.current_yaw()
+    with ctx.phase("carry", obj=obj, mode=mode):
+        eef = sc.eef_pos()
+        off = eef - sc.pos(obj)
+        hang = eef[2] - sc.box(obj).lo[2]
+        dest = np.array([xy[0] + off[0], xy[1] + off[1], support_z + hang + drop])
+        z_travel = travel_height(ctx, eef, dest, hang=hang, exclude=(obj, *exclude), margin=0.035)
+        z_travel = max(z_travel, dest[2] + 0.05)
+        if eef[2] < z_travel - 0.01:
+            ctx.move([eef[0], eef[1], z_travel], yaw, tol=0.015, settle=False, max_steps=40)
+        ctx.move([dest[0], dest[1], z_travel], yaw, tol=0.012, settle=False, max_steps=80)
+        # re-aim with the in-hand offset measured now (the object may have slipped or swung)
+        eef = sc.eef_pos()
+        off = eef - sc.pos(obj)
+        hang = eef[2] - sc.box(obj).lo[2]
+        dest = np.array([xy[0] + off[0], xy[1] + off[1], max(support_z + hang + drop, min_z)])
+        ctx.move([dest[0], dest[1], z_travel], yaw, tol=0.006, max_steps=40)
+    with ctx.phase("lower", obj=obj):
+        ctx.move(dest, yaw, tol=0.005, vmax=0.007, max_steps=60)
+    with ctx.phase("release", obj=obj):
+        ctx.set_gripper(OPEN, min_steps=4, max_steps=10)
+    with ctx.phase("retreat", obj=obj):
+        p = sc.eef_pos()
+        ctx.move(p + [0, 0, 0.08], yaw, tol=0.02, settle=False, max_steps=25)

@@ -1,0 +1,68 @@
+"""``rollout(env, seed)``: one scripted demonstration in a LiberoSim (physics only)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import primitives as P
+from .goals import plan_from_goal
+from .layout import NOOP, prepare_layout
+from .planner import run_step
+
+# Demo length budget per suite: the evaluation step limits (sim.STEP_LIMITS); human demos peak at
+# 193 / 254 / 270 / 505 steps.
+DEFAULT_MAX_STEPS = {"libero_spatial": 220, "libero_object": 280, "libero_goal": 300, "libero_10": 520}
+PERTURB_SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
+
+
+@dataclass(frozen=True)
+class ExpertResult:
+    actions: np.ndarray  # (T, 7) float64
+    states: np.ndarray  # (T, D) float64, states[t] before actions[t]
+    success: bool
+    model_xml: str
+    init_layout_info: dict = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.actions.shape[0])
+
+
+def rollout(env, seed: int, max_steps: int | None = None) -> ExpertResult:
+    """Produces one demo: seeded (perturbed, settled) layout, then the scripted expert until success."""
+    suite = env.task.suite
+    max_steps = int(max_steps or DEFAULT_MAX_STEPS.get(suite, 300))
+    rng = np.random.default_rng([int(seed), 0x5EED])
+    layout = prepare_layout(env, seed, rng, perturb=suite in PERTURB_SUITES)
+    model_xml = env.model_xml()
+    ctx = P.Context(env=env, rng=rng, max_steps=max_steps)
+    ctx.speed_scale = float(rng.uniform(0.9, 1.1))
+    steps = plan_from_goal(env.goal(), env)
+    info: dict = {"plan": [s.describe() for s in steps], "speed_scale": round(ctx.speed_scale, 3)}
+    reason = "plan_finished"
+    try:
+        for st in steps:
+            run_step(ctx, st)
+        # plan done: wait a little for the scene to settle into the goal
+        for _ in range(15):
+            ctx.step(NOOP)
+    except P.EpisodeDone as e:
+        reason = e.reason
+    except P.PrimitiveFailed as e:
+        reason = f"failed: {e}"
+    success = env.check_success()
+    info.update(stop_reason=reason, phases=ctx.phases, t_success=ctx.t_success, steps=ctx.t)
+    if not success:
+        info["failure"] = reason if reason != "success" else "success lost"
+    T = ctx.t
+    D = env.state_dim
+    return ExpertResult(
+        actions=np.asarray(ctx.actions, dtype=np.float64).reshape(T, 7),
+        states=np.asarray(ctx.states, dtype=np.float64).reshape(T, D),
+        success=bool(success),
+        model_xml=model_xml,
+        init_layout_info=layout,
+        info=info,
+    )
