@@ -1,0 +1,309 @@
+"""The render stage: pure frame planning on literal arrays, and end to end in the real simulator.
+
+The end-to-end tests build a tiny demo file in the simulator (a scripted 30-step motion with no-ops),
+render it into a LeRobot dataset and check the stored dataset alone against the simulator.
+"""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import h5py
+import numpy as np
+import pytest
+
+from vla4d_data import constants as C
+from vla4d_data import lerobot_io, sim
+from vla4d_data.libero_hdf5 import DemoWriter, open_demo_file
+from vla4d_data.render import RenderError, run
+from vla4d_data.render_actions import compose_actions, noop_mask, plan_frames
+from vla4d_data.render_config import RenderConfig
+
+TABLE_Z = 0.9  # libero_spatial table top, metres (tests/test_sim_geometry.py reads it from the model)
+
+# -- pure functions ----------------------------------------------------------------------------------
+
+
+def _a(spatial: float, gripper: float) -> list[float]:
+    return [spatial, 0, 0, 0, 0, 0, gripper]
+
+
+def test_noop_mask_follows_openvla_rule():
+    actions = np.array(
+        [
+            _a(0, -1),  # nothing kept yet: the spatial test alone decides -> no-op
+            _a(0.5, -1),  # motion -> kept
+            _a(0, -1),  # still, same gripper as the last kept step -> no-op
+            _a(5e-5, -1),  # below 1e-4 -> no-op
+            _a(0, 1),  # still but the gripper closes -> kept
+            _a(0, 1),  # no-op
+            _a(0.2, 1),  # kept
+        ]
+    )
+    assert noop_mask(actions).tolist() == [True, False, True, True, False, True, False]
+
+
+def test_plan_frames_subsamples_kept_steps_and_composes_windows():
+    actions = np.array([_a(0, -1), _a(0.4, -1), _a(0.5, -1), _a(0, -1), _a(0.3, 1), _a(0.2, 1), _a(0.1, 1)])
+    plan = plan_frames(actions, stride=2, drop_noops=True)
+    assert plan.num_noops == 2
+    assert plan.steps.tolist() == [1, 4, 6]
+    assert [w.tolist() for w in plan.windows] == [[1, 2], [4, 5], [6]]
+    composed, clipped = compose_actions(actions, plan.windows)
+    np.testing.assert_allclose(composed[:, 0], [0.9, 0.5, 0.1], atol=1e-6)
+    assert composed[:, 6].tolist() == [-1, 1, 1]  # the window's last gripper command
+    assert clipped == 0
+    no_drop = plan_frames(actions, stride=1, drop_noops=False)
+    assert no_drop.steps.tolist() == list(range(7)) and no_drop.num_noops == 0
+
+
+def test_compose_actions_clips_and_counts():
+    actions = np.array([_a(0.8, -1), _a(0.7, 1), [0, -0.9, 0, 0, 0, -0.6, 1], [0, -0.9, 0, 0, 0, -0.6, -1]])
+    composed, clipped = compose_actions(actions, (np.array([0, 1]), np.array([2, 3])))
+    np.testing.assert_allclose(composed, [[1, 0, 0, 0, 0, 0, 1], [0, -1, 0, 0, 0, -1, -1]], atol=1e-6)
+    assert clipped == 3
+
+
+def test_config_rejects_bad_fps_and_inputs(tmp_path):
+    with pytest.raises(ValueError, match="does not divide"):
+        RenderConfig(inputs=(tmp_path,), output=tmp_path / "o", fps=7)
+    with pytest.raises(NotImplementedError, match="above LIBERO's 20 Hz"):
+        RenderConfig(inputs=(tmp_path,), output=tmp_path / "o", fps=40)
+    with pytest.raises(ValueError, match="inputs is empty"):
+        RenderConfig(inputs=(), output=tmp_path / "o")
+    with pytest.raises(ValueError, match="replay"):
+        RenderConfig(inputs=(tmp_path,), output=tmp_path / "o", replay="video")
+    assert RenderConfig(inputs=(tmp_path,), output=tmp_path / "o", fps=5).stride == 4
+
+
+def test_missing_input_is_an_error_before_anything_is_written(tmp_path):
+    cfg = RenderConfig(inputs=(tmp_path / "nope.hdf5",), output=tmp_path / "out", progress=False)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        run(cfg)
+    assert not (tmp_path / "out").exists()
+
+
+def test_output_holding_another_dataset_is_refused(tmp_path):
+    out = tmp_path / "out"
+    (out / "meta").mkdir(parents=True)
+    (out / "meta" / "info.json").write_text("{}")
+    (tmp_path / "x.hdf5").write_bytes(b"")
+    for overwrite in (False, True):  # overwrite only replaces datasets vla4d wrote
+        cfg = RenderConfig(inputs=(tmp_path / "x.hdf5",), output=out, overwrite=overwrite, progress=False)
+        with pytest.raises(lerobot_io.OutputExistsError, match="already holds|did not write"):
+            run(cfg)
+    assert (out / "meta" / "info.json").read_text() == "{}"
+
+
+# -- end to end in the simulator ---------------------------------------------------------------------
+
+NUM_STEPS = 30
+EXPECTED_NOOPS = 7  # steps 0-2 (nothing kept yet), 15-17 (still, gripper open), 19 (still, closed again)
+
+
+def _scripted_actions() -> np.ndarray:
+    """A smooth 30-step motion with still steps: 3 at the start, 3 mid-way, a still gripper close."""
+    acts = np.zeros((NUM_STEPS, 7))
+    acts[:, 6] = -1.0
+    for t in range(3, 15):
+        ph = np.pi * (t - 3) / 12
+        acts[t, :6] = [0.3 * np.sin(ph), 0.2 * np.sin(2 * ph), -0.25, 0.0, 0.0, 0.1 * np.sin(ph)]
+    acts[18:, 6] = 1.0  # step 18: still but closing -> kept; 19 still and closed -> no-op
+    for t in range(20, NUM_STEPS):
+        ph = np.pi * (t - 20) / 10
+        acts[t, :6] = [-0.2 * np.sin(ph), 0.0, 0.3 * np.sin(ph), 0.05, 0.0, 0.0]
+    return acts
+
+
+@pytest.fixture(scope="module")
+def demo_path(tmp_path_factory):
+    """demo_0: the scripted motion; demo_1: its states deleted; demo_2: a NaN action."""
+    task = sim.get_task("libero_spatial", 0)
+    actions = _scripted_actions()
+    with sim.LiberoSim(task, sim.SimConfig(render=False)) as env:
+        env.reset(seed=7)
+        xml = env.model_xml()
+        # Record in the model rebuilt from its own saved XML, as an actions replay will run it. (Recording in
+        # the BDDL-built model instead gives a state error of ~0.05 at step 1-5 in the gripper fingers when
+        # replayed: the saved MJCF does not round-trip the model exactly. Real LIBERO demos have this drift.)
+        env.reset_from_xml(xml, env.get_state())
+        states = []
+        for a in actions:
+            states.append(env.get_state())
+            env.step(a)
+    states = np.array(states)
+    path = tmp_path_factory.mktemp("demos") / f"{task.name}_demo.hdf5"
+    pi = {"problem_name": task.scene, "domain_name": "robosuite", "language_instruction": task.language}
+    with DemoWriter(
+        path,
+        problem_info=pi,
+        bddl_file_name=str(task.bddl_path),
+        bddl_content=task.bddl_path.read_text(),
+        env_args={"env_name": task.scene},
+    ) as w:
+        for _ in range(3):
+            w.add_demo(actions, states, xml)
+    with h5py.File(path, "r+") as f:
+        del f["data/demo_1/states"]
+        f["data/demo_2/actions"][5, 0] = np.nan
+    assert noop_mask(actions).sum() == EXPECTED_NOOPS
+    return path
+
+
+@pytest.fixture(scope="module")
+def rendered(demo_path, tmp_path_factory):
+    """The default config (2 views, RGB + depth, 128 px, 20 fps, states replay) on the demo file."""
+    out = tmp_path_factory.mktemp("render") / "ds"
+    cfg = RenderConfig(inputs=(demo_path.parent,), output=out, repo_id="test/render", progress=False)
+    with pytest.raises(RenderError, match="1 demos failed") as info:
+        run(cfg)  # the corrupt demo is an error: the run fails *after* writing the dataset and report
+    return cfg, info.value.report
+
+
+@pytest.fixture(scope="module")
+def reference(demo_path, rendered):
+    """The simulator's own frames at the stored steps (rendered after the run: one renderer at a time)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    cfg, _ = rendered
+    ds = LeRobotDataset(cfg.repo_id, root=cfg.output)
+    with open_demo_file(demo_path) as f:
+        demo = f["demo_0"]
+    record, _, _ = lerobot_io.read_sidecar(cfg.output, 0)
+    steps = record[C.EP_SOURCE_STEPS]
+    picks = [0, len(steps) // 2, len(steps) - 1]
+    frames, table = {}, {}
+    with sim.LiberoSim(sim.get_task("libero_spatial", 0), sim.SimConfig()) as env:
+        env.reset_from_xml(demo.model_xml, demo.states[0])
+        g = env.model.geom("table_visual").id  # a box: its top face is at centre z + half height
+        table_z = float(env.data.geom_xpos[g][2] + env.model.geom_size[g][2])
+        for j in picks:
+            env.set_state(demo.states[steps[j]])
+            frames[j] = env.render()
+            seg = env.segmentation("agentview") == env.model.geom_bodyid[g]
+            # eroded: silhouette pixels mix table and object depth (STACK.md)
+            table[j] = cv2.erode(seg.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    return ds, demo, steps, frames, table, table_z
+
+
+@pytest.mark.slow
+def test_report_counts_and_drop_reasons(rendered):
+    _, report = rendered
+    assert report.episodes_in == 3 and report.episodes_out == 1
+    assert report.frames_out == NUM_STEPS - EXPECTED_NOOPS
+    assert report.noops_removed == EXPECTED_NOOPS
+    assert report.invalid_actions_rejected == 1
+    reasons = {d["demo"]: (d["kind"], d["reason"]) for d in report.dropped}
+    assert reasons["demo_1"][0] == "corrupt_demo" and "states" in reasons["demo_1"][1]
+    assert reasons["demo_2"][0] == "invalid_actions" and "NaN" in reasons["demo_2"][1]
+
+
+@pytest.mark.slow
+def test_dataset_frames_actions_and_provenance(rendered, reference, demo_path):
+    cfg, _ = rendered
+    ds, demo, steps = reference[:3]
+    assert ds.meta.total_episodes == 1 and len(ds) == NUM_STEPS - EXPECTED_NOOPS
+    assert ds.fps == 20 and ds.meta.robot_type == C.ROBOT_TYPE
+    keep = ~noop_mask(demo.actions)
+    assert steps == np.flatnonzero(keep).tolist()
+    for j in (0, 5, len(ds) - 1):
+        item = ds[j]
+        assert item[C.TASK] == sim.get_task("libero_spatial", 0).language
+        np.testing.assert_allclose(item[C.ACTION].numpy(), demo.actions[steps[j]], atol=1e-6)
+        assert abs(float(item[C.TIMESTAMP]) - j / 20) < 1e-6
+        # stored as float64; LeRobot's torch transform hands it back as float32
+        assert abs(float(item[C.OBS_SIM_TIME]) - demo.states[steps[j]][0]) < 1e-6
+        assert item[C.image_key("agentview")].shape == (3, 128, 128)
+        assert item[C.OBS_STATE].shape == (C.STATE_DIM,)
+    record, init_state, xml = lerobot_io.read_sidecar(cfg.output, 0)
+    assert np.array_equal(init_state, demo.states[0]) and xml == demo.model_xml
+    assert record[C.EP_SOURCE_FILE] == str(demo_path) and record[C.EP_SOURCE_DEMO] == "demo_0"
+    assert record[C.EP_VERSIONS]["mujoco"] == "3.3.2"
+    report = json.loads((cfg.output / C.REPORT_FILE).read_text())
+    assert report["episodes_out"] == 1 and len(report["dropped"]) == 2
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("camera", ["agentview", "wrist"])
+def test_depth_and_cameras_match_the_simulator(reference, camera):
+    ds, frames = reference[0], reference[3]
+    for j, views in frames.items():
+        item = ds[j]
+        truth = views[camera]
+        depth_mm = item[C.depth_key(camera)].numpy()  # LeRobot default: (1, H, W) millimetres
+        assert depth_mm.shape == (1, 128, 128)
+        # Every pixel, 4 cm (wrist: fingers) to 3.1 m (agentview: far wall). LeRobot's 12-bit log quantiser
+        # (0.01-10 m) was measured here at up to 1.1 mm (wrist) and 1.3 mm (agentview).
+        err = np.abs(depth_mm[0] / 1000.0 - truth.depth)
+        assert err.max() < 0.002, f"frame {j}: depth error up to {err.max() * 1000:.2f} mm"
+        np.testing.assert_allclose(item[C.intrinsics_key(camera)].numpy().reshape(3, 3), truth.K, rtol=1e-6)
+        np.testing.assert_allclose(
+            item[C.extrinsics_key(camera)].numpy().reshape(4, 4), truth.T_world_cam, atol=2e-6
+        )
+        rgb = item[C.image_key(camera)].numpy().transpose(1, 2, 0) * 255  # lossy AV1: only roughly equal
+        assert np.abs(rgb - truth.rgb.astype(np.float64)).mean() < 12
+
+
+@pytest.mark.slow
+def test_table_top_backprojects_to_its_height_from_the_dataset_alone(reference):
+    ds, table, table_z = reference[0], reference[4], reference[5]
+    assert abs(table_z - TABLE_Z) < 1e-3
+    for j, mask in table.items():  # the simulator's segmentation only says which pixels are table
+        item = ds[j]
+        depth = item[C.depth_key("agentview")].numpy()[0] / 1000.0
+        K = item[C.intrinsics_key("agentview")].numpy().astype(np.float64).reshape(3, 3)
+        T = item[C.extrinsics_key("agentview")].numpy().astype(np.float64).reshape(4, 4)
+        pts = sim.backproject(depth, K, T, offset=sim.DEPTH_SAMPLE_OFFSET)[mask]  # (N, 3)
+        on_table = (
+            (np.abs(pts[:, 0]) < 0.45) & (np.abs(pts[:, 1]) < 0.55) & (np.abs(pts[:, 2] - TABLE_Z) < 0.05)
+        )
+        assert on_table.sum() > 2000
+        err = np.abs(pts[on_table, 2] - TABLE_Z)
+        assert np.percentile(err, 95) < 0.005, f"p95 {np.percentile(err, 95) * 1000:.2f} mm"
+
+
+@pytest.mark.slow
+def test_fps10_subsamples_and_composes(demo_path, tmp_path):
+    cfg = RenderConfig(
+        inputs=(demo_path,),
+        output=tmp_path / "ds10",
+        repo_id="test/fps10",
+        fps=10,
+        cameras=("agentview",),
+        depth=False,
+        demo_keys=("demo_0",),
+        progress=False,
+    )
+    report = run(cfg)
+    kept = NUM_STEPS - EXPECTED_NOOPS
+    assert report.frames_out == (kept + 1) // 2 and report.episodes_in == 1 and not report.dropped
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset(cfg.repo_id, root=cfg.output)
+    assert ds.fps == 10 and len(ds) == (kept + 1) // 2
+    with open_demo_file(demo_path) as f:
+        actions = f["demo_0"].actions
+    steps = np.flatnonzero(~noop_mask(actions))
+    a1 = ds[1][C.ACTION].numpy()
+    np.testing.assert_allclose(a1[:6], np.clip(actions[steps[2:4], :6].sum(0), -1, 1), atol=1e-6)
+    assert a1[6] == actions[steps[3], 6]
+    assert abs(float(ds[1][C.TIMESTAMP]) - 0.1) < 1e-6
+
+
+@pytest.mark.slow
+def test_actions_replay_drops_a_demo_that_does_not_succeed(demo_path, tmp_path):
+    cfg = RenderConfig(
+        inputs=(demo_path,),
+        output=tmp_path / "dsa",
+        repo_id="test/actions",
+        replay="actions",
+        demo_keys=("demo_0",),
+        progress=False,
+    )
+    with pytest.raises(RenderError, match="no episode was rendered") as info:
+        run(cfg)
+    (drop,) = info.value.report.dropped
+    assert drop["kind"] == "replay_failed" and "did not end in task success" in drop["reason"]
+    # The scripted demo was recorded in this simulator: replaying its actions reproduces its states.
+    assert drop["max_state_error"] < 1e-9

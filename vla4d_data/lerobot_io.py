@@ -1,0 +1,175 @@
+"""Writing rendered episodes into a LeRobot v3.0 dataset, with vla4d's per-episode provenance sidecars.
+
+The dataset is built in ``<output>.partial`` and renamed to ``<output>`` once ``finalize()`` has written the
+parquet footers, so a folder at ``<output>`` is always a complete dataset.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import logging
+import shutil
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from vla4d_data import constants as C
+from vla4d_data.render_config import RenderConfig
+
+if TYPE_CHECKING:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from vla4d_data.render import RenderedEpisode
+
+logger = logging.getLogger(__name__)
+
+
+class OutputExistsError(FileExistsError):
+    """The output folder already holds something that is not ours to replace."""
+
+
+def features(cfg: RenderConfig) -> dict[str, dict[str, Any]]:
+    """The LeRobot feature spec of a render config (shapes as tuples: LeRobot compares them to arrays')."""
+    h, w = cfg.height, cfg.width
+    feats: dict[str, dict[str, Any]] = {}
+    for cam in cfg.cameras:
+        feats[C.image_key(cam)] = {
+            "dtype": "video",
+            "shape": (h, w, 3),
+            "names": ["height", "width", "channels"],
+        }
+        if cfg.depth:
+            feats[C.depth_key(cam)] = {
+                "dtype": "video",
+                "shape": (h, w, 1),
+                "names": ["height", "width", "channels"],
+                "info": {"is_depth_map": True},  # LeRobot 0.6 native depth: 12-bit log-quantised HEVC
+            }
+        feats[C.intrinsics_key(cam)] = {"dtype": "float32", "shape": (C.INTRINSICS_DIM,), "names": None}
+        feats[C.extrinsics_key(cam)] = {"dtype": "float32", "shape": (C.EXTRINSICS_DIM,), "names": None}
+    feats[C.OBS_STATE] = {"dtype": "float32", "shape": (C.STATE_DIM,), "names": list(C.STATE_NAMES)}
+    feats[C.OBS_JOINT_POS] = {
+        "dtype": "float32",
+        "shape": (len(C.JOINT_NAMES),),
+        "names": list(C.JOINT_NAMES),
+    }
+    feats[C.OBS_SIM_TIME] = {"dtype": "float64", "shape": (1,), "names": None}
+    feats[C.ACTION] = {"dtype": "float32", "shape": (C.ACTION_DIM,), "names": list(C.ACTION_NAMES)}
+    return feats
+
+
+def partial_path(output: Path) -> Path:
+    return output.with_name(output.name + ".partial")
+
+
+def prepare_output(cfg: RenderConfig) -> Path:
+    """Checks that ``cfg.output`` may be written and clears what may be cleared; returns the build folder.
+
+    Raises:
+        OutputExistsError: the output holds a dataset (and ``overwrite`` is off, or vla4d did not write it),
+            or is a non-empty folder / a file.
+    """
+    out = cfg.output
+    if out.is_file():
+        raise OutputExistsError(f"output {out} is a file; pass a folder path that does not exist yet")
+    if out.is_dir() and any(out.iterdir()):
+        if not (out / "meta" / "info.json").is_file():
+            raise OutputExistsError(
+                f"output folder {out} is not empty and holds no dataset; choose a new --output"
+            )
+        if not cfg.overwrite:
+            raise OutputExistsError(
+                f"output folder {out} already holds a LeRobot dataset; choose another --output or pass --overwrite"
+            )
+        if not (out / C.RUN_FILE).is_file():
+            raise OutputExistsError(
+                f"output folder {out} holds a LeRobot dataset that vla4d did not write ({C.RUN_FILE} is missing);"
+                " refusing to delete it even with --overwrite"
+            )
+        logger.warning("overwriting the dataset in %s", out)
+        shutil.rmtree(out)
+    elif out.is_dir():
+        out.rmdir()  # LeRobotDataset.create insists on creating the root itself
+    build = partial_path(out)
+    if build.exists():
+        logger.warning("removing %s left by an interrupted run", build)
+        shutil.rmtree(build)
+    build.parent.mkdir(parents=True, exist_ok=True)
+    return build
+
+
+def create_dataset(cfg: RenderConfig, root: Path) -> LeRobotDataset:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset.create(
+        repo_id=cfg.repo_id,
+        fps=cfg.fps,
+        features=features(cfg),
+        root=root,
+        robot_type=C.ROBOT_TYPE,
+        use_videos=True,
+    )
+
+
+def frame_dicts(ep: RenderedEpisode, cfg: RenderConfig, task: str):
+    """Yields LeRobot ``add_frame`` dicts for each frame of a rendered episode."""
+    for j in range(ep.num_frames):
+        frame: dict[str, Any] = {C.TASK: task}
+        for cam in cfg.cameras:
+            v = ep.views[cam]
+            frame[C.image_key(cam)] = v.rgb[j]  # (H, W, 3) uint8
+            if cfg.depth:
+                frame[C.depth_key(cam)] = v.depth[j][..., None]  # (H, W, 1) float32 metres
+            frame[C.intrinsics_key(cam)] = v.K[j].reshape(C.INTRINSICS_DIM).astype(np.float32)
+            frame[C.extrinsics_key(cam)] = v.T_world_cam[j].reshape(C.EXTRINSICS_DIM).astype(np.float32)
+        frame[C.OBS_STATE] = ep.state[j].astype(np.float32)
+        frame[C.OBS_JOINT_POS] = ep.joint_pos[j].astype(np.float32)
+        frame[C.OBS_SIM_TIME] = np.array([ep.sim_time[j]], dtype=np.float64)
+        frame[C.ACTION] = ep.action[j].astype(np.float32)
+        yield frame
+
+
+def write_episode(
+    ds: LeRobotDataset, ep: RenderedEpisode, cfg: RenderConfig, task: str, provenance: dict[str, Any]
+) -> int:
+    """Adds one episode and its sidecar (provenance, states[0], gzipped model_xml); returns its index."""
+    index = ds.meta.total_episodes
+    for frame in frame_dicts(ep, cfg, task):
+        ds.add_frame(frame)
+    ds.save_episode(parallel_encoding=cfg.parallel_encoding)
+    write_sidecar(Path(ds.root), index, provenance, ep.init_state, ep.model_xml)
+    return index
+
+
+def write_sidecar(
+    root: Path, index: int, provenance: dict[str, Any], init_state: np.ndarray, model_xml: str
+) -> None:
+    meta = root / C.EPISODE_META_FILE.format(index=index)
+    meta.parent.mkdir(parents=True, exist_ok=True)
+    model_rel = C.EPISODE_MODEL_FILE.format(index=index)
+    # mtime=0: the same model gives the same bytes (content-addressable, diff-friendly).
+    (root / model_rel).write_bytes(gzip.compress(model_xml.encode("utf-8"), mtime=0))
+    record = dict(provenance)
+    # Python's float repr round-trips float64 exactly, so the state restores bit for bit.
+    record[C.EP_INIT_STATE] = [float(x) for x in np.asarray(init_state, dtype=np.float64)]
+    record[C.EP_MODEL_FILE] = model_rel
+    meta.write_text(json.dumps(record, indent=1) + "\n")
+
+
+def read_sidecar(root: str | Path, index: int) -> tuple[dict[str, Any], np.ndarray, str]:
+    """Provenance record, states[0] (D,) float64 and model_xml of episode ``index`` of a vla4d dataset."""
+    root = Path(root)
+    record = json.loads((root / C.EPISODE_META_FILE.format(index=index)).read_text())
+    xml = gzip.decompress((root / record[C.EP_MODEL_FILE]).read_bytes()).decode("utf-8")
+    return record, np.asarray(record[C.EP_INIT_STATE], dtype=np.float64), xml
+
+
+def write_json(root: Path, rel: str, payload: dict[str, Any]) -> Path:
+    path = root / rel
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(payload, indent=1, default=str) + "\n")
+    tmp.replace(path)
+    return path

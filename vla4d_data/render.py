@@ -1,0 +1,431 @@
+"""Re-render LIBERO demonstrations at a fixed frequency into one LeRobot v3.0 dataset (``vla4d render``).
+
+Each demo is restored from its own ``model_xml`` and ``states`` (LIBERO's benchmark init files do not
+match the demos) and rendered from the restored state at every kept step, which is exact: the frame, the
+proprioception and the camera matrices all describe the recorded state (robosuite's ``env.step``
+observations lag by a physics substep). See :class:`~vla4d_data.render_config.RenderConfig` for the modes.
+
+Cleaning (no-op removal, failed replays, rejected demos) is counted in the run report
+(``meta/vla4d/report.json``); every dropped demo is listed with its reason.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vla4d_data import constants as C
+from vla4d_data import lerobot_io, sim
+from vla4d_data.libero_hdf5 import Demo, DemoFile, DemoFormatError, demo_content_hash, open_demo_file
+from vla4d_data.render_actions import compose_actions, plan_frames
+from vla4d_data.render_config import RenderConfig
+
+logger = logging.getLogger(__name__)
+
+LIBERO_STATE_ERROR_WARN = 0.01  # LIBERO's replay script warns above this state-error norm
+
+# Kinds of dropped demos. Cleaning drops are expected and leave the run successful; the others are errors:
+# the run still renders every other demo, writes its report, and then fails (non-zero exit in the CLI).
+CLEANING_KINDS = frozenset({"invalid_actions", "replay_failed", "all_noops"})
+ERROR_KINDS = frozenset({"unreadable_file", "corrupt_demo", "unknown_task", "sim_error"})
+# Failures of one demo that must not stop the others. Anything else (TypeError, AttributeError: bugs, or
+# failures writing the dataset) propagates.
+_DEMO_ERRORS = (DemoFormatError, sim.SimError, ValueError, OSError)
+
+
+class RenderError(RuntimeError):
+    """The run finished but some demos failed (see the report), or nothing could be rendered.
+
+    Attributes:
+        report: the run's :class:`RunReport` (also written into the dataset).
+    """
+
+    def __init__(self, message: str, report: RunReport) -> None:
+        super().__init__(message)
+        self.report = report
+
+
+class DemoDropped(Exception):
+    """A demo is removed from the output, for a reason that goes in the report."""
+
+    def __init__(self, kind: str, reason: str, **details: Any) -> None:
+        super().__init__(reason)
+        self.kind = kind
+        self.reason = reason
+        self.details = details
+
+
+@dataclass(frozen=True)
+class CameraTrack:
+    """One camera over an episode, in sim.py's conventions."""
+
+    rgb: np.ndarray  # (F, H, W, 3) uint8, upright
+    depth: np.ndarray | None  # (F, H, W) float32 metres along the optical axis
+    K: np.ndarray  # (F, 3, 3) float64
+    T_world_cam: np.ndarray  # (F, 4, 4) float64, camera-to-world, OpenCV axes
+
+
+@dataclass(frozen=True, eq=False)
+class RenderedEpisode:
+    """Everything one output episode holds, before it is written."""
+
+    views: dict[str, CameraTrack]  # camera alias -> track
+    state: np.ndarray  # (F, 9) eef pos, eef quat xyzw, gripper qpos
+    joint_pos: np.ndarray  # (F, 7) radians
+    sim_time: np.ndarray  # (F,) seconds
+    action: np.ndarray  # (F, 7) float32, composed over each frame's window
+    source_steps: np.ndarray  # (F,) index of each frame's state in the source demo
+    num_noops: int  # source steps removed by the no-op rule
+    num_clipped: int  # action components clipped to [-1, 1] by composition (fps < 20)
+    init_state: np.ndarray  # (D,) states[0] of the source demo
+    model_xml: str  # the source demo's MJCF
+    state_error: np.ndarray | None = None  # (T - 1,) actions mode: ||replayed - recorded state|| per step
+    replay_success: bool | None = None  # actions mode: the replay ended in task success
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.source_steps)
+
+
+def restore(env: sim.LiberoSim, demo: Demo) -> None:
+    """Rebuilds the scene from the demo's own model and restores ``states[0]``."""
+    env.reset_from_xml(demo.model_xml, demo.states[0])
+
+
+def replay_actions(env: sim.LiberoSim, demo: Demo) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Re-simulates a demo's actions from ``states[0]`` (physics only, no rendering).
+
+    Returns:
+        (states (T, D) before each action, state error (T - 1,) against the recorded states, success).
+    """
+    restore(env, demo)
+    T = demo.num_samples
+    states = np.empty_like(np.asarray(demo.states, dtype=np.float64))
+    err = np.empty(T - 1)
+    for t in range(T):
+        states[t] = env.get_state()
+        if t > 0:
+            err[t - 1] = np.linalg.norm(states[t] - demo.states[t])  # LIBERO's replay-check metric
+        env.step(demo.actions[t])
+    return states, err, env.check_success()
+
+
+def render_demo(env: sim.LiberoSim, demo: Demo, cfg: RenderConfig) -> RenderedEpisode:
+    """Renders one demo at ``cfg.fps`` with ``cfg.replay``; ``env`` must be built for the demo's task.
+
+    Raises:
+        DemoDropped: all steps are no-ops, or (actions mode) the replay does not end in success.
+        ValueError / sim.SimError: the demo does not fit the scene (wrong state size, broken model).
+    """
+    plan = plan_frames(demo.actions, cfg.stride, cfg.drop_noops)
+    if len(plan.steps) == 0:
+        raise DemoDropped("all_noops", f"all {demo.num_samples} steps are no-ops")
+    state_error, success = None, None
+    if cfg.replay == "actions":
+        states, state_error, success = replay_actions(env, demo)
+        if not success:
+            raise DemoDropped(
+                "replay_failed",
+                f"action replay did not end in task success (max state error {state_error.max():.4g})",
+                max_state_error=float(state_error.max()),
+            )
+    else:
+        states = np.asarray(demo.states)
+        restore(env, demo)
+    action, clipped = compose_actions(demo.actions, plan.windows)
+    F = len(plan.steps)
+    rgb: dict[str, list] = {c: [] for c in cfg.cameras}
+    depth: dict[str, list] = {c: [] for c in cfg.cameras}
+    Ks: dict[str, list] = {c: [] for c in cfg.cameras}
+    Ts: dict[str, list] = {c: [] for c in cfg.cameras}
+    state = np.empty((F, C.STATE_DIM))
+    joints = np.empty((F, 7))
+    sim_time = np.empty(F)
+    for j, s in enumerate(plan.steps):
+        env.set_state(states[s])
+        for cam, f in env.render(cfg.cameras).items():
+            rgb[cam].append(f.rgb)
+            depth[cam].append(f.depth)
+            Ks[cam].append(f.K)
+            Ts[cam].append(f.T_world_cam)
+        p = env.proprio()
+        state[j] = np.concatenate([p.eef_pos, p.eef_quat, p.gripper_qpos])
+        joints[j] = p.joint_pos
+        sim_time[j] = env.data.time
+    views = {
+        c: CameraTrack(
+            rgb=np.stack(rgb[c]),
+            depth=np.stack(depth[c]) if cfg.depth else None,
+            K=np.stack(Ks[c]),
+            T_world_cam=np.stack(Ts[c]),
+        )
+        for c in cfg.cameras
+    }
+    return RenderedEpisode(
+        views=views,
+        state=state,
+        joint_pos=joints,
+        sim_time=sim_time,
+        action=action,
+        source_steps=plan.steps,
+        num_noops=plan.num_noops,
+        num_clipped=clipped,
+        init_state=np.asarray(demo.states[0]),
+        model_xml=demo.model_xml,
+        state_error=state_error,
+        replay_success=success,
+    )
+
+
+# --------------------------------------------------------------------------------------------------
+# Inputs
+# --------------------------------------------------------------------------------------------------
+
+
+def find_demo_files(inputs: tuple[Path, ...]) -> list[Path]:
+    """Expands folders into their ``*.hdf5`` files (sorted); every named file must exist.
+
+    Raises:
+        FileNotFoundError: an input does not exist, or a folder holds no ``.hdf5`` file.
+    """
+    files: list[Path] = []
+    for p in inputs:
+        if p.is_dir():
+            found = sorted(p.rglob("*.hdf5"))
+            if not found:
+                raise FileNotFoundError(f"input folder {p} holds no *.hdf5 demo files")
+            files.extend(found)
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise FileNotFoundError(f"input {p} does not exist (pass LIBERO *_demo.hdf5 files or folders)")
+    seen: set[Path] = set()
+    return [f for f in files if not (f.resolve() in seen or seen.add(f.resolve()))]
+
+
+def task_for(demo_file: DemoFile) -> sim.TaskSpec:
+    """The LIBERO task a demo file was recorded in, from its BDDL file name (suite folder + file name).
+
+    Raises:
+        sim.SimError: no task, or several, match.
+    """
+    name = Path(demo_file.bddl_file_name)
+    matches = [t for t in sim.list_tasks() if Path(t.bddl_file).name == name.name]
+    if len(matches) > 1:
+        matches = [t for t in matches if t.suite == name.parent.name]
+    if len(matches) != 1:
+        what = "no" if not matches else f"{len(matches)}"
+        raise sim.SimError(f"{what} LIBERO task matches bddl_file_name {str(name)!r} of {demo_file.path}")
+    return matches[0]
+
+
+# --------------------------------------------------------------------------------------------------
+# The run
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class RunReport:
+    """Counts of one run; written as JSON to ``meta/vla4d/report.json`` of the dataset."""
+
+    files: list[str] = field(default_factory=list)
+    episodes_in: int = 0  # demo groups found in the input files
+    episodes_out: int = 0
+    frames_out: int = 0
+    source_steps_in: int = 0  # steps of the demos that were read successfully
+    noops_removed: int = 0  # in the episodes written
+    actions_clipped: int = 0  # composed action components clipped to [-1, 1] (fps < 20)
+    invalid_actions_rejected: int = 0  # demos with NaN / inf / out-of-range actions
+    dropped: list[dict[str, Any]] = field(default_factory=list)  # {file, demo, kind, reason, ...}
+    episodes: list[dict[str, Any]] = field(default_factory=list)  # {index, file, demo, frames, noops, ...}
+    render_s: float = 0.0  # simulator time: restores, replays and renders
+    write_s: float = 0.0  # LeRobot add_frame / save_episode (image staging, video encoding, parquet)
+    wall_s: float = 0.0
+
+    @property
+    def errors(self) -> list[dict[str, Any]]:
+        return [d for d in self.dropped if d["kind"] in ERROR_KINDS]
+
+    def drop(self, file: Path, demo: str | None, kind: str, reason: str, **details: Any) -> None:
+        assert kind in CLEANING_KINDS | ERROR_KINDS, kind
+        if kind == "invalid_actions":
+            self.invalid_actions_rejected += 1
+        self.dropped.append({"file": str(file), "demo": demo, "kind": kind, "reason": reason, **details})
+        logger.warning("dropped %s %s (%s): %s", file, demo or "", kind, reason)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = {k: v for k, v in self.__dict__.items()}
+        out["errors"] = len(self.errors)
+        out["frames_per_s"] = self.frames_out / self.wall_s if self.wall_s else None
+        out["render_s_per_frame"] = self.render_s / self.frames_out if self.frames_out else None
+        out["write_s_per_frame"] = self.write_s / self.frames_out if self.frames_out else None
+        return out
+
+    def summary(self) -> str:
+        kinds: dict[str, int] = {}
+        for d in self.dropped:
+            kinds[d["kind"]] = kinds.get(d["kind"], 0) + 1
+        fps = f"{self.frames_out / self.wall_s:.2f}" if self.wall_s else "-"
+        return (
+            f"{self.episodes_out}/{self.episodes_in} episodes, {self.frames_out} frames, "
+            f"{self.noops_removed} no-ops removed, dropped {len(self.dropped)} {kinds or ''}, "
+            f"{self.wall_s:.1f} s ({fps} frames/s)"
+        )
+
+
+def _demo_results(path: Path, report: RunReport) -> Iterator[tuple[DemoFile, str, Demo | DemoFormatError]]:
+    try:
+        demo_file = open_demo_file(path)
+    except DemoFormatError as exc:
+        report.drop(path, None, "unreadable_file", exc.reason)
+        return
+    with demo_file:
+        report.episodes_in += len(demo_file)
+        for key, result in demo_file.iter_results():
+            yield demo_file, key, result
+
+
+def _drop_bad_demo(report: RunReport, path: Path, key: str, exc: DemoFormatError) -> None:
+    kind = "invalid_actions" if exc.key == "actions" else "corrupt_demo"
+    report.drop(path, key, kind, f"{_describe(exc.key)}: {exc.reason}")
+
+
+def _describe(key: str | None) -> str:
+    return "demo" if key is None else key
+
+
+def _provenance(cfg: RenderConfig, path: Path, demo: Demo, ep: RenderedEpisode, versions: dict) -> dict:
+    record: dict[str, Any] = {
+        C.EP_SOURCE_FILE: str(path),
+        C.EP_SOURCE_DEMO: demo.key,
+        C.EP_SOURCE_HASH: demo_content_hash(demo),
+        C.EP_SOURCE_STEPS: ep.source_steps.tolist(),
+        "source_num_steps": demo.num_samples,
+        "num_noops": ep.num_noops,
+        "image_convention": C.IMAGE_CONVENTION,
+        "depth_sample_offset": list(sim.DEPTH_SAMPLE_OFFSET),
+        C.EP_VERSIONS: versions,
+        C.EP_RENDER_CONFIG: cfg.to_dict(),
+    }
+    if ep.state_error is not None:
+        record["replay_state_error"] = ep.state_error.tolist()
+        record["replay_success"] = ep.replay_success
+    return record
+
+
+def run(cfg: RenderConfig) -> RunReport:
+    """Renders every demo of ``cfg.inputs`` into one LeRobot dataset at ``cfg.output``.
+
+    Bad demos are dropped with their reason (the report lists each); the others still render.
+
+    Returns:
+        The run report (also written to ``<output>/meta/vla4d/report.json``).
+
+    Raises:
+        FileNotFoundError: an input is missing (before anything is written).
+        lerobot_io.OutputExistsError: the output already holds something else.
+        RenderError: after writing the dataset and its report, if any demo failed with an error (not a
+            cleaning drop), or if no episode could be rendered.
+    """
+    from tqdm import tqdm
+
+    t0 = time.perf_counter()
+    files = find_demo_files(cfg.inputs)
+    build = lerobot_io.prepare_output(cfg)
+    report = RunReport(files=[str(f) for f in files])
+    ds = lerobot_io.create_dataset(cfg, build)
+    sim_cfg = sim.SimConfig(cameras=cfg.cameras, height=cfg.height, width=cfg.width, depth=cfg.depth)
+    versions = sim.versions()
+    bar = tqdm(total=None, desc="render", unit="demo", disable=not cfg.progress)
+    env: sim.LiberoSim | None = None
+    try:
+        for path in files:
+            if cfg.max_demos is not None and report.episodes_out >= cfg.max_demos:
+                break
+            task: sim.TaskSpec | None = None
+            for demo_file, key, result in _demo_results(path, report):
+                if cfg.demo_keys is not None and key not in cfg.demo_keys:
+                    report.episodes_in -= 1
+                    continue
+                if cfg.max_demos is not None and report.episodes_out >= cfg.max_demos:
+                    break
+                bar.update(1)
+                if isinstance(result, DemoFormatError):
+                    _drop_bad_demo(report, path, key, result)
+                    continue
+                report.source_steps_in += result.num_samples
+                try:
+                    if task is None:
+                        task = task_for(demo_file)
+                    if env is None or env.task != task:
+                        if env is not None:
+                            env.close()
+                        env = None
+                        env = sim.LiberoSim(task, sim_cfg)
+                    t_r = time.perf_counter()
+                    ep = render_demo(env, result, cfg)
+                    report.render_s += time.perf_counter() - t_r
+                except DemoDropped as drop:
+                    report.drop(path, key, drop.kind, drop.reason, **drop.details)
+                    continue
+                except _DEMO_ERRORS as exc:
+                    kind = "unknown_task" if task is None else "sim_error"
+                    report.drop(path, key, kind, f"{type(exc).__name__}: {exc}")
+                    continue
+                t_w = time.perf_counter()
+                index = lerobot_io.write_episode(
+                    ds, ep, cfg, demo_file.language_instruction, _provenance(cfg, path, result, ep, versions)
+                )
+                report.write_s += time.perf_counter() - t_w
+                report.episodes_out += 1
+                report.frames_out += ep.num_frames
+                report.noops_removed += ep.num_noops
+                report.actions_clipped += ep.num_clipped
+                entry = {
+                    "index": index,
+                    "file": str(path),
+                    "demo": key,
+                    "frames": ep.num_frames,
+                    "noops": ep.num_noops,
+                    "task": demo_file.language_instruction,
+                }
+                if ep.state_error is not None:
+                    entry["max_state_error"] = float(ep.state_error.max())
+                report.episodes.append(entry)
+                bar.set_postfix(
+                    episodes=report.episodes_out, frames=report.frames_out, dropped=len(report.dropped)
+                )
+    finally:
+        bar.close()
+        if env is not None:
+            env.close()
+    ds.finalize()
+    report.wall_s = time.perf_counter() - t0
+    lerobot_io.write_json(
+        build,
+        C.RUN_FILE,
+        {
+            "config": cfg.to_dict(),
+            "versions": versions,
+            "files": report.files,
+            "features": lerobot_io.features(cfg),
+        },
+    )
+    lerobot_io.write_json(build, C.REPORT_FILE, report.to_dict())
+    build.rename(cfg.output)
+    logger.info("render: %s", report.summary())
+    if report.errors:
+        raise RenderError(
+            f"{len(report.errors)} demos failed (see {cfg.output / C.REPORT_FILE}): "
+            + "; ".join(f"{d['file']}:{d['demo']}: {d['reason']}" for d in report.errors[:5]),
+            report,
+        )
+    if report.episodes_out == 0:
+        raise RenderError(f"no episode was rendered (see {cfg.output / C.REPORT_FILE})", report)
+    return report
