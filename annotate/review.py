@@ -170,7 +170,7 @@ def plot_episode(
     T = actions.shape[0]
     lengths = chunk_lengths(starts, T)
     acts = chunk_actions(actions, starts, fps)  # (n_chunks, 8)
-    t = np.arange(T) / fps
+    edges = np.arange(T + 1) / fps  # (T + 1,) step boundaries in seconds
     const = np.repeat(acts[:, :7], lengths, axis=0)  # (T, 7) the chunk's constant action per frame
     chunk_of = np.repeat(np.arange(starts.size), lengths)  # (T,)
     colours = plt.get_cmap("tab10")(chunk_of % 10)
@@ -183,8 +183,11 @@ def plot_episode(
         ax = fig.add_subplot(grid[row, 0], sharex=axes[0] if axes else None)
         axes.append(ax)
         for d in dims:
-            (line,) = ax.plot(t, actions[:, d], lw=1.0, label=ACTION_NAMES[d])
-            ax.step(t, const[:, d], where="post", lw=1.6, ls="--", color=line.get_color(), alpha=0.7)
+            # stairs: an action is held for its whole step [t, t + 1/fps)
+            line = ax.stairs(actions[:, d], edges, lw=1.0, label=ACTION_NAMES[d], baseline=None)
+            ax.stairs(
+                const[:, d], edges, lw=1.6, ls="--", color=line.get_edgecolor(), alpha=0.7, baseline=None
+            )
         for s in starts[1:]:
             ax.axvline(s / fps, color="0.5", lw=0.6)
         ax.set_ylabel(name)
@@ -201,6 +204,8 @@ def plot_episode(
     ax3.set_xlabel("x (m)")
     ax3.set_ylabel("y (m)")
     ax3.set_zlabel("z (m)")
+    span = np.ptp(eef_pos, axis=0)  # (3,) equal scale on all axes, flat axes kept visible
+    ax3.set_box_aspect(np.maximum(span, 0.1 * max(span.max(), 1e-6)))
     ax3.legend(loc="upper left", fontsize=7)
     fig.suptitle(
         f"episode {episode}: {T} frames, {starts.size} chunks ({T / starts.size:.2f} frames/chunk) {task}",

@@ -361,3 +361,26 @@ def test_cli_chunk_with_method_options_and_errors(source, tmp_path):
     assert res.exit_code == 0 and "push the block" in res.output
     res = runner.invoke(app, ["review", str(source), "--out", str(tmp_path / "r")])
     assert res.exit_code == 2 and "not annotated" in res.output
+
+
+def test_chunk_carries_videos_over_unencoded(tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    cam = "observation.images.cam"
+    feats = {ACTION: features()[ACTION], cam: {"dtype": "video", "shape": (64, 64, 3), "names": None}}
+    src = LeRobotDataset.create(repo_id="test/vid", root=tmp_path / "v", fps=FPS, features=feats)
+    a = segment_actions([(10, X, OPEN)])
+    for _ in range(2):
+        for t in range(10):
+            src.add_frame({ACTION: a[t], cam: np.full((64, 64, 3), 20 * t, np.uint8), "task": "t"})
+        src.save_episode()
+    src.finalize()
+    run_chunk(ChunkRunConfig(tmp_path / "v", tmp_path / "o", progress=False))
+    videos = sorted(p.relative_to(tmp_path / "v") for p in (tmp_path / "v" / "videos").rglob("*.mp4"))
+    assert videos and all(
+        (tmp_path / "o" / v).read_bytes() == (tmp_path / "v" / v).read_bytes() for v in videos
+    )
+    out = LeRobotDataset("local/o", root=tmp_path / "o")
+    ref = LeRobotDataset("local/v", root=tmp_path / "v")
+    assert out[13][cam].shape == (3, 64, 64) and float(out[13][CHUNK_DT]) == 0.5
+    np.testing.assert_array_equal(out[13][cam].numpy(), ref[13][cam].numpy())
