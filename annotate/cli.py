@@ -1,4 +1,14 @@
-"""The ``annotate`` command line: chunk, review, apply, stats. Thin: builds a config, calls `annotate.run`."""
+"""The ``annotate`` command line: chunk, review, apply, stats. Thin: builds a config, calls `annotate.run`.
+
+Usage::
+
+    annotate chunk DATASET --out OUT [--method trend|awe|keyframe] [method options] [--overwrite]
+    annotate review OUT --out REVIEW_DIR [--episode N ...]      # episode_<N>.png + episode_<N>_chunks.csv
+    annotate apply OUT REVIEW_DIR_OR_FILES... --out EDITED      # validated edits -> relabelled copy
+    annotate stats OUT [--json stats.json] [--hist dt.png]
+
+Labels and sidecars are described in `annotate.keys`; user errors print one line and exit with code 2.
+"""
 
 from __future__ import annotations
 
@@ -63,35 +73,63 @@ def chunk(
     overwrite: Annotated[bool, typer.Option(help="Replace an existing --out folder.")] = False,
     repo_id: Annotated[str | None, typer.Option(help="LeRobot repo_id of the output.")] = None,
     # trend
-    angle_deg: Annotated[float | None, typer.Option(help="trend: max translation angle (deg).")] = None,
-    rot_angle_deg: Annotated[float | None, typer.Option(help="trend: max rotation angle (deg).")] = None,
-    speed_low: Annotated[float | None, typer.Option(help="trend: lower speed ratio bound.")] = None,
-    speed_high: Annotated[float | None, typer.Option(help="trend: upper speed ratio bound.")] = None,
+    angle_deg: Annotated[
+        float | None, typer.Option(rich_help_panel="trend options", help="max translation angle (deg).")
+    ] = None,
+    rot_angle_deg: Annotated[
+        float | None, typer.Option(rich_help_panel="trend options", help="max rotation angle (deg).")
+    ] = None,
+    speed_low: Annotated[
+        float | None, typer.Option(rich_help_panel="trend options", help="lower speed ratio bound.")
+    ] = None,
+    speed_high: Annotated[
+        float | None, typer.Option(rich_help_panel="trend options", help="upper speed ratio bound.")
+    ] = None,
     check_rot_speed: Annotated[
         bool | None,
-        typer.Option("--check-rot-speed/--no-check-rot-speed", help="trend: speed band on rotation."),
+        typer.Option(
+            "--check-rot-speed/--no-check-rot-speed",
+            rich_help_panel="trend options",
+            help="speed band on rotation.",
+        ),
     ] = None,
-    trans_eps: Annotated[float | None, typer.Option(help="trend: still translation norm.")] = None,
-    rot_eps: Annotated[float | None, typer.Option(help="trend: still rotation norm.")] = None,
-    max_duration_s: Annotated[float | None, typer.Option(help="trend: longest chunk (s).")] = None,
+    trans_eps: Annotated[
+        float | None, typer.Option(rich_help_panel="trend options", help="still translation norm.")
+    ] = None,
+    rot_eps: Annotated[
+        float | None, typer.Option(rich_help_panel="trend options", help="still rotation norm.")
+    ] = None,
+    max_duration_s: Annotated[
+        float | None, typer.Option(rich_help_panel="trend options", help="longest chunk (s).")
+    ] = None,
     max_len: Annotated[
-        int | None, typer.Option(help="trend: longest chunk (steps), overrides seconds.")
+        int | None,
+        typer.Option(rich_help_panel="trend options", help="longest chunk (steps), overrides seconds."),
     ] = None,
     # awe
-    budget: Annotated[float | None, typer.Option(help="awe: error budget (m).")] = None,
-    rot_weight: Annotated[
-        float | None, typer.Option(help="awe: metres per radian of rotation error.")
+    budget: Annotated[
+        float | None, typer.Option(rich_help_panel="awe options", help="error budget (m).")
     ] = None,
-    greedy: Annotated[bool | None, typer.Option("--greedy/--no-greedy", help="awe: greedy variant.")] = None,
+    rot_weight: Annotated[
+        float | None, typer.Option(rich_help_panel="awe options", help="metres per radian of rotation error.")
+    ] = None,
+    greedy: Annotated[
+        bool | None,
+        typer.Option("--greedy/--no-greedy", rich_help_panel="awe options", help="greedy variant."),
+    ] = None,
     # keyframe
     vel_threshold: Annotated[
-        float | None, typer.Option(help="keyframe: stopped joint speed (rad/s).")
+        float | None, typer.Option(rich_help_panel="keyframe options", help="stopped joint speed (rad/s).")
     ] = None,
-    cooldown: Annotated[int | None, typer.Option(help="keyframe: frames between stop keyframes.")] = None,
+    cooldown: Annotated[
+        int | None, typer.Option(rich_help_panel="keyframe options", help="frames between stop keyframes.")
+    ] = None,
     gripper_before: Annotated[
-        int | None, typer.Option(help="keyframe: steady-gripper frames before.")
+        int | None, typer.Option(rich_help_panel="keyframe options", help="steady-gripper frames before.")
     ] = None,
-    gripper_after: Annotated[int | None, typer.Option(help="keyframe: steady-gripper frames after.")] = None,
+    gripper_after: Annotated[
+        int | None, typer.Option(rich_help_panel="keyframe options", help="steady-gripper frames after.")
+    ] = None,
 ) -> None:
     """Merge consistent-trend action steps into chunks and write a dt-labelled copy of DATASET."""
     args = dict(locals())  # the method options, before any other local exists

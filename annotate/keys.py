@@ -47,6 +47,7 @@ CHUNK_COLUMNS = ("episode_index", "chunk_index", "start", "length", "dt", "actio
 # Keys of annotation.json.
 ANN_METHOD = "method"  # "trend" / "awe" / "keyframe"
 ANN_PARAMS = "params"  # the method's frozen config as a dict
+ANN_INPUTS = "inputs"  # which dataset arrays the method read, and how derived ones were computed
 ANN_FPS = "fps"  # sampling frequency the dts were computed at
 ANN_NUM_EPISODES = "num_episodes"
 ANN_NUM_FRAMES = "num_frames"

@@ -33,6 +33,7 @@ from annotate.review import (
     write_chunk_file,
 )
 from annotate.stats import EpisodeChunks, chunk_stats, plot_dt_histogram
+from vla4d_data.constants import ACTION, OBS_JOINT_POS, OBS_STATE
 
 
 def _progress(items, description: str, enabled: bool):
@@ -90,6 +91,17 @@ def _annotation(loaded: LoadedDataset, method: str, params: dict, partitions: di
 # ---------------------------------------------------------------------------------------------- chunk
 
 
+# What each method reads from the dataset (recorded in annotation.json).
+METHOD_INPUTS = {
+    "trend": {"actions": ACTION},
+    "awe": {"actions": ACTION, "eef_pos": f"{OBS_STATE}[0:3]", "eef_quat": f"{OBS_STATE}[3:7] (x y z w)"},
+    "keyframe": {
+        "actions": ACTION,
+        "joint_vel": f"numpy.gradient of {OBS_JOINT_POS} over time (central differences, one-sided at the ends)",
+    },
+}
+
+
 @dataclass(frozen=True)
 class ChunkRunConfig:
     """`annotate chunk`: label every episode of a dataset with chunks and write an annotated copy."""
@@ -134,6 +146,7 @@ def run_chunk(cfg: ChunkRunConfig) -> Summary:
             raise ValueError(f"dataset {loaded.root}: episode {ep.index}: {e}") from e
     params = dataclasses.asdict(cfg.method_config)
     ann = _annotation(loaded, cfg.method, params, partitions)
+    ann[keys.ANN_INPUTS] = METHOD_INPUTS[cfg.method]
     write_annotated(loaded, cfg.out, partitions, ann, overwrite=cfg.overwrite, repo_id=cfg.repo_id)
     return _summary(loaded, cfg.out, partitions)
 

@@ -213,6 +213,7 @@ def test_rechunking_an_annotated_dataset_replaces_labels(chunked, tmp_path):
     run_chunk(ChunkRunConfig(out, tmp_path / "re", method="keyframe", progress=False))
     ann = json.loads((tmp_path / "re" / ANNOTATION_FILE).read_text())
     assert ann["method"] == "keyframe" and ann["previous_annotation"]["method"] == "trend"
+    assert "observation.joint_pos" in ann["inputs"]["joint_vel"]
     frames = read_frames(tmp_path / "re")
     assert frames[CHUNK_DT].notna().all() and list(frames.columns).count(CHUNK_DT) == 1
 
