@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 SETTLE_STEPS = 20
-MAX_SETTLE_SHIFT = 0.012  # m an object may move while settling
+MAX_SETTLE_SHIFT = 0.012  # m an object may move horizontally while settling
 MAX_PENETRATION = 0.003  # m of allowed object-object penetration right after the perturbation
 NOOP = np.array([0, 0, 0, 0, 0, 0, -1.0])
 
@@ -53,9 +53,15 @@ def region_rects(env) -> dict[str, tuple[str, np.ndarray]]:
         if pred[0].lower() != "on" or pred[2] not in regions:
             continue
         r = regions[pred[2]]
-        if not r["ranges"] or r["target"] not in bodies:
+        if not r["ranges"]:
             continue
-        base, _ = env.body_pose(bodies[r["target"]])
+        tb = bodies.get(r["target"]) or ("table" if r["target"] == "main_table" else None)
+        if tb is None:
+            continue
+        try:
+            base, _ = env.body_pose(tb)
+        except KeyError:
+            continue
         x0, y0, x1, y1 = r["ranges"][0]
         out[pred[1]] = (pred[2], np.array([base[0] + x0, base[1] + y0, base[0] + x1, base[1] + y1]))
     return out
@@ -91,6 +97,8 @@ def prepare_layout(env, seed: int, rng: np.random.Generator, perturb: bool = Tru
                 if adr is None:
                     continue
                 cur = state[1 + adr : 1 + adr + 2]
+                if np.any(cur < rect[:2] - 0.03) or np.any(cur > rect[2:] + 0.03):
+                    continue  # the region's frame does not match the reset's placement: leave it
                 new = np.array([rng.uniform(rect[0], rect[2]), rng.uniform(rect[1], rect[3])])
                 delta = new - cur
                 moved = [name, *stacks.get(name, [])]
@@ -104,10 +112,11 @@ def prepare_layout(env, seed: int, rng: np.random.Generator, perturb: bool = Tru
         if pen > MAX_PENETRATION:
             info.setdefault("rejected", []).append({"reason": "penetration", "depth": round(pen, 4)})
             continue
-        before = {n: env.body_pose(b)[0] for n, b in objs.items()}
+        before = {n: env.body_pose(b)[0][:2] for n, b in objs.items()}
         for _ in range(SETTLE_STEPS):
             env.step(NOOP)
-        moved_far = {n: float(np.linalg.norm(env.body_pose(b)[0] - before[n])) for n, b in objs.items()}
+        # objects spawn a few cm above their support and drop: only horizontal motion counts as a bad layout
+        moved_far = {n: float(np.linalg.norm(env.body_pose(b)[0][:2] - before[n])) for n, b in objs.items()}
         worst = max(moved_far.values()) if moved_far else 0.0
         if worst > MAX_SETTLE_SHIFT and attempt < max_tries - 1:
             info.setdefault("rejected", []).append(

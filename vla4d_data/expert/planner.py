@@ -36,6 +36,6 @@ def run_step(ctx: P.Context, st: Step) -> None:
         with ctx.phase("step", step=st.describe()):
             P.pick(ctx, st.obj)
             xy, support_z, min_z, ignore = place_target(ctx, st)
-            P.place(ctx, st.obj, xy, support_z, st.mode, exclude=ignore, min_z=min_z)
+            P.place(ctx, st.obj, xy, support_z, st.mode, exclude=(), min_z=min_z)
         return
     raise P.PrimitiveFailed(f"no primitive for step {st.describe()}")

@@ -192,10 +192,11 @@ def plan_grasp(ctx: Context, obj: str, max_width: float = 0.072) -> Grasp:
         cost = 1.0 + 0.3 * (d[0] + 1) + 0.2 * abs(yaw - ref)
         cands.append((cost, Grasp(pos, yaw, "rim", 0)))
     scored = []
+    boxes = sc.obstacle_boxes(exclude=(obj,))
     for cost, g in cands:
         n = 0
         for dz in (0.0, 0.04, 0.10):
-            n += sc.hand_collisions(g.pos + [0, 0, dz], g.yaw, exclude=(obj,))
+            n += sc.hand_collisions(g.pos + [0, 0, dz], g.yaw, exclude=(obj,), boxes=boxes)
         scored.append((n > 0, cost + 0.05 * n, Grasp(g.pos, g.yaw, g.kind, n)))
     scored.sort(key=lambda s: (s[0], s[1]))
     return scored[0][2]

@@ -87,9 +87,9 @@ class Scene:
         pts = G.geoms_points(self.m, self.d, geoms).reshape(len(geoms), 8, 3)
         return pts.min(1), pts.max(1)
 
-    def world_geom_top(self, xy: np.ndarray, radius: float, exclude: tuple[str, ...] = ()) -> float:
+    def world_geom_top(self, xy: np.ndarray, radius: float, exclude: tuple[str, ...] = (), boxes=None) -> float:
         """Highest obstacle top whose AABB comes within ``radius`` of ``xy`` (floor/table included)."""
-        lo, hi = self.obstacle_boxes(exclude)
+        lo, hi = boxes if boxes is not None else self.obstacle_boxes(exclude)
         dx = np.maximum(0, np.maximum(lo[:, 0] - xy[0], xy[0] - hi[:, 0]))
         dy = np.maximum(0, np.maximum(lo[:, 1] - xy[1], xy[1] - hi[:, 1]))
         near = np.hypot(dx, dy) < radius
@@ -98,9 +98,10 @@ class Scene:
     def corridor_top(self, a: np.ndarray, b: np.ndarray, radius: float, exclude: tuple[str, ...] = ()) -> float:
         """Highest obstacle top near the straight xy segment a -> b."""
         top = -np.inf
+        boxes = self.obstacle_boxes(exclude)
         n = max(2, int(np.linalg.norm(np.asarray(b[:2]) - a[:2]) / 0.02) + 1)
         for s in np.linspace(0, 1, n):
-            top = max(top, self.world_geom_top(a[:2] + s * (b[:2] - a[:2]), radius, exclude))
+            top = max(top, self.world_geom_top(a[:2] + s * (b[:2] - a[:2]), radius, boxes=boxes))
         return top
 
     # -- hand collision model ----------------------------------------------------------------------
@@ -123,8 +124,8 @@ class Scene:
         return np.array(pts)
 
     def hand_collisions(self, pos: np.ndarray, yaw: float, exclude: tuple[str, ...], margin: float = 0.004,
-                        width: float = 0.08) -> int:
-        lo, hi = self.obstacle_boxes(exclude)
+                        width: float = 0.08, boxes=None) -> int:
+        lo, hi = boxes if boxes is not None else self.obstacle_boxes(exclude)
         pts = self.hand_points(pos, yaw, width)
         inside = np.all((pts[:, None, :] > lo[None] - margin) & (pts[:, None, :] < hi[None] + margin), axis=2)
         return int(inside.any(axis=1).sum())
