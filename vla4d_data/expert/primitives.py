@@ -174,23 +174,30 @@ def plan_grasp(ctx: Context, obj: str, max_width: float = 0.072) -> Grasp:
     if ext[0] <= max_width:
         depth = float(np.clip(0.5 * h, 0.008, 0.03))
         z = max(box.hi[2] - depth, box.lo[2] + TABLE_CLEAR)
-        for yaw in (yaw_for_axis(u, ref),):
-            pos = np.array([c[0], c[1], z])
-            cands.append((0.0, Grasp(pos, yaw, "centre", 0)))
-    # rim / edge grasps around the outline (bowls, mugs, pots, anything too wide to pinch whole)
-    ctr = box.center
-    for k in range(16):
-        ang = 2 * np.pi * k / 16
-        d = np.array([np.cos(ang), np.sin(ang)])
-        proj = (pts[:, :2] - ctr[:2]) @ d
-        r = proj.max()
-        inset = 0.012
-        pos = np.array([ctr[0] + d[0] * (r - inset), ctr[1] + d[1] * (r - inset), box.hi[2] - 0.022])
-        pos[2] = max(pos[2], box.lo[2] + TABLE_CLEAR)
-        yaw = yaw_for_axis(d, ref)
-        # prefer the side facing the robot (-x) and little wrist rotation
-        cost = 1.0 + 0.3 * (d[0] + 1) + 0.2 * abs(yaw - ref)
-        cands.append((cost, Grasp(pos, yaw, "rim", 0)))
+        pos = np.array([c[0], c[1], z])
+        # closing across the narrow side; a round-ish object (both sides pinchable) can be taken at any yaw
+        offsets = np.deg2rad([0, 30, -30, 60, -60, 90]) if ext[1] <= max_width else np.deg2rad([0, 10, -10])
+        for k, off in enumerate(offsets):
+            axis = G.rot_z(off)[:2, :2] @ u
+            width_there = ext[0] + (ext[1] - ext[0]) * abs(np.sin(off))
+            if width_there > max_width:
+                continue
+            cands.append((0.02 * k, Grasp(pos, yaw_for_axis(axis, ref), "centre", 0)))
+    else:
+        # rim / edge grasps around the outline (bowls, mugs, pots: anything too wide to pinch whole)
+        ctr = box.center
+        for k in range(16):
+            ang = 2 * np.pi * k / 16
+            d = np.array([np.cos(ang), np.sin(ang)])
+            proj = (pts[:, :2] - ctr[:2]) @ d
+            r = proj.max()
+            inset = 0.012
+            pos = np.array([ctr[0] + d[0] * (r - inset), ctr[1] + d[1] * (r - inset), box.hi[2] - 0.022])
+            pos[2] = max(pos[2], box.lo[2] + TABLE_CLEAR)
+            yaw = yaw_for_axis(d, ref)
+            # prefer the side facing the robot (-x) and little wrist rotation
+            cost = 1.0 + 0.3 * (d[0] + 1) + 0.2 * abs(yaw - ref)
+            cands.append((cost, Grasp(pos, yaw, "rim", 0)))
     scored = []
     boxes = sc.obstacle_boxes(exclude=(obj,))
     for cost, g in cands:
