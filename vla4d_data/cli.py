@@ -203,6 +203,53 @@ def render(
         console.print(f"  dropped {d['file']} {d['demo'] or ''} ({d['kind']}): {d['reason']}", markup=False)
 
 
+@app.command()
+def push(
+    dataset: Annotated[Path, typer.Argument(help="Local LeRobot dataset root (holds meta/info.json)")],
+    repo_id: Annotated[str, typer.Argument(help="Dataset repo on the hub, namespace/name")],
+    endpoint: Annotated[str | None, typer.Option(help="Hub URL (default $HF_ENDPOINT, else huggingface.co)")] = None,
+    revision: Annotated[str | None, typer.Option(help="Branch to push to (created if missing); default main")] = None,
+    private: Annotated[bool, typer.Option(help="Create the repo private")] = False,
+    license: Annotated[str, typer.Option(help="License id for the dataset card")] = "apache-2.0",
+    tag: Annotated[bool, typer.Option(help="Tag the commit with the LeRobot codebase version (main only)")] = True,
+    retries: Annotated[int, typer.Option(help="Attempts per hub step on connection errors / 5xx")] = 4,
+) -> None:
+    """Publish a dataset (and its generated card) to a Hugging Face Hub. Token: $HF_TOKEN or `hf auth login`."""
+    from vla4d_data import hub
+
+    try:
+        cfg = hub.PushConfig(dataset=dataset, repo_id=repo_id, endpoint=endpoint, revision=revision,
+                             private=private, license=license, tag_version=tag, retries=retries)
+        r = hub.push(cfg)
+    except (hub.HubError, ValueError, OSError) as err:
+        _fail(err)
+    console.print(f"pushed {r.files} files ({r.changed_bytes} bytes changed, {len(r.deleted)} deleted) to {r.url}"
+                  f" @ {r.revision}, commit {r.commit}" + (f", tag {r.tag}" if r.tag else ""),
+                  markup=False, highlight=False)
+
+
+@app.command()
+def pull(
+    repo_id: Annotated[str, typer.Argument(help="Dataset repo on the hub, namespace/name")],
+    out: Annotated[Path, typer.Option(help="Folder to download into (new, or an earlier pull to resume)")],
+    endpoint: Annotated[str | None, typer.Option(help="Hub URL (default $HF_ENDPOINT, else huggingface.co)")] = None,
+    revision: Annotated[str | None, typer.Option(help="Branch, tag or commit; default main")] = None,
+    retries: Annotated[int, typer.Option(help="Attempts per hub step on connection errors / 5xx")] = 4,
+) -> None:
+    """Download a dataset from a Hugging Face Hub and verify every file's hash against the hub's."""
+    from vla4d_data import hub
+
+    try:
+        r = hub.pull(hub.PullConfig(repo_id=repo_id, out=out, endpoint=endpoint, revision=revision, retries=retries))
+    except (hub.HubError, ValueError, OSError) as err:
+        _fail(err)
+    console.print(f"pulled {r.files} files ({r.bytes} bytes, hashes verified) of {r.repo_id} @ {r.revision}"
+                  f" (commit {r.commit}) into {r.out}", markup=False, highlight=False)
+    if r.extra_files:
+        console.print(f"note: {len(r.extra_files)} local files are not in this commit (left by an earlier pull)",
+                      markup=False, highlight=False)
+
+
 def main() -> None:  # pragma: no cover
     app()
 
