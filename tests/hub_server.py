@@ -12,10 +12,10 @@ The protocol was read from the installed ``huggingface_hub`` (1.x) source, which
   ("lfs" for binary / known binary extensions / > 10 MiB, else "regular") and the ``oid`` already stored at
   that path (git blob sha1 for regular files, sha256 for LFS), which lets the client skip unchanged files.
 * ``POST /datasets/{repo}.git/info/lfs/objects/batch`` (lfs.post_lfs_batch_info): "basic" transfer; objects
-  already stored get no ``actions`` (the client skips them: this is what makes an interrupted push resumable);
-  the others get a signed ``PUT`` href and a ``verify`` href.
-* ``PUT /_lfs/upload/{oid}?sig=`` (lfs._upload_single_part, no auth header: a presigned URL); the body's
-  sha256 must equal the oid. ``POST /_lfs/verify/{oid}``.
+  already uploaded to this repo get no ``actions`` (the client skips them: this is what makes an interrupted
+  push resumable); the others get a signed ``PUT`` href and a ``verify`` href.
+* ``PUT /_lfs/upload/{oid}?repo=&sig=`` (lfs._upload_single_part, no auth header: a presigned URL); the body's
+  sha256 must equal the oid. ``POST /_lfs/verify/{oid}?repo=&sig=``.
 * ``POST /api/datasets/{repo}/commit/{rev}`` (_commit_api._send_commit): NDJSON ``header`` / ``file`` (base64)
   / ``lfsFile`` / ``deletedFile`` / ``deletedFolder``; ``parentCommit`` checked (412).
 * ``POST /api/datasets/{repo}/branch/{branch}``, ``POST /api/datasets/{repo}/tag/{rev}`` (409 if the tag
@@ -131,6 +131,7 @@ class Repo:
     branches: dict[str, str] = field(default_factory=dict)
     tags: dict[str, str] = field(default_factory=dict)
     commits: dict[str, Commit] = field(default_factory=dict)
+    lfs_objects: set[str] = field(default_factory=set)  # LFS oids uploaded to this repo (the Hub scopes them)
 
     def resolve(self, rev: str) -> Commit:
         rev = unquote(rev)
@@ -205,8 +206,8 @@ class HubState:
     def read_object(self, sha: str) -> bytes:
         return (self.objects / sha).read_bytes()
 
-    def sign(self, oid: str) -> str:
-        return hmac.new(self.secret, oid.encode(), hashlib.sha256).hexdigest()[:32]
+    def sign(self, oid: str, repo: str) -> str:
+        return hmac.new(self.secret, f"{repo}:{oid}".encode(), hashlib.sha256).hexdigest()[:32]
 
     # -- repos -------------------------------------------------------------------------------------------
     def repo(self, repo_type: str, repo_id: str, auth: str | None, write: bool = False) -> Repo:
@@ -443,35 +444,42 @@ class _Handler(BaseHTTPRequestHandler):
         self._json({"files": files, "commitOid": head.oid})
 
     def _do_lfs_batch(self, g, q, body) -> None:
-        self._repo(g, write=True)
+        repo = self._repo(g, write=True)
         p = json.loads(body)
         if p.get("operation") != "upload":
             raise HubError(400, "only the upload operation is served here")
         objects = []
         for o in p["objects"]:
             entry: dict[str, Any] = {"oid": o["oid"], "size": o["size"], "authenticated": True}
-            if not self.state.has_object(o["oid"]):
-                sig = self.state.sign(o["oid"])
+            if o["oid"] not in repo.lfs_objects:
+                key = f"{repo.repo_type}/{repo.repo_id}"
+                query = f"repo={quote(key, safe='')}&sig={self.state.sign(o['oid'], key)}"
                 entry["actions"] = {
-                    "upload": {"href": f"{self.base}/_lfs/upload/{o['oid']}?sig={sig}", "header": {}},
-                    "verify": {"href": f"{self.base}/_lfs/verify/{o['oid']}", "header": {}},
+                    "upload": {"href": f"{self.base}/_lfs/upload/{o['oid']}?{query}", "header": {}},
+                    "verify": {"href": f"{self.base}/_lfs/verify/{o['oid']}?{query}", "header": {}},
                 }
             objects.append(entry)
         self._send(200, json.dumps({"transfer": "basic", "objects": objects}).encode(),
                    content_type="application/vnd.git-lfs+json")
 
     def _do_lfs_put(self, g, q, body) -> None:
-        oid = g["oid"]
-        if q.get("sig", [""])[0] != self.state.sign(oid):
-            raise HubError(403, "bad upload signature")
+        oid, repo = g["oid"], self._signed_repo(g["oid"], q)
         if hashlib.sha256(body).hexdigest() != oid:
             raise HubError(400, "uploaded content does not match its oid")
         self.state.put_object(body)
+        repo.lfs_objects.add(oid)
         self._send(200, b"", {"ETag": f'"{oid[:32]}"'})
+
+    def _signed_repo(self, oid: str, q: dict) -> Repo:
+        key = q.get("repo", [""])[0]
+        if not hmac.compare_digest(q.get("sig", [""])[0], self.state.sign(oid, key)):
+            raise HubError(403, "bad upload signature")
+        repo_type, repo_id = key.split("/", 1)
+        return self.state.repos[(repo_type, repo_id)]
 
     def _do_lfs_verify(self, g, q, body) -> None:
         self._auth()
-        if not self.state.has_object(g["oid"]):
+        if g["oid"] not in self._signed_repo(g["oid"], q).lfs_objects:
             raise HubError(404, "object not uploaded")
         self._json({})
 
@@ -493,7 +501,7 @@ class _Handler(BaseHTTPRequestHandler):
             if key == "file":
                 files[v["path"]] = self.state.add_file(base64.b64decode(v["content"]), lfs=False)
             elif key == "lfsFile":
-                if not self.state.has_object(v["oid"]):
+                if v["oid"] not in repo.lfs_objects:
                     raise HubError(400, f"LFS object {v['oid']} of {v['path']} was never uploaded")
                 size = v.get("size") or (self.state.objects / v["oid"]).stat().st_size
                 files[v["path"]] = FileEntry(size=size, sha256=v["oid"],

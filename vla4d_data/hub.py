@@ -39,6 +39,7 @@ logger = logging.getLogger(__name__)
 DEFAULT_ENDPOINT = "https://huggingface.co"
 MIRRORED_DIRS = ("data/", "meta/", "videos/")  # on the hub, files here that the local folder lacks are deleted
 SKIPPED = ("images/", ".cache/", ".git/", ".huggingface/")  # LeRobot's frame staging, hub download metadata
+_READS = ("resolve revision", "list the hub's files", "download")
 TOKEN_HELP = ("set the HF_TOKEN environment variable, or run `hf auth login` (it stores the token in "
               "$HF_HOME/token, by default ~/.cache/huggingface/token)")
 
@@ -230,13 +231,27 @@ def _status(err: BaseException) -> int | None:
     return getattr(response, "status_code", None)
 
 
-def _transient(err: BaseException) -> bool:
+def _causes(err: BaseException) -> list[BaseException]:
+    """``err`` and what it was raised from (huggingface_hub wraps e.g. LFS upload errors in a RuntimeError)."""
+    chain: list[BaseException] = []
+    while err is not None and err not in chain:
+        chain.append(err)
+        err = err.__cause__ or err.__context__
+    return chain
+
+
+def _is_transient(err: BaseException) -> bool:
     import httpx
 
     if isinstance(err, httpx.TransportError):  # connect / read / write errors, timeouts, dropped connections
         return not isinstance(err, httpx.UnsupportedProtocol | httpx.ProxyError)
     status = _status(err)
     return status is not None and (status >= 500 or status in (408, 429))
+
+
+def _transient(err: BaseException) -> BaseException | None:
+    """The connection error or 5xx answer behind ``err``, if there is one (those are worth a retry)."""
+    return next((e for e in _causes(err) if _is_transient(e)), None)
 
 
 def explain(err: BaseException, target: HubTarget, what: str, attempts: int = 1) -> HubError:
@@ -255,10 +270,14 @@ def explain(err: BaseException, target: HubTarget, what: str, attempts: int = 1)
         return err
     if isinstance(err, OfflineModeIsEnabled):
         return HubError(f"{what}: HF_HUB_OFFLINE is set; unset it (HF_HUB_OFFLINE=0) to reach {target.url}")
-    if isinstance(err, httpx.TransportError):
+    if isinstance(err, httpx.ConnectError | httpx.ConnectTimeout):
         return HubUnreachableError(
             f"{what}: cannot reach the hub endpoint {target.url}{tries} ({type(err).__name__}: {err}); check"
             " --endpoint / HF_ENDPOINT and the network")
+    if isinstance(err, httpx.TransportError):
+        return HubUnreachableError(
+            f"{what}: the connection to {target.url} failed{tries} ({type(err).__name__}: {err}); nothing was"
+            " committed unless a later step says so; run the same command again to resume")
     if isinstance(err, RevisionNotFoundError):
         return HubNotFoundError(f"{what}: revision {target.rev!r} not found on {where}")
     if isinstance(err, RepositoryNotFoundError):
@@ -267,8 +286,8 @@ def explain(err: BaseException, target: HubTarget, what: str, attempts: int = 1)
                                 f" private, {hint})")
     status = _status(err)
     if status in (401, 403):
-        return HubAuthError(f"{what}: {target.url} refused the token (HTTP {status}); use a token with write"
-                            f" access to {target.repo_id.split('/')[0]}: {TOKEN_HELP}")
+        return HubAuthError(f"{what}: {target.url} refused the token (HTTP {status}); use a token that may"
+                            f" {'read' if what in _READS else 'write to'} {target.repo_id}: {TOKEN_HELP}")
     if isinstance(err, HfHubHTTPError):
         msg = str(err).splitlines()
         xet = " (set HF_HUB_DISABLE_XET=1 for endpoints without Xet storage)" if "xet" in str(err).lower() else ""
@@ -276,19 +295,19 @@ def explain(err: BaseException, target: HubTarget, what: str, attempts: int = 1)
     return HubError(f"{what} failed on {where}: {type(err).__name__}: {err}")
 
 
-def with_retries[T](fn: Callable[[], T], target: HubTarget, what: str,
-                    sleep: Callable[[float], None] = time.sleep) -> T:
+def with_retries[T](fn: Callable[[], T], target: HubTarget, what: str) -> T:
     """Calls ``fn`` up to ``target.retries`` times while it fails with a transient error (see `_transient`)."""
     wait = target.backoff_s
     for attempt in range(1, target.retries + 1):
         try:
             return fn()
         except Exception as err:
-            if not _transient(err) or attempt == target.retries:
-                raise explain(err, target, what, attempt) from err
-            logger.warning("%s: %s (attempt %d/%d), retrying in %.1f s", what, type(err).__name__, attempt,
+            cause = _transient(err)
+            if cause is None or attempt == target.retries:
+                raise explain(cause or err, target, what, attempt) from err
+            logger.warning("%s: %s (attempt %d/%d), retrying in %.1f s", what, type(cause).__name__, attempt,
                            target.retries, wait)
-            sleep(wait)
+            time.sleep(wait)
             wait *= 2
     raise AssertionError("unreachable")
 
