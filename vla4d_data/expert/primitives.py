@@ -278,3 +278,175 @@ def place(ctx: Context, obj: str, xy: np.ndarray, support_z: float, mode: str, e
     with ctx.phase("retreat", obj=obj):
         p = sc.eef_pos()
         ctx.move(p + [0, 0, 0.08], yaw, tol=0.02, settle=False, max_steps=25)
+
+
+# ------------------------------------------------------------------------------------------------------
+# Articulated fixtures: drawers (slide joints), knobs (hinges), pushing
+# ------------------------------------------------------------------------------------------------------
+
+
+def horizontal_R(approach: np.ndarray) -> np.ndarray:
+    """Hand orientation pointing horizontally along ``approach`` with the closing axis vertical."""
+    z = np.array([approach[0], approach[1], 0.0])
+    z /= np.linalg.norm(z)
+    y = np.array([0.0, 0.0, 1.0])
+    x = np.cross(y, z)
+    return np.stack([x, y, z], axis=1)
+
+
+def move_R(ctx: Context, target_pos, target_R: np.ndarray, tol: float = 0.006, rot_tol: float = 0.06,
+           max_steps: int = 90, vmax: float | None = None, settle: bool = True) -> bool:
+    target_pos = np.asarray(target_pos, dtype=np.float64)
+    for _ in range(max_steps):
+        sc = ctx.scene
+        err = np.linalg.norm(target_pos - sc.eef_pos())
+        rerr = np.linalg.norm(G.mat_to_axisangle(target_R @ sc.hand_R().T))
+        slow = (not settle) or np.linalg.norm(ctx.servo.prev[:3]) < 0.25
+        if err < tol and rerr < rot_tol and slow:
+            return True
+        v = (vmax or ctx.servo.limits.vmax) * ctx.speed_scale
+        a = ctx.servo.action(sc.eef_pos(), sc.hand_R(), target_pos, target_R, ctx.grip_cmd, vmax=v)
+        ctx.step(a)
+    return False
+
+
+def hold_R(ctx: Context, R: np.ndarray, steps: int, grip: float) -> None:
+    ctx.grip_cmd = grip
+    pos = ctx.scene.eef_pos()
+    for _ in range(steps):
+        a = ctx.servo.action(ctx.scene.eef_pos(), ctx.scene.hand_R(), pos, R, ctx.grip_cmd)
+        ctx.step(a)
+
+
+def drawer_geometry(ctx: Context, joint: str) -> tuple[np.ndarray, np.ndarray, float]:
+    """(handle centre, pull direction (unit, world), q) of a drawer slide joint."""
+    env, m, d = ctx.env, ctx.scene.m, ctx.scene.d
+    info = env.joint_info(joint)
+    body = int(m.jnt_bodyid[m.joint(joint).id])
+    # opening moves q toward the far end of the range away from 0
+    rng = info["range"]
+    sign = -1.0 if abs(rng[0]) > abs(rng[1]) else 1.0
+    pull = info["axis"] * sign
+    geoms = G.collision_geoms(m, body)
+    best, best_p = None, -np.inf
+    for g in geoms:
+        pts = G.geoms_points(m, d, [g])
+        p = float((pts @ pull).max())
+        if p > best_p + 1e-6:
+            best, best_p = pts, p
+    handle = (best.min(0) + best.max(0)) / 2
+    return handle, pull, info["qpos"]
+
+
+def slide_target_joint(ctx: Context, name: str) -> str:
+    env = ctx.env
+    if name in env.site_names():
+        joints = env.site_info(name)["joints"]
+    else:
+        joints = env.object_joints(name)
+    if not joints:
+        raise PrimitiveFailed(f"{name} has no joint to actuate")
+    return joints[0]
+
+
+def open_drawer(ctx: Context, name: str, travel: float = 0.17) -> None:
+    joint = slide_target_joint(ctx, name)
+    handle, pull, _ = drawer_geometry(ctx, joint)
+    R = horizontal_R(-pull)
+    sc = ctx.scene
+    with ctx.phase("reach_handle", joint=joint):
+        ctx.grip_cmd = OPEN
+        start = sc.eef_pos()
+        pre = handle + pull * 0.10
+        z_up = max(start[2], pre[2] + 0.03)
+        move_R(ctx, [start[0], start[1], z_up], R, tol=0.03, settle=False, max_steps=40)
+        move_R(ctx, pre + [0, 0, 0.0], R, tol=0.008, max_steps=80)
+        move_R(ctx, handle + pull * 0.005, R, tol=0.005, vmax=0.006, max_steps=50)
+    with ctx.phase("grasp_handle", joint=joint):
+        hold_R(ctx, R, 8, CLOSE)
+    with ctx.phase("pull", joint=joint):
+        move_R(ctx, sc.eef_pos() + pull * travel, R, tol=0.01, vmax=0.006, max_steps=70)
+    with ctx.phase("release_handle", joint=joint):
+        hold_R(ctx, R, 5, OPEN)
+        move_R(ctx, sc.eef_pos() + pull * 0.06 + [0, 0, 0.03], R, tol=0.02, settle=False, max_steps=25)
+
+
+def close_drawer(ctx: Context, name: str) -> None:
+    joint = slide_target_joint(ctx, name)
+    handle, pull, q = drawer_geometry(ctx, joint)
+    R = horizontal_R(-pull)
+    sc = ctx.scene
+    with ctx.phase("reach_drawer", joint=joint):
+        ctx.grip_cmd = CLOSE
+        start = sc.eef_pos()
+        pre = handle + pull * 0.08
+        z_up = max(start[2], pre[2] + 0.05)
+        move_R(ctx, [start[0], start[1], z_up], R, tol=0.03, settle=False, max_steps=40)
+        move_R(ctx, [pre[0], pre[1], z_up], R, tol=0.02, settle=False, max_steps=60)
+        move_R(ctx, pre, R, tol=0.008, max_steps=60)
+    with ctx.phase("push_drawer", joint=joint):
+        push_to = handle - pull * (abs(q) + 0.02)
+        move_R(ctx, push_to, R, tol=0.01, vmax=0.008, max_steps=70)
+    with ctx.phase("retreat", joint=joint):
+        move_R(ctx, sc.eef_pos() + pull * 0.06, R, tol=0.02, settle=False, max_steps=20)
+
+
+def turn_knob(ctx: Context, name: str, angle: float = 0.9) -> None:
+    """Grasps a vertical-axis knob at its centre from above and twists it by ``angle`` (about +z)."""
+    env, m, d = ctx.env, ctx.scene.m, ctx.scene.d
+    joint = env.object_joints(name)[0]
+    body = int(m.jnt_bodyid[m.joint(joint).id])
+    pts = G.geoms_points(m, d, G.collision_geoms(m, body))
+    ctr = (pts.min(0) + pts.max(0)) / 2
+    # the ridge (the knob's top 2 cm): pinch across its narrow side at the knob's centre
+    _, _, _, u = footprint(pts[pts[:, 2] > pts[:, 2].max() - 0.02])
+    centre = np.array([ctr[0], ctr[1], pts[:, 2].max() - 0.014])
+    yaw = yaw_for_axis(u, ctx.current_yaw())
+    sc = ctx.scene
+    with ctx.phase("reach_knob", joint=joint):
+        ctx.grip_cmd = OPEN
+        ctx.move(centre + [0, 0, 0.08], yaw, tol=0.008, max_steps=80)
+        ctx.move(centre, yaw, tol=0.004, vmax=0.006, max_steps=50)
+    with ctx.phase("grasp_knob", joint=joint):
+        ctx.set_gripper(CLOSE, min_steps=5, max_steps=12)
+    with ctx.phase("twist", joint=joint):
+        target_yaw = yaw + angle
+        p = sc.eef_pos()
+        for _ in range(40):
+            if env.joint_info(joint)["qpos"] > 0.55 and abs(ctx.current_yaw() - target_yaw) < 0.2:
+                break
+            ctx.servo_step(p, target_yaw)
+    with ctx.phase("release_knob", joint=joint):
+        ctx.set_gripper(OPEN, min_steps=4, max_steps=8)
+        ctx.move(sc.eef_pos() + [0, 0, 0.06], None, tol=0.02, settle=False, max_steps=20)
+
+
+def push(ctx: Context, obj: str, xy: np.ndarray, tol: float = 0.012) -> None:
+    """Pushes ``obj`` over the table until its origin is within ``tol`` of ``xy`` (closed gripper, fingertips low)."""
+    sc = ctx.scene
+    with ctx.phase("push_reach", obj=obj):
+        ctx.grip_cmd = CLOSE
+        p0 = sc.pos(obj)
+        box = sc.box(obj)
+        d = np.asarray(xy) - p0[:2]
+        dist = float(np.linalg.norm(d))
+        d = d / max(dist, 1e-9)
+        r = float(np.max(np.abs((sc.points(obj)[:, :2] - p0[:2]) @ d)))
+        z = box.lo[2] + 0.014
+        start = np.array([p0[0] - d[0] * (r + 0.03), p0[1] - d[1] * (r + 0.03), z])
+        yaw = yaw_for_axis(np.array([-d[1], d[0]]), ctx.current_yaw())  # fingers side by side across the push
+        ctx.move(start + [0, 0, 0.10], yaw, tol=0.01, max_steps=80)
+        ctx.move(start, yaw, tol=0.005, vmax=0.007, max_steps=50)
+    with ctx.phase("push", obj=obj):
+        for _ in range(120):
+            p = sc.pos(obj)
+            e = np.asarray(xy) - p[:2]
+            if np.linalg.norm(e) < tol:
+                break
+            # keep the fingertip behind the object's centre along the remaining direction
+            dn = e / np.linalg.norm(e)
+            behind = p[:2] - dn * (r + 0.005)
+            tgt = np.array([behind[0] + dn[0] * 0.03, behind[1] + dn[1] * 0.03, z])
+            ctx.servo_step(tgt, yaw, vmax=0.006)
+    with ctx.phase("push_retreat", obj=obj):
+        ctx.move(sc.eef_pos() + [0, 0, 0.08], yaw, tol=0.02, settle=False, max_steps=20)
