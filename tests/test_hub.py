@@ -332,3 +332,35 @@ def test_token_never_in_output(dataset, server, tmp_path, monkeypatch, caplog, c
     assert "pushed" in outputs[0] and "pulled" in outputs[2]  # the successful ones did run
     assert server.token not in text and wrong not in text
     assert repr(hub.PushConfig(dataset=dataset, repo_id="me/x", token=server.token)).count(server.token) == 0
+
+
+def test_card_includes_chunk_labels(dataset, tmp_path):
+    local = tmp_path / "ds"
+    shutil.copytree(dataset, local)
+    ann = {"method": "trend", "params": {"eps": 0.01}, "fps": FPS, "num_episodes": 2, "num_samples": 7}
+    (local / card.ANNOTATION_FILE).write_text(json.dumps(ann))
+    body = card.build_card(local, "me/tiny")
+    assert "## Chunk labels" in body and "| method | trend |" in body and "| num_samples | 7 |" in body
+
+
+def test_stand_in_resolve_headers_and_ranges(dataset, server):
+    """The resolve contract huggingface_hub relies on (file_download.get_hf_file_metadata / http_get)."""
+    import httpx
+
+    r = _push(dataset, "me/resolve")
+    base = f"{server.endpoint}/datasets/me/resolve/resolve/main"
+    head = httpx.head(f"{base}/data/chunk-000/file-000.parquet")  # LFS file, public repo: no token needed
+    data = (dataset / "data/chunk-000/file-000.parquet").read_bytes()
+    assert head.status_code == 200 and head.headers["X-Repo-Commit"] == r.commit
+    assert head.headers["X-Linked-Etag"].strip('"') == hub.sha256_file(dataset / "data/chunk-000/file-000.parquet")
+    assert int(head.headers["X-Linked-Size"]) == len(data) == int(head.headers["Content-Length"])
+    part = httpx.get(f"{base}/data/chunk-000/file-000.parquet", headers={"Range": "bytes=10-19"})
+    assert part.status_code == 206 and part.content == data[10:20]
+    assert part.headers["Content-Range"] == f"bytes 10-19/{len(data)}"
+    info = httpx.head(f"{base}/meta/info.json")
+    assert info.headers["ETag"].strip('"') == hub.git_blob_sha1(dataset / "meta/info.json")
+    assert "X-Linked-Etag" not in info.headers
+    missing = httpx.head(f"{base}/nope.txt")
+    assert missing.status_code == 404 and missing.headers["X-Error-Code"] == "EntryNotFound"
+    denied = httpx.post(f"{server.endpoint}/api/repos/create", json={"name": "x", "organization": "me"})
+    assert denied.status_code == 401
