@@ -1,0 +1,131 @@
+"""`vla4d validate` catches broken datasets and passes fresh ones; `vla4d preview` writes its pictures."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from sim_helpers import record_states, smooth_actions, write_demo_file
+from typer.testing import CliRunner
+
+from annotate.run import ChunkRunConfig, run_chunk
+from vla4d_data import lerobot_io, sim
+from vla4d_data import validate as val
+from vla4d_data.cli import app
+from vla4d_data.libero_hdf5 import open_demo_file
+from vla4d_data.preview import PreviewConfig
+from vla4d_data.preview import run as run_preview
+from vla4d_data.render import render_demo, run
+from vla4d_data.render_config import RenderConfig
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def demo_file(tmp_path_factory):
+    task = sim.get_task("libero_spatial", 0)
+    actions = smooth_actions(24)
+    states, xml = record_states(task, actions, seed=3)
+    return write_demo_file(tmp_path_factory.mktemp("demos") / f"{task.name}_demo.hdf5", task,
+                           [(actions, states, xml), (actions[:16], states[:16], xml)])
+
+
+@pytest.fixture(scope="module")
+def dataset(demo_file, tmp_path_factory):
+    out = tmp_path_factory.mktemp("render") / "ds"
+    run(RenderConfig(inputs=(demo_file,), output=out, repo_id="test/validate", progress=False))
+    return out
+
+
+def _copy(dataset, tmp_path):
+    dst = tmp_path / "copy"
+    shutil.copytree(dataset, dst)
+    return dst
+
+
+def _messages(problems):
+    return "\n".join(map(str, problems))
+
+
+def test_fresh_dataset_is_valid(dataset):
+    assert val.run(val.ValidateConfig(dataset)) == []
+    result = CliRunner().invoke(app, ["validate", str(dataset)])
+    assert result.exit_code == 0 and "valid" in result.output
+
+
+def test_missing_video_file(dataset, tmp_path):
+    ds = _copy(dataset, tmp_path)
+    victim = next((ds / "videos").glob("observation.depth.wrist/*/*.mp4"))
+    victim.unlink()
+    problems = val.run(val.ValidateConfig(ds))
+    assert any("video file is missing" in str(p) and p.key == "observation.depth.wrist" for p in problems), problems
+    result = CliRunner().invoke(app, ["validate", str(ds)])
+    assert result.exit_code == 1 and "video file is missing" in result.output
+
+
+def test_truncated_parquet(dataset, tmp_path):
+    ds = _copy(dataset, tmp_path)
+    data = next((ds / "data").glob("*/*.parquet"))
+    data.write_bytes(data.read_bytes()[: data.stat().st_size // 2])
+    msg = _messages(val.run(val.ValidateConfig(ds)))
+    assert "parquet file cannot be read" in msg and str(data.relative_to(ds)) in msg
+
+
+def test_depth_declared_in_another_unit(dataset, tmp_path):
+    ds = _copy(dataset, tmp_path)
+    info_path = ds / "meta" / "info.json"
+    info = json.loads(info_path.read_text())
+    info["features"]["observation.depth.agentview"]["info"]["depth_unit"] = "mm"
+    info_path.write_text(json.dumps(info))
+    assert "depth stored in 'mm', expected metres" in _messages(val.run(val.ValidateConfig(ds, sample_frames=0)))
+
+
+def test_depth_written_in_millimetres(demo_file, tmp_path):
+    """A writer bug that passes millimetres where LeRobot expects metres: the values saturate the range."""
+    cfg = RenderConfig(inputs=(demo_file,), output=tmp_path / "mm", progress=False)
+    with open_demo_file(demo_file) as f, sim.LiberoSim(sim.get_task("libero_spatial", 0),
+                                                        sim.SimConfig(height=cfg.height, width=cfg.width)) as env:
+        ep = render_demo(env, f["demo_1"], cfg)
+        task = f.language_instruction
+    views = {c: dataclasses.replace(v, depth=v.depth * 1000.0) for c, v in ep.views.items()}
+    ep = dataclasses.replace(ep, views=views)
+    root = lerobot_io.prepare_output(cfg)
+    ds = lerobot_io.create_dataset(cfg, root)
+    lerobot_io.write_episode(ds, ep, cfg, task, {})
+    ds.finalize()
+    problems = val.run(val.ValidateConfig(root))
+    assert any("not metric depth in metres" in str(p) for p in problems), _messages(problems)
+
+
+def test_wrong_dt_label(dataset, tmp_path):
+    annotated = tmp_path / "annotated"
+    run_chunk(ChunkRunConfig(dataset=dataset, out=annotated, progress=False))
+    assert val.run(val.ValidateConfig(annotated, sample_frames=1)) == []
+    data = next((annotated / "data").glob("*/*.parquet"))
+    table = pq.read_table(data)
+    dt = table.column("chunk.dt").to_numpy().copy()
+    dt[3] += 0.05  # one frame claims its chunk lasts 50 ms longer than its frames span
+    table = table.set_column(table.schema.get_field_index("chunk.dt"), "chunk.dt", pa.array(dt))
+    pq.write_table(table, data)
+    msg = _messages(val.run(val.ValidateConfig(annotated, sample_frames=0)))
+    assert "chunk.dt" in msg and "episode 0" in msg
+
+
+def test_preview_writes_video_and_contact_sheet(dataset, tmp_path):
+    import av
+    from PIL import Image
+
+    paths = run_preview(PreviewConfig(dataset=dataset, episode=1, out=tmp_path))
+    with av.open(str(paths["video"])) as c:
+        frames = sum(1 for _ in c.decode(video=0))
+    lengths = pq.read_table(next((dataset / "meta" / "episodes").glob("*/*.parquet"))).column("length").to_pylist()
+    assert frames == lengths[1] == 16 - 4  # the demo's 16 steps minus its no-ops (steps 0-2 and 15)
+    sheet = np.asarray(Image.open(paths["sheet"]))
+    assert sheet.shape[0] > 300 and sheet.std() > 10
+    with pytest.raises(ValueError, match="no episode 7"):
+        run_preview(PreviewConfig(dataset=dataset, episode=7, out=tmp_path))

@@ -1,0 +1,162 @@
+"""``vla4d preview``: look at one episode of a dataset before training on it.
+
+Writes ``episode_<N>.mp4`` (every camera's RGB beside its colour-mapped depth, one row per camera) and
+``episode_<N>.png`` (a contact sheet: frames sampled over the episode, the 3D end-effector path, its per-axis
+plot, and chunk boundaries when the dataset carries ``annotate chunk`` labels).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from annotate.keys import CHUNK_START as CHUNK_START_KEY
+from vla4d_data import constants as C
+
+
+@dataclass(frozen=True)
+class PreviewConfig:
+    """What ``vla4d preview`` draws."""
+
+    dataset: Path  # root of a local LeRobot dataset
+    episode: int  # episode index
+    out: Path  # output folder
+    fps: int | None = None  # video frame rate; default: the dataset's
+    sheet_frames: int = 6  # frames sampled for the contact sheet
+
+    def __post_init__(self) -> None:
+        if self.episode < 0:
+            raise ValueError(f"episode must be >= 0, got {self.episode}")
+        if self.sheet_frames < 1:
+            raise ValueError(f"sheet_frames must be >= 1, got {self.sheet_frames}")
+
+
+def _depth_colour(depth_m: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    import cv2
+
+    norm = np.clip((depth_m - lo) / max(hi - lo, 1e-6), 0, 1)
+    return cv2.applyColorMap(((1 - norm) * 255).astype(np.uint8), cv2.COLORMAP_TURBO)[..., ::-1]
+
+
+def load_episode(root: Path, episode: int) -> dict:
+    """Decodes one episode through LeRobot: per-camera RGB (T,H,W,3) uint8, depth (T,H,W) metres, arrays."""
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    if not (root / "meta" / "info.json").exists():
+        raise FileNotFoundError(f"{root}: not a LeRobot dataset (meta/info.json is missing)")
+    meta = LeRobotDatasetMetadata(repo_id=f"local/{root.name}", root=root)
+    if episode not in set(meta.episodes["episode_index"]):
+        raise ValueError(f"{root}: no episode {episode} (the dataset has {meta.total_episodes} episodes)")
+    ds = LeRobotDataset(repo_id=f"local/{root.name}", root=root, episodes=[episode], depth_output_unit="m")
+    cams = [k.removeprefix(C.OBS_IMAGES + ".") for k in ds.meta.video_keys if k.startswith(C.OBS_IMAGES + ".")]
+    out: dict = {"rgb": {c: [] for c in cams}, "depth": {c: [] for c in cams}, "state": [], "action": [],
+                 "chunk_start": [], "task": None, "fps": ds.meta.fps}
+    for i in range(len(ds)):
+        item = ds[i]
+        out["task"] = item.get("task", out["task"])
+        for c in cams:
+            out["rgb"][c].append((item[C.image_key(c)].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8))
+            if C.depth_key(c) in item:
+                out["depth"][c].append(item[C.depth_key(c)].numpy()[0])
+        out["state"].append(item[C.OBS_STATE].numpy())
+        out["action"].append(item[C.ACTION].numpy())
+        if CHUNK_START_KEY in item:
+            out["chunk_start"].append(bool(item[CHUNK_START_KEY]))
+    out["state"] = np.stack(out["state"])  # (T, 9)
+    out["action"] = np.stack(out["action"])  # (T, 7)
+    return out
+
+
+def _depth_ranges(ep: dict) -> dict[str, tuple[float, float]]:
+    """Per-camera colour range (1st-99th percentile over the episode): wrist and agentview differ 10x."""
+    return {c: tuple(np.percentile(np.stack(d), [1, 99])) for c, d in ep["depth"].items() if d}
+
+
+def _frame(ep: dict, t: int, ranges: dict[str, tuple[float, float]]) -> np.ndarray:
+    rows = []
+    for cam, frames in ep["rgb"].items():
+        row = [frames[t]]
+        if ep["depth"][cam]:
+            row.append(_depth_colour(ep["depth"][cam][t], *ranges[cam]))
+        rows.append(np.concatenate(row, axis=1))
+    width = max(r.shape[1] for r in rows)
+    rows = [np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0))) for r in rows]
+    return np.concatenate(rows, axis=0)
+
+
+def write_video(ep: dict, path: Path, fps: int) -> Path:
+    import av
+
+    ranges = _depth_ranges(ep)
+    n = len(ep["state"])
+    first = _frame(ep, 0, ranges)
+    h, w = first.shape[0] + first.shape[0] % 2, first.shape[1] + first.shape[1] % 2  # yuv420p needs even sizes
+    with av.open(str(path), mode="w") as container:
+        stream = container.add_stream("libx264", rate=fps)
+        stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
+        stream.options = {"crf": "18"}
+        for t in range(n):
+            img = _frame(ep, t, ranges)
+            img = np.pad(img, ((0, h - img.shape[0]), (0, w - img.shape[1]), (0, 0)))
+            for packet in stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    return path
+
+
+def write_sheet(ep: dict, path: Path, k: int) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pos = ep["state"][:, :3]
+    n = len(pos)
+    fps = ep["fps"]
+    t = np.arange(n) / fps
+    starts = np.flatnonzero(ep["chunk_start"]) if ep["chunk_start"] else np.array([], dtype=int)
+    ranges = _depth_ranges(ep)
+    picks = np.linspace(0, n - 1, min(k, n)).round().astype(int)
+    fig = plt.figure(figsize=(3 * len(picks), 9), constrained_layout=True)
+    grid = fig.add_gridspec(3, len(picks))
+    for j, ti in enumerate(picks):
+        ax = fig.add_subplot(grid[0, j])
+        ax.imshow(_frame(ep, ti, ranges))
+        ax.set_title(f"t = {ti / fps:.2f} s (frame {ti})", fontsize=9)
+        ax.axis("off")
+    ax3 = fig.add_subplot(grid[1:, : max(1, len(picks) // 2)], projection="3d")
+    chunk_id = np.cumsum(np.isin(np.arange(n), starts)) if len(starts) else np.zeros(n)
+    ax3.scatter(pos[:, 0], pos[:, 1], pos[:, 2], c=chunk_id if len(starts) else t, cmap="tab20" if len(starts)
+                else "viridis", s=8)
+    ax3.plot(pos[:, 0], pos[:, 1], pos[:, 2], color="0.6", lw=0.8)
+    ax3.set_xlabel("x (m)"), ax3.set_ylabel("y (m)"), ax3.set_zlabel("z (m)")
+    ax3.set_title("end-effector path" + (" (colour = chunk)" if len(starts) else " (colour = time)"))
+    ax = fig.add_subplot(grid[1, max(1, len(picks) // 2):])
+    for i, name in enumerate("xyz"):
+        ax.plot(t, (pos[:, i] - pos[0, i]) * 100, label=f"eef {name}")
+    for s in starts:
+        ax.axvline(s / fps, color="k", lw=0.5, alpha=0.4)
+    ax.set_ylabel("displacement from start (cm)"), ax.legend(fontsize=8), ax.set_title(f"{len(starts)} chunks" if len(starts) else "")
+    ax = fig.add_subplot(grid[2, max(1, len(picks) // 2):])
+    for i, name in enumerate(C.ACTION_NAMES):
+        ax.plot(t, ep["action"][:, i], label=name, lw=1)
+    for s in starts:
+        ax.axvline(s / fps, color="k", lw=0.5, alpha=0.4)
+    ax.set_xlabel("time (s)"), ax.set_ylabel("action"), ax.legend(fontsize=7, ncol=4)
+    fig.suptitle(str(ep["task"]))
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
+
+
+def run(cfg: PreviewConfig) -> dict[str, Path]:
+    """Writes the episode's MP4 and contact-sheet PNG; returns their paths."""
+    ep = load_episode(cfg.dataset, cfg.episode)
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    video = write_video(ep, cfg.out / f"episode_{cfg.episode}.mp4", cfg.fps or ep["fps"])
+    sheet = write_sheet(ep, cfg.out / f"episode_{cfg.episode}.png", cfg.sheet_frames)
+    return {"video": video, "sheet": sheet}
