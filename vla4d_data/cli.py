@@ -165,42 +165,38 @@ def demos_generate(
 
 
 @app.command()
-def render(
-    inputs: Annotated[list[Path], typer.Argument(help="LIBERO *_demo.hdf5 files or folders holding them")],
-    output: Annotated[Path, typer.Option(help="Dataset root to create (must not hold another dataset)")],
-    repo_id: Annotated[str, typer.Option(help="LeRobot repo id recorded in the dataset")] = "vla4d/libero_rendered",
-    camera: Annotated[list[str] | None, typer.Option(help="Cameras (repeatable); default agentview, wrist")] = None,
-    height: Annotated[int, typer.Option(help="Image height (px)")] = 128,
-    width: Annotated[int, typer.Option(help="Image width (px)")] = 128,
-    fps: Annotated[int, typer.Option(help="Frame rate; must divide the 20 Hz control rate")] = 20,
-    replay: Annotated[str, typer.Option(help="'states' (exact) or 'actions' (re-simulate, keep successes)")] = "states",
-    drop_noops: Annotated[bool, typer.Option(help="Drop OpenVLA no-op steps")] = True,
-    depth: Annotated[bool, typer.Option(help="Also write metric depth videos")] = True,
-    max_demos: Annotated[int | None, typer.Option(help="Render at most this many demos")] = None,
-    overwrite: Annotated[bool, typer.Option(help="Replace a dataset vla4d wrote at --output")] = False,
+def validate(
+    dataset: Annotated[Path, typer.Argument(help="Local LeRobot dataset root")],
+    manifest: Annotated[Path | None, typer.Option(help="JSON of expected per-task episode/frame counts")] = None,
+    sample_frames: Annotated[int, typer.Option(help="Frames decoded per episode (0 = skip decoding)")] = 3,
 ) -> None:
-    """Re-render LIBERO demos at a fixed frequency into one LeRobot v3.0 dataset (RGB, depth, cameras)."""
-    from vla4d_data import lerobot_io
-    from vla4d_data import render as rd
-    from vla4d_data.render_config import RenderConfig
+    """Check schema, units, counts, videos, camera matrices, timestamps and dt labels; exit 1 on problems."""
+    from vla4d_data import validate as val
+
+    problems = val.run(val.ValidateConfig(dataset=dataset, manifest=manifest, sample_frames=sample_frames))
+    if not problems:
+        console.print(f"[green]{dataset}: valid[/green]")
+        return
+    console.print(f"[red]{dataset}: {len(problems)} problem(s)[/red]")
+    for p in problems:
+        console.print(f"  - {p}", markup=False, highlight=False)
+    raise typer.Exit(code=1)
+
+
+@app.command()
+def preview(
+    dataset: Annotated[Path, typer.Argument(help="Local LeRobot dataset root")],
+    episode: Annotated[int, typer.Option(help="Episode index")] = 0,
+    out: Annotated[Path, typer.Option(help="Output folder")] = Path("out/preview"),
+) -> None:
+    """Write an MP4 of every view beside its depth, and a PNG contact sheet with the end-effector path."""
+    from vla4d_data import preview as pv
 
     try:
-        cfg = RenderConfig(inputs=tuple(inputs), output=output, repo_id=repo_id,
-                           cameras=tuple(camera) if camera else sim.DEFAULT_CAMERAS, height=height, width=width,
-                           fps=fps, replay=replay, drop_noops=drop_noops, depth=depth, max_demos=max_demos,
-                           overwrite=overwrite)
-        report = rd.run(cfg)
-    except (ValueError, NotImplementedError, FileNotFoundError, lerobot_io.OutputExistsError, sim.SimError) as err:
+        paths = pv.run(pv.PreviewConfig(dataset=dataset, episode=episode, out=out))
+    except (ValueError, FileNotFoundError) as err:
         _fail(err)
-    except rd.RenderError as err:
-        console.print(f"[yellow]{err.report.summary()}[/yellow]", highlight=False)
-        for d in err.report.dropped:
-            console.print(f"  dropped {d['file']} {d['demo'] or ''} ({d['kind']}): {d['reason']}", markup=False)
-        console.print(f"[red]error:[/red] {err}", highlight=False)
-        raise typer.Exit(code=1) from None
-    console.print(f"[green]{output}[/green]: {report.summary()}", highlight=False)
-    for d in report.dropped:
-        console.print(f"  dropped {d['file']} {d['demo'] or ''} ({d['kind']}): {d['reason']}", markup=False)
+    console.print(f"wrote {paths['video']} and {paths['sheet']}")
 
 
 @app.command()
@@ -248,6 +244,45 @@ def pull(
     if r.extra_files:
         console.print(f"note: {len(r.extra_files)} local files are not in this commit (left by an earlier pull)",
                       markup=False, highlight=False)
+
+
+@app.command()
+def render(
+    inputs: Annotated[list[Path], typer.Argument(help="LIBERO *_demo.hdf5 files or folders holding them")],
+    output: Annotated[Path, typer.Option(help="Dataset root to create (must not hold another dataset)")],
+    repo_id: Annotated[str, typer.Option(help="LeRobot repo id recorded in the dataset")] = "vla4d/libero_rendered",
+    camera: Annotated[list[str] | None, typer.Option(help="Cameras (repeatable); default agentview, wrist")] = None,
+    height: Annotated[int, typer.Option(help="Image height (px)")] = 128,
+    width: Annotated[int, typer.Option(help="Image width (px)")] = 128,
+    fps: Annotated[int, typer.Option(help="Frame rate; must divide the 20 Hz control rate")] = 20,
+    replay: Annotated[str, typer.Option(help="'states' (exact) or 'actions' (re-simulate, keep successes)")] = "states",
+    drop_noops: Annotated[bool, typer.Option(help="Drop OpenVLA no-op steps")] = True,
+    depth: Annotated[bool, typer.Option(help="Also write metric depth videos")] = True,
+    max_demos: Annotated[int | None, typer.Option(help="Render at most this many demos")] = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace a dataset vla4d wrote at --output")] = False,
+) -> None:
+    """Re-render LIBERO demos at a fixed frequency into one LeRobot v3.0 dataset (RGB, depth, cameras)."""
+    from vla4d_data import lerobot_io
+    from vla4d_data import render as rd
+    from vla4d_data.render_config import RenderConfig
+
+    try:
+        cfg = RenderConfig(inputs=tuple(inputs), output=output, repo_id=repo_id,
+                           cameras=tuple(camera) if camera else sim.DEFAULT_CAMERAS, height=height, width=width,
+                           fps=fps, replay=replay, drop_noops=drop_noops, depth=depth, max_demos=max_demos,
+                           overwrite=overwrite)
+        report = rd.run(cfg)
+    except (ValueError, NotImplementedError, FileNotFoundError, lerobot_io.OutputExistsError, sim.SimError) as err:
+        _fail(err)
+    except rd.RenderError as err:
+        console.print(f"[yellow]{err.report.summary()}[/yellow]", highlight=False)
+        for d in err.report.dropped:
+            console.print(f"  dropped {d['file']} {d['demo'] or ''} ({d['kind']}): {d['reason']}", markup=False)
+        console.print(f"[red]error:[/red] {err}", highlight=False)
+        raise typer.Exit(code=1) from None
+    console.print(f"[green]{output}[/green]: {report.summary()}", highlight=False)
+    for d in report.dropped:
+        console.print(f"  dropped {d['file']} {d['demo'] or ''} ({d['kind']}): {d['reason']}", markup=False)
 
 
 def main() -> None:  # pragma: no cover
