@@ -421,32 +421,46 @@ def turn_knob(ctx: Context, name: str, angle: float = 0.9) -> None:
         ctx.move(sc.eef_pos() + [0, 0, 0.06], None, tol=0.02, settle=False, max_steps=20)
 
 
-def push(ctx: Context, obj: str, xy: np.ndarray, tol: float = 0.012) -> None:
-    """Pushes ``obj`` over the table until its origin is within ``tol`` of ``xy`` (closed gripper, fingertips low)."""
+def push(ctx: Context, obj: str, xy: np.ndarray, tol: float = 0.012, legs: int = 3) -> None:
+    """Pushes ``obj`` over the table until its origin is within ``tol`` of ``xy`` (closed gripper, fingertips
+    low). Each leg pushes from the collision-free side closest to "straight behind" the object."""
     sc = ctx.scene
-    with ctx.phase("push_reach", obj=obj):
-        ctx.grip_cmd = CLOSE
+    xy = np.asarray(xy, dtype=np.float64)
+    ctx.grip_cmd = CLOSE
+    for leg in range(legs):
         p0 = sc.pos(obj)
-        box = sc.box(obj)
-        d = np.asarray(xy) - p0[:2]
-        dist = float(np.linalg.norm(d))
-        d = d / max(dist, 1e-9)
-        r = float(np.max(np.abs((sc.points(obj)[:, :2] - p0[:2]) @ d)))
-        z = box.lo[2] + 0.014
-        start = np.array([p0[0] - d[0] * (r + 0.03), p0[1] - d[1] * (r + 0.03), z])
-        yaw = yaw_for_axis(np.array([-d[1], d[0]]), ctx.current_yaw())  # fingers side by side across the push
-        ctx.move(start + [0, 0, 0.10], yaw, tol=0.01, max_steps=80)
-        ctx.move(start, yaw, tol=0.005, vmax=0.007, max_steps=50)
-    with ctx.phase("push", obj=obj):
-        for _ in range(120):
-            p = sc.pos(obj)
-            e = np.asarray(xy) - p[:2]
-            if np.linalg.norm(e) < tol:
+        e0 = xy - p0[:2]
+        if np.linalg.norm(e0) < tol:
+            break
+        d0 = e0 / np.linalg.norm(e0)
+        r = float(np.max(np.linalg.norm(sc.points(obj)[:, :2] - p0[:2], axis=1)))
+        z = sc.box(obj).lo[2] + 0.02
+        boxes = sc.obstacle_boxes(exclude=(obj,))
+        choice = None
+        for th in np.deg2rad([0, 20, -20, 40, -40, 60, -60, 80, -80]):
+            d = G.rot_z(th)[:2, :2] @ d0
+            start = np.array([p0[0] - d[0] * (r + 0.02), p0[1] - d[1] * (r + 0.02), z])
+            yaw = yaw_for_axis(np.array([-d[1], d[0]]), ctx.current_yaw())
+            n = sum(sc.hand_collisions(start + [0, 0, dz], yaw, exclude=(obj,), width=0.0, boxes=boxes)
+                    for dz in (0.0, 0.05, 0.10))
+            if n == 0:
+                choice = (d, start, yaw, th)
                 break
-            # keep the fingertip behind the object's centre along the remaining direction
-            dn = e / np.linalg.norm(e)
-            behind = p[:2] - dn * (r + 0.005)
-            tgt = np.array([behind[0] + dn[0] * 0.03, behind[1] + dn[1] * 0.03, z])
-            ctx.servo_step(tgt, yaw, vmax=0.006)
-    with ctx.phase("push_retreat", obj=obj):
-        ctx.move(sc.eef_pos() + [0, 0, 0.08], yaw, tol=0.02, settle=False, max_steps=20)
+        if choice is None:
+            raise PrimitiveFailed(f"no collision-free side to push {obj} from")
+        d, start, yaw, th = choice
+        with ctx.phase("push_reach", obj=obj, leg=leg, angle=round(float(th), 2)):
+            ctx.move(start + [0, 0, 0.10], yaw, tol=0.01, max_steps=80)
+            ctx.move(start, yaw, tol=0.01, vmax=0.007, max_steps=40)
+        with ctx.phase("push", obj=obj, leg=leg):
+            goal_along = float(e0 @ d)  # how far this direction takes the object toward the goal
+            for _ in range(100):
+                p = sc.pos(obj)
+                e = xy - p[:2]
+                if np.linalg.norm(e) < tol or float((p[:2] - p0[:2]) @ d) >= goal_along - 0.005:
+                    break
+                behind = p[:2] - d * (r + 0.005)
+                tgt = np.array([behind[0] + d[0] * 0.06, behind[1] + d[1] * 0.06, z])
+                ctx.servo_step(tgt, yaw, vmax=0.007)
+        with ctx.phase("push_retreat", obj=obj, leg=leg):
+            ctx.move(sc.eef_pos() - np.r_[d * 0.02, 0] + [0, 0, 0.08], yaw, tol=0.02, settle=False, max_steps=20)
