@@ -55,13 +55,11 @@ def region_rects(env) -> dict[str, tuple[str, np.ndarray]]:
         r = regions[pred[2]]
         if not r["ranges"]:
             continue
-        tb = bodies.get(r["target"]) or ("table" if r["target"] == "main_table" else None)
-        if tb is None:
-            continue
+        tb = bodies.get(r["target"]) or ("table" if r["target"] == "main_table" else r["target"])
         try:
             base, _ = env.body_pose(tb)
-        except KeyError:
-            continue
+        except KeyError:  # e.g. the floor of libero_object scenes: ranges are world xy
+            base = np.zeros(3)
         x0, y0, x1, y1 = r["ranges"][0]
         out[pred[1]] = (pred[2], np.array([base[0] + x0, base[1] + y0, base[0] + x1, base[1] + y1]))
     return out
