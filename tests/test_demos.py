@@ -1,0 +1,60 @@
+"""`vla4d demos generate`: deterministic, resumable shards in LIBERO's format, independent of worker count."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from vla4d_data import demos, libero_hdf5, sim, tasks_manifest
+
+
+def test_attempt_seeds_are_stable_and_distinct():
+    seeds = [demos.attempt_seed(0, "libero_spatial", 3, k) for k in range(100)]
+    assert len(set(seeds)) == 100
+    assert seeds == [demos.attempt_seed(0, "libero_spatial", 3, k) for k in range(100)]
+    assert demos.attempt_seed(1, "libero_spatial", 3, 0) != seeds[0]
+    assert demos.attempt_seed(0, "libero_goal", 3, 0) != seeds[0]
+
+
+def test_config_errors_say_what_to_change(tmp_path):
+    with pytest.raises(ValueError, match="valid suites"):
+        demos.DemosConfig(out=tmp_path, suites=("libero_100",))
+    with pytest.raises(ValueError, match="num must be"):
+        demos.DemosConfig(out=tmp_path, num=0)
+    with pytest.raises(ValueError, match="max_attempts"):
+        demos.DemosConfig(out=tmp_path, num=5, max_attempts=2)
+
+
+def test_incomplete_shard_is_not_complete(tmp_path):
+    task = sim.get_task("libero_spatial", 0)
+    h5, report = demos.shard_paths(tmp_path, task)
+    h5.parent.mkdir(parents=True)
+    h5.write_bytes(b"partial")
+    assert not demos.is_complete(tmp_path, task, 2)  # no report yet
+    report.write_text("{not json")
+    assert not demos.is_complete(tmp_path, task, 2)
+    report.write_text(json.dumps({"version": demos.REPORT_VERSION, "kept": 1, "file": h5.name}))
+    assert not demos.is_complete(tmp_path, task, 2)  # fewer demos than asked for
+
+
+@pytest.mark.slow
+def test_generate_resume_and_worker_independence(tmp_path):
+    base = {"suites": ("libero_spatial",), "tasks": ("0", "1"), "num": 1, "seed": 7, "max_attempts": 4}
+    one = demos.run(demos.DemosConfig(out=tmp_path / "w1", workers=1, **base))
+    two = demos.run(demos.DemosConfig(out=tmp_path / "w2", workers=2, **base))
+    assert one["complete"] and two["complete"]
+    hashes = lambda s: {(r["suite"], r["task"]): r["content_hash"] for r in s["tasks"]}
+    assert hashes(one) == hashes(two)  # same bytes whatever the number of workers
+    for r in one["tasks"]:
+        path = tmp_path / "w1" / r["suite"] / r["file"]
+        row = tasks_manifest.lookup(r["suite"], r["task"])
+        with libero_hdf5.open_demo_file(path, expected_state_dim=row.state_dim) as f:
+            assert len(f) == 1 and f.language_instruction == row.language
+            assert [d.num_samples for d in f.iter_demos()] == r["lengths"]
+            assert json.loads(json.dumps(f.env_info))["seeds"]["demo_0"] == r["seeds"][0]
+    # A rerun keeps what is complete: nothing is regenerated, files are untouched.
+    path = tmp_path / "w1" / one["tasks"][0]["suite"] / one["tasks"][0]["file"]
+    mtime = path.stat().st_mtime_ns
+    again = demos.run(demos.DemosConfig(out=tmp_path / "w1", workers=1, **base))
+    assert hashes(again) == hashes(one) and path.stat().st_mtime_ns == mtime
