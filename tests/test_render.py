@@ -118,7 +118,8 @@ def _scripted_actions() -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def demo_path(tmp_path_factory):
-    """demo_0: the scripted motion; demo_1: its states deleted; demo_2: a NaN action."""
+    """demo_1: the scripted motion; demo_0: a model MuJoCo rejects (so a simulator failure precedes the good
+    demo); demo_2: its states deleted; demo_3: a NaN action."""
     task = sim.get_task("libero_spatial", 0)
     actions = _scripted_actions()
     with sim.LiberoSim(task, sim.SimConfig(render=False)) as env:
@@ -142,11 +143,12 @@ def demo_path(tmp_path_factory):
         bddl_content=task.bddl_path.read_text(),
         env_args={"env_name": task.scene},
     ) as w:
+        w.add_demo(actions, states, "<mujoco><worldbody><geom type='nope'/></worldbody></mujoco>")
         for _ in range(3):
             w.add_demo(actions, states, xml)
     with h5py.File(path, "r+") as f:
-        del f["data/demo_1/states"]
-        f["data/demo_2/actions"][5, 0] = np.nan
+        del f["data/demo_2/states"]
+        f["data/demo_3/actions"][5, 0] = np.nan
     assert noop_mask(actions).sum() == EXPECTED_NOOPS
     return path
 
@@ -156,7 +158,7 @@ def rendered(demo_path, tmp_path_factory):
     """The default config (2 views, RGB + depth, 128 px, 20 fps, states replay) on the demo file."""
     out = tmp_path_factory.mktemp("render") / "ds"
     cfg = RenderConfig(inputs=(demo_path.parent,), output=out, repo_id="test/render", progress=False)
-    with pytest.raises(RenderError, match="1 demos failed") as info:
+    with pytest.raises(RenderError, match="2 demos failed") as info:
         run(cfg)  # the corrupt demo is an error: the run fails *after* writing the dataset and report
     return cfg, info.value.report
 
@@ -169,7 +171,7 @@ def reference(demo_path, rendered):
     cfg, _ = rendered
     ds = LeRobotDataset(cfg.repo_id, root=cfg.output)
     with open_demo_file(demo_path) as f:
-        demo = f["demo_0"]
+        demo = f["demo_1"]
     record, _, _ = lerobot_io.read_sidecar(cfg.output, 0)
     steps = record[C.EP_SOURCE_STEPS]
     picks = [0, len(steps) // 2, len(steps) - 1]
@@ -190,13 +192,15 @@ def reference(demo_path, rendered):
 @pytest.mark.slow
 def test_report_counts_and_drop_reasons(rendered):
     _, report = rendered
-    assert report.episodes_in == 3 and report.episodes_out == 1
+    assert report.episodes_in == 4 and report.episodes_out == 1
     assert report.frames_out == NUM_STEPS - EXPECTED_NOOPS
     assert report.noops_removed == EXPECTED_NOOPS
     assert report.invalid_actions_rejected == 1
     reasons = {d["demo"]: (d["kind"], d["reason"]) for d in report.dropped}
-    assert reasons["demo_1"][0] == "corrupt_demo" and "states" in reasons["demo_1"][1]
-    assert reasons["demo_2"][0] == "invalid_actions" and "NaN" in reasons["demo_2"][1]
+    assert reasons["demo_0"][0] == "sim_error" and "XML" in reasons["demo_0"][1]
+    assert reasons["demo_2"][0] == "corrupt_demo" and "states" in reasons["demo_2"][1]
+    assert reasons["demo_3"][0] == "invalid_actions" and "NaN" in reasons["demo_3"][1]
+    assert len(report.errors) == 2  # sim_error + corrupt_demo; invalid actions are cleaning
 
 
 @pytest.mark.slow
@@ -218,10 +222,10 @@ def test_dataset_frames_actions_and_provenance(rendered, reference, demo_path):
         assert item[C.OBS_STATE].shape == (C.STATE_DIM,)
     record, init_state, xml = lerobot_io.read_sidecar(cfg.output, 0)
     assert np.array_equal(init_state, demo.states[0]) and xml == demo.model_xml
-    assert record[C.EP_SOURCE_FILE] == str(demo_path) and record[C.EP_SOURCE_DEMO] == "demo_0"
+    assert record[C.EP_SOURCE_FILE] == str(demo_path) and record[C.EP_SOURCE_DEMO] == "demo_1"
     assert record[C.EP_VERSIONS]["mujoco"] == "3.3.2"
     report = json.loads((cfg.output / C.REPORT_FILE).read_text())
-    assert report["episodes_out"] == 1 and len(report["dropped"]) == 2
+    assert report["episodes_out"] == 1 and len(report["dropped"]) == 3
 
 
 @pytest.mark.slow
@@ -272,7 +276,7 @@ def test_fps10_subsamples_and_composes(demo_path, tmp_path):
         fps=10,
         cameras=("agentview",),
         depth=False,
-        demo_keys=("demo_0",),
+        demo_keys=("demo_1",),
         progress=False,
     )
     report = run(cfg)
@@ -283,7 +287,7 @@ def test_fps10_subsamples_and_composes(demo_path, tmp_path):
     ds = LeRobotDataset(cfg.repo_id, root=cfg.output)
     assert ds.fps == 10 and len(ds) == (kept + 1) // 2
     with open_demo_file(demo_path) as f:
-        actions = f["demo_0"].actions
+        actions = f["demo_1"].actions
     steps = np.flatnonzero(~noop_mask(actions))
     a1 = ds[1][C.ACTION].numpy()
     np.testing.assert_allclose(a1[:6], np.clip(actions[steps[2:4], :6].sum(0), -1, 1), atol=1e-6)
@@ -298,7 +302,7 @@ def test_actions_replay_drops_a_demo_that_does_not_succeed(demo_path, tmp_path):
         output=tmp_path / "dsa",
         repo_id="test/actions",
         replay="actions",
-        demo_keys=("demo_0",),
+        demo_keys=("demo_1",),
         progress=False,
     )
     with pytest.raises(RenderError, match="no episode was rendered") as info:
