@@ -311,3 +311,13 @@ def test_actions_replay_drops_a_demo_that_does_not_succeed(demo_path, tmp_path):
     assert drop["kind"] == "replay_failed" and "did not end in task success" in drop["reason"]
     # The scripted demo was recorded in this simulator: replaying its actions reproduces its states.
     assert drop["max_state_error"] < 1e-9
+
+
+@pytest.mark.slow
+def test_unknown_camera_fails_the_run_before_anything_is_published(demo_path, tmp_path):
+    cfg = RenderConfig(
+        inputs=(demo_path,), output=tmp_path / "dsc", cameras=("agentview", "nope"), progress=False
+    )
+    with pytest.raises(sim.SimError, match="unknown camera 'nope'"):
+        run(cfg)
+    assert not cfg.output.exists()  # only <output>.partial, which the next run clears

@@ -5,6 +5,10 @@ match the demos) and rendered from the restored state at every kept step, which 
 proprioception and the camera matrices all describe the recorded state (robosuite's ``env.step``
 observations lag by a physics substep). See :class:`~vla4d_data.render_config.RenderConfig` for the modes.
 
+In ``actions`` mode every recorded action is executed (so the per-step state error against the recording
+is measured at every step) and the no-op frames are dropped afterwards; OpenVLA instead skipped executing
+the no-ops, which changes the physics it replays.
+
 Cleaning (no-op removal, failed replays, rejected demos) is counted in the run report
 (``meta/vla4d/report.json``); every dropped demo is listed with its reason.
 """
@@ -14,7 +18,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -25,15 +29,12 @@ from vla4d_data import lerobot_io, sim
 from vla4d_data.libero_hdf5 import Demo, DemoFile, DemoFormatError, demo_content_hash, open_demo_file
 from vla4d_data.render_actions import compose_actions, plan_frames
 from vla4d_data.render_config import RenderConfig
+from vla4d_data.render_report import RunReport
 
 logger = logging.getLogger(__name__)
 
 LIBERO_STATE_ERROR_WARN = 0.01  # LIBERO's replay script warns above this state-error norm
 
-# Kinds of dropped demos. Cleaning drops are expected and leave the run successful; the others are errors:
-# the run still renders every other demo, writes its report, and then fails (non-zero exit in the CLI).
-CLEANING_KINDS = frozenset({"invalid_actions", "replay_failed", "all_noops"})
-ERROR_KINDS = frozenset({"unreadable_file", "corrupt_demo", "unknown_task", "sim_error"})
 # Failures of one demo that must not stop the others. Anything else (TypeError, AttributeError: bugs, or
 # failures writing the dataset) propagates.
 _DEMO_ERRORS = (DemoFormatError, sim.SimError, ValueError, OSError)
@@ -230,55 +231,6 @@ def task_for(demo_file: DemoFile) -> sim.TaskSpec:
 # --------------------------------------------------------------------------------------------------
 
 
-@dataclass
-class RunReport:
-    """Counts of one run; written as JSON to ``meta/vla4d/report.json`` of the dataset."""
-
-    files: list[str] = field(default_factory=list)
-    episodes_in: int = 0  # demo groups found in the input files
-    episodes_out: int = 0
-    frames_out: int = 0
-    source_steps_in: int = 0  # steps of the demos that were read successfully
-    noops_removed: int = 0  # in the episodes written
-    actions_clipped: int = 0  # composed action components clipped to [-1, 1] (fps < 20)
-    invalid_actions_rejected: int = 0  # demos with NaN / inf / out-of-range actions
-    dropped: list[dict[str, Any]] = field(default_factory=list)  # {file, demo, kind, reason, ...}
-    episodes: list[dict[str, Any]] = field(default_factory=list)  # {index, file, demo, frames, noops, ...}
-    render_s: float = 0.0  # simulator time: restores, replays and renders
-    write_s: float = 0.0  # LeRobot add_frame / save_episode (image staging, video encoding, parquet)
-    wall_s: float = 0.0
-
-    @property
-    def errors(self) -> list[dict[str, Any]]:
-        return [d for d in self.dropped if d["kind"] in ERROR_KINDS]
-
-    def drop(self, file: Path, demo: str | None, kind: str, reason: str, **details: Any) -> None:
-        assert kind in CLEANING_KINDS | ERROR_KINDS, kind
-        if kind == "invalid_actions":
-            self.invalid_actions_rejected += 1
-        self.dropped.append({"file": str(file), "demo": demo, "kind": kind, "reason": reason, **details})
-        logger.warning("dropped %s %s (%s): %s", file, demo or "", kind, reason)
-
-    def to_dict(self) -> dict[str, Any]:
-        out = {k: v for k, v in self.__dict__.items()}
-        out["errors"] = len(self.errors)
-        out["frames_per_s"] = self.frames_out / self.wall_s if self.wall_s else None
-        out["render_s_per_frame"] = self.render_s / self.frames_out if self.frames_out else None
-        out["write_s_per_frame"] = self.write_s / self.frames_out if self.frames_out else None
-        return out
-
-    def summary(self) -> str:
-        kinds: dict[str, int] = {}
-        for d in self.dropped:
-            kinds[d["kind"]] = kinds.get(d["kind"], 0) + 1
-        fps = f"{self.frames_out / self.wall_s:.2f}" if self.wall_s else "-"
-        return (
-            f"{self.episodes_out}/{self.episodes_in} episodes, {self.frames_out} frames, "
-            f"{self.noops_removed} no-ops removed, dropped {len(self.dropped)} {kinds or ''}, "
-            f"{self.wall_s:.1f} s ({fps} frames/s)"
-        )
-
-
 def _demo_results(path: Path, report: RunReport) -> Iterator[tuple[DemoFile, str, Demo | DemoFormatError]]:
     try:
         demo_file = open_demo_file(path)
@@ -319,10 +271,11 @@ def _provenance(cfg: RenderConfig, path: Path, demo: Demo, ep: RenderedEpisode, 
     return record
 
 
-def run(cfg: RenderConfig) -> RunReport:
+def run(cfg: RenderConfig, *, encoder_threads: int | None = None) -> RunReport:
     """Renders every demo of ``cfg.inputs`` into one LeRobot dataset at ``cfg.output``.
 
     Bad demos are dropped with their reason (the report lists each); the others still render.
+    ``encoder_threads`` is passed to LeRobot's video encoders (see :func:`lerobot_io.create_dataset`).
 
     Returns:
         The run report (also written to ``<output>/meta/vla4d/report.json``).
@@ -330,6 +283,7 @@ def run(cfg: RenderConfig) -> RunReport:
     Raises:
         FileNotFoundError: an input is missing (before anything is written).
         lerobot_io.OutputExistsError: the output already holds something else.
+        sim.SimError: the simulator cannot be built (no GL, unknown camera): nothing is renamed into place.
         RenderError: after writing the dataset and its report, if any demo failed with an error (not a
             cleaning drop), or if no episode could be rendered.
     """
@@ -339,7 +293,7 @@ def run(cfg: RenderConfig) -> RunReport:
     files = find_demo_files(cfg.inputs)
     build = lerobot_io.prepare_output(cfg)
     report = RunReport(files=[str(f) for f in files])
-    ds = lerobot_io.create_dataset(cfg, build)
+    ds = lerobot_io.create_dataset(cfg, build, encoder_threads)
     sim_cfg = sim.SimConfig(cameras=cfg.cameras, height=cfg.height, width=cfg.width, depth=cfg.depth)
     versions = sim.versions()
     bar = tqdm(total=None, desc="render", unit="demo", disable=not cfg.progress)
@@ -360,14 +314,20 @@ def run(cfg: RenderConfig) -> RunReport:
                     _drop_bad_demo(report, path, key, result)
                     continue
                 report.source_steps_in += result.num_samples
-                try:
-                    if task is None:
+                if task is None:
+                    try:
                         task = task_for(demo_file)
-                    if env is None or env.task != task:
-                        if env is not None:
-                            env.close()
-                        env = None
-                        env = sim.LiberoSim(task, sim_cfg)
+                    except sim.SimError as exc:
+                        report.drop(path, key, "unknown_task", str(exc))
+                        continue
+                if env is None or env.task != task:
+                    # Not caught: a failed build (no GL, unknown camera) is not about one demo and would fail
+                    # every demo the same way.
+                    if env is not None:
+                        env.close()
+                    env = None
+                    env = sim.LiberoSim(task, sim_cfg)
+                try:
                     t_r = time.perf_counter()
                     ep = render_demo(env, result, cfg)
                     report.render_s += time.perf_counter() - t_r
@@ -375,8 +335,7 @@ def run(cfg: RenderConfig) -> RunReport:
                     report.drop(path, key, drop.kind, drop.reason, **drop.details)
                     continue
                 except _DEMO_ERRORS as exc:
-                    kind = "unknown_task" if task is None else "sim_error"
-                    report.drop(path, key, kind, f"{type(exc).__name__}: {exc}")
+                    report.drop(path, key, "sim_error", f"{type(exc).__name__}: {exc}")
                     continue
                 t_w = time.perf_counter()
                 index = lerobot_io.write_episode(
