@@ -100,7 +100,14 @@ def prepare_output(cfg: RenderConfig) -> Path:
     return build
 
 
-def create_dataset(cfg: RenderConfig, root: Path) -> LeRobotDataset:
+def create_dataset(cfg: RenderConfig, root: Path, encoder_threads: int | None = None) -> LeRobotDataset:
+    """An empty LeRobot dataset at ``root`` for ``cfg``'s features.
+
+    ``encoder_threads`` is LeRobot's per-encoder thread count (``None``: the codec decides). Pin it for
+    byte-identical videos across machines: x265 writes its ``frame-threads`` (which depends on the core count
+    when not set) into an SEI message of the depth videos; the coded frames themselves, and SVT-AV1's RGB
+    videos, were measured identical for every thread count.
+    """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     return LeRobotDataset.create(
@@ -110,6 +117,7 @@ def create_dataset(cfg: RenderConfig, root: Path) -> LeRobotDataset:
         root=root,
         robot_type=C.ROBOT_TYPE,
         use_videos=True,
+        encoder_threads=encoder_threads,
     )
 
 
