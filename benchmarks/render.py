@@ -15,6 +15,13 @@ and one process, on the same scripted libero_spatial demo:
 LIBERO is reached only through ``vla4d_data.sim`` (``sim._libero()`` for the naive path's env class).
 
 Run: .venv/bin/python benchmarks/render.py [--frames 20] [--sizes 128 256]
+
+Measured 2026-12-12 on the 2-core shared dev machine (Mesa llvmpipe via EGL, load average 3-8, so wall
+numbers are noisy; CPU seconds are the stable measure). Frames per CPU second, 20-step demo:
+floor 4.18 / 3.80, naive 3.94 / 3.61, ours 4.27 / 3.82 at 128 / 256 px: ours = floor (the same GL calls,
+identical pictures), naive is ~6-8% slower (physics and robosuite's obs dict on top of the same renders).
+render.run on a 150-step demo: 2.99 (128) and 2.49 (256) frames per CPU second end to end (1.7 per wall s),
+LeRobot writing 28 / 62 ms per frame, restore from model_xml 1.7-2.7 s CPU per demo.
 """
 
 from __future__ import annotations
