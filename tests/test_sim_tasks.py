@@ -62,3 +62,18 @@ def test_every_task_builds_and_resets_to_init_state_0(suite):
             assert abs(np.linalg.norm(p.eef_quat) - 1) < 1e-9
             env.step(np.zeros(7))  # physics runs
             assert np.isfinite(env.get_state()).all()
+
+
+@pytest.mark.slow
+def test_demo_model_from_another_machine_is_relocated_to_local_assets():
+    """Official demos carry the recording machine's absolute asset paths: they must still restore."""
+    spec = sim.get_task("libero_goal", 0)
+    with sim.LiberoSim(spec, sim.SimConfig(render=False)) as env:
+        env.reset(seed=1)
+        xml, state = env.model_xml(), env.get_state()
+        foreign = xml.replace(str(sim.assets_dir()), "/home/alice/LIBERO/libero/libero/assets")
+        foreign = foreign.replace(str(sim._package_dir("robosuite")), "/opt/conda/lib/python3.8/site-packages/robosuite")
+        assert foreign != xml and "/home/alice/LIBERO" in foreign
+        assert sim.relocate_assets(foreign) == xml
+        env.reset_from_xml(foreign, state)
+        np.testing.assert_array_equal(env.get_state(), state)
