@@ -1,0 +1,228 @@
+"""``vla4d build``: sharded, resumable rendering merged into one dataset, on tiny real demos.
+
+Two task files are recorded in the simulator (no expert): task 0 with 3 short demos, task 1 with 2 (one of
+them with a NaN action, a cleaning drop). With 2 demos per shard that is 3 shards. One camera keeps the
+rendering cheap (cameras are render.py's business, tested in test_render.py). Every build here must give the
+same bytes as the uninterrupted reference: killed and resumed, with 2 workers, and on a local Ray instance.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from vla4d_data import constants as C
+from vla4d_data import pipeline, pipeline_merge, sim
+from vla4d_data import validate as val
+from vla4d_data.libero_hdf5 import DemoWriter
+from vla4d_data.pipeline_manifest import ManifestMismatch
+
+pytestmark = pytest.mark.slow
+
+DEMOS = {0: [(10, 1), (8, 2), (9, 3)], 1: [(9, 4), (8, 5)]}  # task index -> (steps, reset seed) per demo
+SHARD_IDS = ["libero_spatial-00-0000-0001", "libero_spatial-00-0002-0002", "libero_spatial-01-0000-0001"]
+FRAMES = {0: 10 + 8 + 9, 1: 9}  # every step moves (no no-ops); task 1's demo_1 is dropped (NaN action)
+
+
+def _actions(n: int, seed: int) -> np.ndarray:
+    t = np.arange(n)[:, None]
+    acts = np.zeros((n, 7))
+    acts[:, :3] = 0.3 * np.sin(t / 3 + seed + np.array([0.0, 1.0, 2.0]))  # never still: no no-op steps
+    acts[:, 6] = -1.0
+    return acts
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("demos")
+    for index, specs in DEMOS.items():
+        task = sim.get_task("libero_spatial", index)
+        recorded = []
+        with sim.LiberoSim(task, sim.SimConfig(render=False)) as env:
+            for n, seed in specs:
+                env.reset(seed=seed)
+                xml = env.model_xml()
+                env.reset_from_xml(xml, env.get_state())  # record in the model a replay rebuilds
+                acts, states = _actions(n, seed), []
+                for a in acts:
+                    states.append(env.get_state())
+                    env.step(a)
+                recorded.append((acts, np.array(states), xml))
+        path = pipeline.demo_file_path(root, task)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        pi = {"problem_name": task.scene, "domain_name": "robosuite", "language_instruction": task.language}
+        with DemoWriter(path, problem_info=pi, bddl_file_name=task.bddl_file,
+                        bddl_content=task.bddl_path.read_text(), env_args={"env_name": task.scene}) as w:
+            for acts, states, xml in recorded:
+                w.add_demo(acts, states, xml)
+    with h5py.File(pipeline.demo_file_path(root, sim.get_task("libero_spatial", 1)), "r+") as f:
+        f["data/demo_1/actions"][3, 0] = np.nan
+    return root
+
+
+def _cfg(demos: Path, out: Path, **kw) -> pipeline.BuildConfig:
+    kw = {"workers": 1, "manifest_out": out.parent / "manifest.json", "suites": ("libero_spatial",),
+          "tasks": ("1", "0"), "shard_size": 2, "repo_id": "test/pipeline", "cameras": ("agentview",),
+          "progress": False, **kw}
+    return pipeline.BuildConfig(input=demos, output=out, **kw)
+
+
+def tree(root: Path) -> dict[str, str]:
+    """sha256 of every file under ``root``, by relative path."""
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def reference(demos, tmp_path_factory):
+    """The uninterrupted build with one local worker; every other build is compared with it."""
+    out = tmp_path_factory.mktemp("ref") / "ds"  # the same folder name everywhere: it is recorded
+    summary = pipeline.run(_cfg(demos, out))
+    return out, summary
+
+
+def test_plan_ids_and_order_are_fixed(demos):
+    plan = pipeline.plan(_cfg(demos, demos.parent / "unused" / "ds"))  # tasks given as ("1", "0")
+    assert [s.id for s in plan.shards] == SHARD_IDS
+    assert [s.demo_keys for s in plan.shards] == [("demo_0", "demo_1"), ("demo_2",), ("demo_0", "demo_1")]
+    few = pipeline.plan(_cfg(demos, demos.parent / "unused" / "ds", demos_per_task=1, shard_size=1))
+    assert [s.id for s in few.shards] == ["libero_spatial-00-0000-0000", "libero_spatial-01-0000-0000"]
+    with pytest.raises(FileNotFoundError, match="have no demo file"):
+        pipeline.plan(_cfg(demos, demos.parent / "x", tasks=("0", "5")))
+    with pytest.raises(ValueError, match="shard_size"):
+        _cfg(demos, demos.parent / "x", shard_size=0)
+
+
+def test_uninterrupted_build_opens_validates_and_reports_drops(reference):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    out, summary = reference
+    assert summary["shards"] == 3 and summary["shards_rendered"] == 3 and not summary["shards_failed"]
+    assert pipeline_merge.is_complete(out) and not (out.parent / "ds.partial").exists()
+    ds = LeRobotDataset("test/pipeline", root=out)
+    assert ds.meta.total_episodes == 4 and len(ds) == FRAMES[0] + FRAMES[1]
+    assert ds[len(ds) - 1][C.TASK] == sim.get_task("libero_spatial", 1).language
+    # Sidecars under their merged indices, pointing back at their shard and source demo.
+    record = json.loads((out / C.EPISODE_META_FILE.format(index=3)).read_text())
+    assert (record["shard"], record[C.EP_SOURCE_DEMO], record["shard_episode_index"]) == (SHARD_IDS[2], "demo_0", 0)
+    assert (out / record[C.EP_MODEL_FILE]).is_file() and record[C.EP_MODEL_FILE].endswith("episode_000003.xml.gz")
+    report = json.loads((out / C.REPORT_FILE).read_text())
+    assert [e["index"] for e in report["episodes"]] == [0, 1, 2, 3]
+    (drop,) = report["dropped"]
+    assert (drop["shard"], drop["demo"], drop["kind"]) == (SHARD_IDS[2], "demo_1", "invalid_actions")
+    assert "NaN" in drop["reason"] and report["errors"] == 0 and report["episodes_in"] == 5
+    run = json.loads((out / C.RUN_FILE).read_text())
+    assert [s["id"] for s in run["shards"]] == SHARD_IDS and run["shards"][2]["episodes"] == [3, 4]
+    assert "workers" not in run["config"] and "wall_s" not in report  # nothing run-dependent in the dataset
+    info = subprocess.run([str(Path(sys.executable).parent / "lerobot-edit-dataset"), "--repo_id", "test/pipeline",
+                           "--root", str(out), "--operation.type", "info"], capture_output=True, text=True,
+                          check=False)
+    assert info.returncode == 0, info.stderr[-2000:]
+    assert "Total episode: 4" in info.stdout and f"Total frame(Actual Count): {len(ds)}" in info.stdout
+    manifest = out.parent / "manifest.json"
+    assert val.run(val.ValidateConfig(dataset=out, manifest=manifest, sample_frames=2)) == []
+    tasks = json.loads(manifest.read_text())["tasks"]
+    t0 = tasks[sim.get_task("libero_spatial", 0).language]
+    assert (t0["episodes"], t0["frames"], t0["dropped"]) == (3, FRAMES[0], 0)
+
+
+def test_killed_build_resumes_to_the_same_bytes(reference, demos, tmp_path):
+    out = tmp_path / "ds"
+    cmd = [sys.executable, "-m", "vla4d_data.cli", "build", "--input", str(demos), "--output", str(out),
+           "--suite", "libero_spatial", "--task", "1", "--task", "0", "--shard-size", "2", "--workers", "2",
+           "--repo-id", "test/pipeline", "--camera", "agentview", "--manifest-out", str(tmp_path / "m.json")]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    markers = out.with_name("ds.work") / "shards"
+    deadline = time.monotonic() + 240
+    try:
+        while not list(markers.glob(f"*/{pipeline.SHARD_MARKER}")):
+            assert proc.poll() is None, "the build ended before any shard completed"
+            assert time.monotonic() < deadline, "no shard completed in time"
+            time.sleep(0.2)
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)  # kill -9 of the driver only: its workers must die with it
+        proc.wait()
+    done = [json.loads(p.read_text()) for p in markers.glob(f"*/{pipeline.SHARD_MARKER}")]
+    time.sleep(2)
+    for m in done:
+        with pytest.raises(ProcessLookupError):
+            os.kill(m["pid"], 0)
+    # Never mistaken for complete: no output folder; validate refuses it.
+    assert not out.exists() and not pipeline_merge.is_complete(out.with_name("ds.partial"))
+    assert val.run(val.ValidateConfig(dataset=out))[0].message.startswith("not a LeRobot dataset")
+    summary = pipeline.run(_cfg(demos, out, manifest_out=tmp_path / "m.json"))
+    assert summary["shards_skipped"] >= 1 and summary["shards_rendered"] == 3 - summary["shards_skipped"]
+    assert tree(out) == tree(reference[0])
+    assert (tmp_path / "m.json").read_bytes() == (reference[0].parent / "manifest.json").read_bytes()
+
+
+def test_two_workers_give_the_same_bytes(reference, demos, tmp_path):
+    summary = pipeline.run(_cfg(demos, tmp_path / "ds", workers=2, manifest_out=None))
+    assert summary["shards_rendered"] == 3
+    assert tree(tmp_path / "ds") == tree(reference[0])
+
+
+def test_ray_engine_gives_the_same_bytes(reference, demos, tmp_path):
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, object_store_memory=128 * 1024**2)
+    try:
+        summary = pipeline.run(_cfg(demos, tmp_path / "ds", engine="ray", workers=2, manifest_out=None))
+    finally:
+        ray.shutdown()
+    assert summary["engine"] == "ray" and summary["shards_rendered"] == 3
+    assert tree(tmp_path / "ds") == tree(reference[0])
+
+
+def test_merge_killed_before_its_marker_is_not_complete(reference, demos, tmp_path, monkeypatch):
+    out = tmp_path / "ds"
+    shutil.copytree(reference[0].with_name("ds.work") / "shards", tmp_path / "ds.work" / "shards")
+
+    def killed(*_args):
+        raise KeyboardInterrupt  # stands for a kill between the last file and the marker
+
+    monkeypatch.setattr(pipeline_merge, "_write_complete", killed)
+    with pytest.raises(KeyboardInterrupt):
+        pipeline.run(_cfg(demos, out, manifest_out=None))
+    partial = tmp_path / "ds.partial"
+    assert not out.exists() and (partial / "meta" / "info.json").is_file()
+    with pytest.raises(pipeline_merge.IncompleteDatasetError, match="not a complete vla4d build"):
+        pipeline_merge.require_complete(partial)
+    monkeypatch.undo()
+    summary = pipeline.run(_cfg(demos, out, manifest_out=None))
+    assert summary["shards_skipped"] == 3 and summary["merged"]
+    assert tree(out) == tree(reference[0]) and not partial.exists()
+
+
+def test_manifest_check_passes_on_a_rerun_and_fails_with_a_readable_diff(reference, demos, tmp_path):
+    out, _ = reference
+    manifest = out.parent / "manifest.json"
+    summary = pipeline.run(_cfg(demos, out, manifest_out=None, check_manifest=manifest))
+    assert summary["manifest_check"] == "passed" and not summary["merged"] and summary["shards_skipped"] == 3
+    bad = json.loads(manifest.read_text())
+    language = sim.get_task("libero_spatial", 0).language
+    bad["tasks"][language]["frames"] += 1
+    bad_path = tmp_path / "bad.json"
+    bad_path.write_text(json.dumps(bad))
+    with pytest.raises(ManifestMismatch) as info:
+        pipeline.run(_cfg(demos, out, manifest_out=None, check_manifest=bad_path))
+    assert info.value.lines == [
+        f"libero_spatial/0 '{language}': frames manifest {FRAMES[0] + 1}, regenerated {FRAMES[0]}"
+    ]
+    cli = subprocess.run([sys.executable, "-m", "vla4d_data.cli", "build", "--input", str(demos), "--output", str(out),
+                          "--suite", "libero_spatial", "--task", "0", "--task", "1", "--shard-size", "2",
+                          "--repo-id", "test/pipeline", "--camera", "agentview", "--check-manifest", str(bad_path)],
+                         capture_output=True, text=True, check=False)
+    assert cli.returncode == 1
+    assert "manifest check failed" in cli.stdout and f"frames manifest {FRAMES[0] + 1}" in cli.stdout

@@ -1,0 +1,191 @@
+"""Per-task manifest of a ``vla4d build`` output: counts and content hashes, written and checked.
+
+A task's ``content_hash`` is a SHA-256 over its episodes in dataset order; each episode contributes its
+parquet rows (every column but the global ``index``, ``episode_index`` and ``task_index``, as little-endian
+arrays with dtype and shape) and, per video key, the raw bytes of its encoded packets in demux order. The
+packets are used rather than the mp4 files because LeRobot packs many episodes (of several tasks) into
+one file, and rather than decoded frames because they are cheap to read and, with the pinned encoder
+threads, deterministic (concatenation is a stream copy: an episode keeps its packets whatever the shard
+size). ``source_hash`` covers the selected input demos (libero_hdf5 content hashes), so a diff says whether
+the inputs or the rendering changed. The manifest's ``tasks`` block is also what ``vla4d validate --manifest``
+reads (``{task string: {"episodes", "frames"}}``).
+"""
+
+from __future__ import annotations
+
+import bisect
+import hashlib
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from vla4d_data import constants as C
+
+if TYPE_CHECKING:
+    from vla4d_data.pipeline import BuildConfig, Plan
+
+MANIFEST_VERSION = 1
+GLOBAL_COLUMNS = frozenset({"index", "episode_index", "task_index"})  # change when other tasks are added
+COMPARED = ("episodes", "frames", "demos_in", "dropped", "content_hash", "source_hash")
+
+
+class ManifestMismatch(AssertionError):
+    """The regeneration differs from a manifest. ``lines`` is the readable diff."""
+
+    def __init__(self, path: Path, lines: list[str]) -> None:
+        super().__init__(f"{len(lines)} difference(s) against {path}:\n" + "\n".join(f"  - {x}" for x in lines))
+        self.lines = lines
+
+
+def _update(digest: Any, name: str, payload: bytes) -> None:
+    for part in (name.encode(), payload):  # length-prefixed: no two field sequences hash alike
+        digest.update(len(part).to_bytes(8, "little"))
+        digest.update(part)
+
+
+def _column_bytes(values: Any) -> tuple[str, bytes]:
+    arr = np.asarray(values)
+    if arr.dtype == object:  # list-valued cells (vectors): stack them
+        arr = np.stack([np.asarray(v) for v in values])
+    arr = np.ascontiguousarray(arr, dtype=arr.dtype.newbyteorder("<"))
+    return f"{arr.dtype.str}{arr.shape}", arr.tobytes()
+
+
+def _video_digests(root: Path, episodes, key: str, fps: float) -> dict[int, str]:
+    """Per episode: SHA-256 over its packets of video ``key`` (assigned by presentation time)."""
+    import av
+
+    out: dict[int, Any] = {}
+    half = 0.5 / fps  # packet times are frame starts; episode bounds may carry float noise
+    groups = episodes.groupby([f"videos/{key}/chunk_index", f"videos/{key}/file_index"], sort=True)
+    for (chunk, file), eps in groups:
+        eps = eps.sort_values(f"videos/{key}/from_timestamp")
+        starts = eps[f"videos/{key}/from_timestamp"].to_list()
+        ends = eps[f"videos/{key}/to_timestamp"].to_list()
+        ids = [int(e) for e in eps["episode_index"]]
+        digests = {e: hashlib.sha256() for e in ids}
+        path = root / f"videos/{key}/chunk-{int(chunk):03d}/file-{int(file):03d}.mp4"
+        with av.open(str(path)) as container:
+            stream = container.streams.video[0]
+            for packet in container.demux(stream):
+                if packet.pts is None or packet.size == 0:
+                    continue  # the demuxer's flush packet
+                t = float(packet.pts * packet.time_base)
+                i = bisect.bisect_right(starts, t + half) - 1
+                if i < 0 or t + half > ends[i]:
+                    raise ValueError(f"{path}: packet at {t:.4f} s lies in no episode's time range")
+                digests[ids[i]].update(bytes(packet))
+        out.update({e: d.hexdigest() for e, d in digests.items()})
+    return out
+
+
+def task_entries(root: Path, plan: Plan) -> dict[str, dict[str, Any]]:
+    """Per task (keyed by its LeRobot task string, in plan order): counts and content hashes."""
+    import pandas as pd
+    import pyarrow.parquet as pq
+
+    info = json.loads((root / "meta" / "info.json").read_text())
+    episodes = pd.concat([pq.read_table(p).to_pandas() for p in sorted((root / "meta/episodes").glob("*/*.parquet"))])
+    episodes = episodes.sort_values("episode_index").reset_index(drop=True)
+    video_keys = sorted(k for k, f in info["features"].items() if f["dtype"] == "video")
+    videos = {k: _video_digests(root, episodes, k, info["fps"]) for k in video_keys}
+    report = json.loads((root / C.REPORT_FILE).read_text())
+    ep_hash: dict[int, str] = {}
+    for path in sorted((root / "data").glob("*/*.parquet")):
+        df = pq.read_table(path).to_pandas()
+        cols = sorted(c for c in df.columns if c not in GLOBAL_COLUMNS)
+        for ep, rows in df.groupby("episode_index", sort=True):
+            d = hashlib.sha256()
+            for c in cols:
+                meta, payload = _column_bytes(rows[c].to_list() if rows[c].dtype == object else rows[c].to_numpy())
+                _update(d, c + ".meta", meta.encode())
+                _update(d, c, payload)
+            for k in video_keys:
+                _update(d, "video:" + k, videos[k][int(ep)].encode())
+            ep_hash[int(ep)] = d.hexdigest()
+    entries: dict[str, dict[str, Any]] = {}
+    for s in plan.shards:
+        e = entries.setdefault(s.language, {"suite": s.suite, "task_index": s.task_index, "task": s.task,
+                                            "episodes": 0, "frames": 0, "demos_in": 0, "dropped": 0,
+                                            "_eps": [], "_src": []})
+        e["demos_in"] += len(s.demo_keys)
+        e["_src"].extend(s.source_hashes)
+    for e in report["episodes"]:
+        entry = entries[e["task"]]
+        entry["episodes"] += 1
+        entry["frames"] += e["frames"]
+        entry["_eps"].append(ep_hash[e["index"]])
+    by_shard = {s.id: s.language for s in plan.shards}
+    for d in report["dropped"]:
+        if d.get("shard") in by_shard:
+            entries[by_shard[d["shard"]]]["dropped"] += 1
+    for e in entries.values():
+        e["content_hash"] = hashlib.sha256("\n".join(e.pop("_eps")).encode()).hexdigest()
+        e["source_hash"] = hashlib.sha256("\n".join(e.pop("_src")).encode()).hexdigest()
+    return entries
+
+
+def _config(cfg: BuildConfig) -> dict[str, Any]:
+    return {"demos_per_task": cfg.demos_per_task, **cfg.render_options()}
+
+
+def default_scope(cfg: BuildConfig, entries: dict[str, dict[str, Any]]) -> str:
+    n = cfg.demos_per_task if cfg.demos_per_task is not None else "all"
+    return f"{len(entries)} task(s) x {n} demos per task from {cfg.input}"
+
+
+def write(cfg: BuildConfig, entries: dict[str, dict[str, Any]], path: Path) -> Path:
+    """Writes the manifest (deterministic JSON: the same build gives the same bytes)."""
+    from vla4d_data.pipeline import package_versions
+
+    payload = {
+        "version": MANIFEST_VERSION,
+        "scope": cfg.scope or default_scope(cfg, entries),
+        "config": _config(cfg),
+        "versions": package_versions(),
+        "totals": {"tasks": len(entries), "episodes": sum(e["episodes"] for e in entries.values()),
+                   "frames": sum(e["frames"] for e in entries.values())},
+        "tasks": entries,
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(payload, indent=1) + "\n")
+    tmp.replace(path)
+    return path
+
+
+def diff(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[str, Any]) -> list[str]:
+    """Readable differences between a regeneration and a manifest (empty: they agree)."""
+    from vla4d_data.pipeline import package_versions
+
+    lines = []
+    want_cfg, have_cfg = expected.get("config", {}), _config(cfg)
+    for k in sorted(set(want_cfg) | set(have_cfg)):
+        if want_cfg.get(k) != have_cfg.get(k):
+            lines.append(f"config.{k}: manifest {want_cfg.get(k)!r}, regenerated {have_cfg.get(k)!r}")
+    want = expected.get("tasks", {})
+    for task in [*want, *(t for t in entries if t not in want)]:
+        w, h = want.get(task), entries.get(task)
+        label = f"{(w or h)['suite']}/{(w or h)['task_index']} '{task}'"
+        if h is None:
+            lines.append(f"{label}: in the manifest, not in the regeneration")
+            continue
+        if w is None:
+            lines.append(f"{label}: regenerated, not in the manifest")
+            continue
+        for k in COMPARED:
+            if w.get(k) != h.get(k):
+                lines.append(f"{label}: {k} manifest {w.get(k)!r}, regenerated {h.get(k)!r}"
+                             + (" (the input demos differ)" if k == "source_hash" else ""))
+    if lines and expected.get("versions") != package_versions():
+        lines.append(f"note: versions differ: manifest {expected.get('versions')}, here {package_versions()}")
+    return lines
+
+
+def check(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[str, Any], path: Path) -> None:
+    """Raises :class:`ManifestMismatch` with the readable diff when the regeneration differs."""
+    lines = diff(cfg, entries, expected)
+    if lines:
+        raise ManifestMismatch(path, lines)
