@@ -285,6 +285,71 @@ def render(
         console.print(f"  dropped {d['file']} {d['demo'] or ''} ({d['kind']}): {d['reason']}", markup=False)
 
 
+@app.command()
+def build(
+    input: Annotated[Path, typer.Option(help="Folder of LIBERO files <suite>/<task>_demo.hdf5")] = Path("data/demos"),
+    output: Annotated[Path, typer.Option(help="Merged dataset root (built in <output>.partial)")] = Path(
+        "data/vla4d_libero"),
+    work_dir: Annotated[Path | None, typer.Option(help="Shards and markers (default <output>.work)")] = None,
+    suite: Annotated[list[str] | None, typer.Option(help="Suites (repeatable); default all four")] = None,
+    task: Annotated[list[str] | None, typer.Option(help="Task indices or names (repeatable); default all")] = None,
+    demos_per_task: Annotated[int | None, typer.Option(help="First N demos of each file; default all")] = None,
+    shard_size: Annotated[int, typer.Option(help="Demos per shard")] = 10,
+    workers: Annotated[int, typer.Option(help="Rendering processes (~2 GB and one core each)")] = 1,
+    engine: Annotated[str, typer.Option(help="'local' (processes) or 'ray'")] = "local",
+    address: Annotated[str | None, typer.Option(help="Ray cluster address (default: a local instance)")] = None,
+    repo_id: Annotated[str, typer.Option(help="LeRobot repo id recorded in the dataset")] = "vla4d/libero",
+    camera: Annotated[list[str] | None, typer.Option(help="Cameras (repeatable); default agentview, wrist")] = None,
+    height: Annotated[int, typer.Option(help="Image height (px)")] = 128,
+    width: Annotated[int, typer.Option(help="Image width (px)")] = 128,
+    fps: Annotated[int, typer.Option(help="Frame rate; must divide the 20 Hz control rate")] = 20,
+    replay: Annotated[str, typer.Option(help="'states' (exact) or 'actions' (re-simulate, keep successes)")] = "states",
+    drop_noops: Annotated[bool, typer.Option(help="Drop OpenVLA no-op steps")] = True,
+    depth: Annotated[bool, typer.Option(help="Also write metric depth videos")] = True,
+    encoder_threads: Annotated[int, typer.Option(help="Threads per video encoder (pinned: byte-identical output)")] = 1,
+    overwrite: Annotated[bool, typer.Option(help="Replace a different dataset vla4d built at --output")] = False,
+    manifest_out: Annotated[Path | None, typer.Option(
+        help="Write the per-task manifest here [default: manifests/dataset.json, none with --check-manifest]")] = None,
+    check_manifest: Annotated[Path | None, typer.Option(help="Fail with a diff if the result differs from it")] = None,
+    scope: Annotated[str | None, typer.Option(help="What this run covers, stored in the manifest")] = None,
+) -> None:
+    """Render LIBERO demos in resumable shards (local processes or Ray) and merge them into one LeRobot dataset.
+
+    A killed run resumes with only its unfinished shards; the result has the same bytes for any number of workers.
+    Writes a per-task manifest (counts, content hashes); --check-manifest compares against a checked-in one.
+    """
+    from vla4d_data import lerobot_io
+    from vla4d_data import pipeline as pl
+    from vla4d_data.pipeline_manifest import ManifestMismatch
+
+    if manifest_out is None and check_manifest is None:
+        manifest_out = Path("manifests/dataset.json")
+    try:
+        cfg = pl.BuildConfig(input=input, output=output, work_dir=work_dir, suites=tuple(suite) if suite else sim.SUITES,
+                             tasks=tuple(task or ()), demos_per_task=demos_per_task, shard_size=shard_size,
+                             workers=workers, engine=engine, address=address, repo_id=repo_id,
+                             cameras=tuple(camera) if camera else sim.DEFAULT_CAMERAS, height=height, width=width,
+                             fps=fps, replay=replay, drop_noops=drop_noops, depth=depth,
+                             encoder_threads=encoder_threads, overwrite=overwrite, manifest_out=manifest_out,
+                             check_manifest=check_manifest, scope=scope)
+        summary = pl.run(cfg)
+    except (ValueError, NotImplementedError, FileNotFoundError, lerobot_io.OutputExistsError, sim.SimError) as err:
+        _fail(err)
+    except pl.BuildError as err:
+        console.print(pl.format_summary(err.summary), markup=False, highlight=False)
+        for sid, tb in err.summary.get("failures", {}).items():
+            console.print(f"shard {sid} failed: {tb.splitlines()[-1] if tb else ''}", markup=False, highlight=False)
+        console.print(f"[red]error:[/red] {err}", highlight=False)
+        raise typer.Exit(code=1) from None
+    except ManifestMismatch as err:
+        console.print(f"[red]manifest check failed:[/red] {err}", highlight=False)
+        raise typer.Exit(code=1) from None
+    console.print(pl.format_summary(summary), markup=False, highlight=False)
+    console.print(f"[green]{output}[/green]: complete" + (f"; manifest {summary['manifest']}" if "manifest" in summary
+                                                         else "") + (", manifest check passed" if check_manifest
+                                                                     else ""), highlight=False)
+
+
 def main() -> None:  # pragma: no cover
     app()
 
