@@ -11,6 +11,8 @@ class Step:
     obj: str = ""  # object moved / fixture actuated
     target: str = ""  # object or site it goes on / in
     mode: str = ""  # "on" | "in"
+    slot: tuple[int, int] = (0, 1)  # (index, count) among the placements onto the same target site
+
 
     def describe(self) -> str:
         return " ".join(x for x in (self.kind, self.obj, self.mode, self.target) if x)
@@ -41,4 +43,13 @@ def plan_from_goal(goal: list[list[str]], env) -> list[Step]:
             info = env.site_info(st.target)
             if info["joints"] and not any(s.kind == "open" and s.obj == st.target for s in first):
                 first.append(Step("open", st.target))
+    # several objects "on" one site region (two moka pots on the stove): each gets its own slot in it
+    same: dict[str, list[int]] = {}
+    for i, st in enumerate(middle):
+        if st.mode == "on" and st.target not in objects:
+            same.setdefault(st.target, []).append(i)
+    for idx in same.values():
+        for k, i in enumerate(idx):
+            st = middle[i]
+            middle[i] = Step(st.kind, st.obj, st.target, st.mode, slot=(k, len(idx)))
     return first + middle + last

@@ -24,8 +24,14 @@ def place_target(ctx: P.Context, st: Step) -> tuple[np.ndarray, float, float, tu
     parent = info["parent"]
     ignore = (parent,) if parent else ()
     if st.mode == "on":
-        top = sc.world_geom_top(pos[:2], 0.015, exclude=(st.obj,))
-        return pos[:2], float(max(pos[2] + size[2], top)), -np.inf, ignore
+        xy = pos[:2].copy()
+        k, n = st.slot
+        if n > 1:
+            # side by side along x (toward / away from the robot), inside the region with a margin
+            half = max(0.0, min(0.045, float(size[0]) - 0.025))
+            xy[0] += (2 * k / (n - 1) - 1) * half
+        top = sc.world_geom_top(xy, 0.015, exclude=(st.obj,))
+        return xy, float(max(pos[2] + size[2], top)), -np.inf, ignore
     # "in" a site box: drop the object inside it; keep the hand above the container's rim
     min_z = -np.inf
     if parent in sc.objects:
@@ -66,7 +72,8 @@ def run_step(ctx: P.Context, st: Step) -> None:
     if st.kind == "place" and st.mode == "on" and is_pushable(ctx, st.obj) and st.target not in ctx.scene.objects:
         with ctx.phase("step", step=st.describe(), how="push"):
             xy, _, _, _ = place_target(ctx, st)
-            P.push(ctx, st.obj, xy)
+            if not P.slide_pinched(ctx, st.obj, xy):
+                P.push(ctx, st.obj, xy)
         return
     if st.kind == "place":
         with ctx.phase("step", step=st.describe()):

@@ -163,6 +163,28 @@ def footprint(points: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, np.nda
     return ang, np.array([wu, wv]), c, u
 
 
+def top_knob(ctx: Context, obj: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """(grip-site position, narrow axis) for pinching a small knob that sticks up >= 12 mm above the rest of
+    an object's top (a lid knob), or None."""
+    sc = ctx.scene
+    m, d = sc.m, sc.d
+    geoms = sc._geoms_of(sc.body_of(obj))
+    tops = [(G.geoms_points(m, d, [g]), g) for g in geoms]
+    zmax = max(p[:, 2].max() for p, _ in tops)
+    high = [p for p, _ in tops if p[:, 2].max() > zmax - 0.004]
+    rest = [p[:, 2].max() for p, _ in tops if p[:, 2].max() <= zmax - 0.004]
+    if not high or not rest:
+        return None
+    below = max(rest)
+    pts = np.concatenate(high)
+    _, ext, c, u = footprint(pts)
+    if zmax - below < 0.012 or ext[1] > 0.04:
+        return None
+    # finger bottoms (1.3 cm below the grip site) 2 mm above the surface the knob stands on
+    z = max(below + 0.015, zmax - 0.012)
+    return np.array([c[0], c[1], z]), u
+
+
 def plan_grasp(ctx: Context, obj: str, max_width: float = 0.072) -> Grasp:
     sc = ctx.scene
     pts = sc.points(obj)
@@ -183,7 +205,14 @@ def plan_grasp(ctx: Context, obj: str, max_width: float = 0.072) -> Grasp:
             if width_there > max_width:
                 continue
             cands.append((0.02 * k, Grasp(pos, yaw_for_axis(axis, ref), "centre", 0)))
-    else:
+    knob = top_knob(ctx, obj)
+    if ext[0] > max_width and knob is not None:
+        # a small protrusion on top (a moka pot's lid knob): pinch it, the object hangs straight below
+        kpos, ku = knob
+        for k, off in enumerate(np.deg2rad([0, 90, 30, -30])):
+            axis = G.rot_z(off)[:2, :2] @ ku
+            cands.append((0.02 * k, Grasp(kpos, yaw_for_axis(axis, ref), "knob", 0)))
+    elif ext[0] > max_width:
         # rim / edge grasps around the outline (bowls, mugs, pots: anything too wide to pinch whole)
         ctr = box.center
         for k in range(16):
@@ -419,6 +448,70 @@ def turn_knob(ctx: Context, name: str, angle: float = 0.9) -> None:
     with ctx.phase("release_knob", joint=joint):
         ctx.set_gripper(OPEN, min_steps=4, max_steps=8)
         ctx.move(sc.eef_pos() + [0, 0, 0.06], None, tol=0.02, settle=False, max_steps=20)
+
+
+def slide_pinched(ctx: Context, obj: str, xy: np.ndarray, tol: float = 0.012) -> bool:
+    """Moves a flat dish (a plate) over the table: pinches its rim low (one finger inside, one outside),
+    slides it to ``xy`` without lifting it and lets go. Pushing it with a closed hand needs room on the far
+    side of the dish (often a fixture, or out of reach) and rides over the low, sloped rim.
+
+    Returns False (nothing done) when no rim point can be reached without collisions."""
+    sc = ctx.scene
+    xy = np.asarray(xy, dtype=np.float64)
+    p0 = sc.pos(obj)
+    e0 = xy - p0[:2]
+    if np.linalg.norm(e0) < tol:
+        return True
+    d_goal = e0 / np.linalg.norm(e0)
+    pts = sc.points(obj)
+    box = G.Box(pts.min(0), pts.max(0))
+    ctr = box.center
+    z = box.lo[2] + 0.016  # finger bottoms ~3 mm above the table, pads over the rim's lower half
+    boxes = sc.obstacle_boxes(exclude=(obj,))
+    ref = ctx.current_yaw()
+    cands = []
+    for k in range(16):
+        ang = 2 * np.pi * k / 16
+        d = np.array([np.cos(ang), np.sin(ang)])
+        r = float(((pts[:, :2] - ctr[:2]) @ d).max())
+        pos = np.array([ctr[0] + d[0] * (r - 0.011), ctr[1] + d[1] * (r - 0.011), z])
+        yaw = yaw_for_axis(d, ref)
+        # the hand moves with the dish: check it at the start and at the goal
+        end = pos + np.r_[e0, 0.0]
+        n = sum(sc.hand_collisions(q + [0, 0, dz], yaw, exclude=(obj,), boxes=boxes)
+                for q in (pos, end) for dz in (0.006, 0.04, 0.10))
+        # prefer the rim facing the robot (-x), short wrist turns, and the side the dish moves away from
+        cost = 0.3 * (d[0] + 1) + 0.2 * abs(yaw - ref) + 0.2 * float(d @ d_goal)
+        cands.append((n > 0, cost, pos, yaw, k))
+    cands.sort(key=lambda c: (c[0], c[1]))
+    blocked, _, pos, yaw, k = cands[0]
+    if blocked:
+        return False
+    with ctx.phase("slide_reach", obj=obj, rim=k):
+        ctx.grip_cmd = OPEN
+        start = sc.eef_pos()
+        above = pos + [0, 0, 0.07]
+        z_travel = max(above[2], travel_height(ctx, start, above, hang=0.03, exclude=(obj,)))
+        if start[2] < z_travel - 0.02:
+            ctx.move([start[0], start[1], z_travel], yaw, tol=0.02, settle=False, max_steps=40)
+        ctx.move([above[0], above[1], max(above[2], z_travel)], yaw, tol=0.01, settle=False)
+        ctx.move(above, yaw, tol=0.006, max_steps=40)
+        ctx.move(pos, yaw, tol=0.004, vmax=0.007, max_steps=50)
+    with ctx.phase("slide_pinch", obj=obj):
+        ctx.set_gripper(CLOSE, min_steps=5, max_steps=14)
+    with ctx.phase("slide", obj=obj):
+        for _ in range(90):
+            p = sc.pos(obj)
+            e = xy - p[:2]
+            if np.linalg.norm(e) < tol:
+                break
+            eef = sc.eef_pos()
+            ctx.servo_step(np.array([eef[0] + e[0], eef[1] + e[1], z]), yaw, vmax=0.009)
+        ctx.hold(3)
+    with ctx.phase("slide_release", obj=obj):
+        ctx.set_gripper(OPEN, min_steps=4, max_steps=10)
+        ctx.move(sc.eef_pos() + [0, 0, 0.07], yaw, tol=0.02, settle=False, max_steps=25)
+    return True
 
 
 def push(ctx: Context, obj: str, xy: np.ndarray, tol: float = 0.012, legs: int = 3) -> None:
