@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import geometry as G
 from . import primitives as P
 from .goals import Step
 
@@ -32,11 +33,44 @@ def place_target(ctx: P.Context, st: Step) -> tuple[np.ndarray, float, float, tu
             xy[0] += (2 * k / (n - 1) - 1) * half
         top = sc.world_geom_top(xy, 0.015, exclude=(st.obj,))
         return xy, float(max(pos[2] + size[2], top)), -np.inf, ignore
+    if info["joints"] and env.joint_info(info["joints"][0])["type"] == "slide":
+        return drawer_place_target(ctx, st, info)
     # "in" a site box: drop the object inside it; keep the hand above the container's rim
     min_z = -np.inf
     if parent in sc.objects:
         min_z = float(sc.box(parent).hi[2]) - 0.02
     return pos[:2], float(pos[2] - size[2]) + 0.01, min_z, ignore
+
+
+def drawer_place_target(ctx: P.Context, st: Step, info: dict) -> tuple[np.ndarray, float, float, tuple[str, ...]]:
+    """Where to drop an object into an open drawer: in the part pulled out of the cabinet (the rest is under the
+    cabinet's next shelf), inside the BDDL region box, on the drawer's floor."""
+    sc = ctx.scene
+    m = sc.m
+    joint = info["joints"][0]
+    _, pull, q = P.drawer_geometry(ctx, joint)
+    body = int(m.jnt_bodyid[m.joint(joint).id])
+    geoms = G.collision_geoms(m, body)
+    dpts = G.geoms_points(m, sc.d, geoms)
+    lat = np.array([-pull[1], pull[0], 0.0])
+    width = float(np.ptp(dpts @ lat))
+    # the front panel: the outermost geom spanning the drawer's width (the handle sticks out further)
+    front = max(float((p @ pull).max()) for p in (G.geoms_points(m, sc.d, [g]) for g in geoms)
+                if float(np.ptp(p @ lat)) > 0.6 * width)
+    face = front - abs(q)  # the cabinet's front (where the drawer front sits when closed)
+    _, ext, _, _ = P.footprint(sc.points(st.obj))
+    radius = 0.5 * float(ext[1])
+    centre = info["pos"]
+    half = np.abs(info["xmat"] @ info["size"])
+    # along the pull: clear of the cabinet face by the object's radius, inside the drawer's front panel
+    s_lo, s_hi = face + radius + 0.008, front - 0.016 - radius
+    s_reg = float(centre @ pull)
+    s_box = (s_reg - float(np.abs(pull) @ half) + 0.01, s_reg + float(np.abs(pull) @ half) - 0.01)
+    s = float(np.clip(0.5 * (s_lo + s_hi), max(s_lo, s_box[0]), min(s_hi, s_box[1]))) if s_lo <= s_hi else s_lo
+    xy = centre[:2] + pull[:2] * (s - s_reg)
+    floor = sc.world_geom_top(xy, 0.004, exclude=(st.obj,))
+    parent = info["parent"]
+    return xy, float(floor), -np.inf, ((parent,) if parent else ())
 
 
 def is_pushable(ctx: P.Context, obj: str) -> bool:

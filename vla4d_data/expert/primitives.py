@@ -278,6 +278,23 @@ def pick(ctx: Context, obj: str) -> Grasp:
     return g
 
 
+def lower_until_supported(ctx: Context, dest: np.ndarray, yaw: float, obj: str, max_steps: int = 60) -> None:
+    """Lowers the held object toward ``dest`` and stops early once it rests on something (it stops sinking
+    although the hand is still being driven down)."""
+    sc = ctx.scene
+    target_R = G.rot_z(yaw) @ G.R_DOWN
+    zs = []
+    for _ in range(max_steps):
+        err = np.linalg.norm(dest - sc.eef_pos())
+        rerr = np.linalg.norm(G.mat_to_axisangle(target_R @ sc.hand_R().T))
+        if err < 0.005 and rerr < 0.06 and np.linalg.norm(ctx.servo.prev[:3]) < 0.25:
+            return
+        ctx.servo_step(dest, yaw, 0.007)
+        zs.append(float(sc.pos(obj)[2]))
+        if len(zs) >= 6 and zs[-5] - zs[-1] < 0.001 and sc.eef_pos()[2] > dest[2] + 0.004:
+            return
+
+
 def place(ctx: Context, obj: str, xy: np.ndarray, support_z: float, mode: str, exclude: tuple[str, ...],
           drop: float = 0.01, min_z: float = -np.inf) -> None:
     """Carries the held ``obj`` so its origin ends above ``xy`` and releases it with its bottom ``drop``
@@ -301,7 +318,7 @@ def place(ctx: Context, obj: str, xy: np.ndarray, support_z: float, mode: str, e
         dest = np.array([xy[0] + off[0], xy[1] + off[1], max(support_z + hang + drop, min_z)])
         ctx.move([dest[0], dest[1], z_travel], yaw, tol=0.006, max_steps=40)
     with ctx.phase("lower", obj=obj):
-        ctx.move(dest, yaw, tol=0.005, vmax=0.007, max_steps=60)
+        lower_until_supported(ctx, dest, yaw, obj)
     with ctx.phase("release", obj=obj):
         ctx.set_gripper(OPEN, min_steps=4, max_steps=10)
     with ctx.phase("retreat", obj=obj):
@@ -400,24 +417,49 @@ def open_drawer(ctx: Context, name: str, travel: float = 0.17) -> None:
         move_R(ctx, sc.eef_pos() + pull * 0.06 + [0, 0, 0.03], R, tol=0.02, settle=False, max_steps=25)
 
 
-def close_drawer(ctx: Context, name: str) -> None:
+def tilted_down_R(push: np.ndarray, tilt: float, ref_yaw: float) -> np.ndarray:
+    """A downward hand with its closing axis horizontal across ``push`` and its fingers tilted ``tilt`` rad
+    toward ``push``: the fingertips lead the palm, so they reach a face flush with a wall above it."""
+    lateral = np.array([-push[1], push[0]])
+    R0 = G.rot_z(yaw_for_axis(lateral, ref_yaw)) @ G.R_DOWN
+    c = R0[:, 1]
+    R = G.rot_axis(c, tilt) @ R0
+    if float(R[:2, 2] @ push[:2]) < 0:
+        R = G.rot_axis(c, -tilt) @ R0
+    return R
+
+
+def close_drawer(ctx: Context, name: str, tilt: float = np.deg2rad(45)) -> None:
+    """Pushes an open drawer shut with the closed fingertips on its front, the hand pointing down and tilted
+    toward the cabinet (a horizontal hand would need room below the bottom drawer, an upright one hits the
+    shelf above it in the last centimetres)."""
     joint = slide_target_joint(ctx, name)
     handle, pull, q = drawer_geometry(ctx, joint)
-    R = horizontal_R(-pull)
+    m, d = ctx.scene.m, ctx.scene.d
+    body = int(m.jnt_bodyid[m.joint(joint).id])
+    pts = G.geoms_points(m, d, G.collision_geoms(m, body))
+    front = float((pts @ pull).max())
+    push_dir = -np.asarray(pull, dtype=np.float64)
+    R = tilted_down_R(push_dir, tilt, ctx.current_yaw())
     sc = ctx.scene
+    # the fingertips lead the grip site by ~1.8 cm along the push at this tilt
+    start = handle + pull * (front - float(handle @ pull) + 0.03)
+    start[2] = handle[2]
     with ctx.phase("reach_drawer", joint=joint):
         ctx.grip_cmd = CLOSE
-        start = sc.eef_pos()
-        pre = handle + pull * 0.08
-        z_up = max(start[2], pre[2] + 0.05)
-        move_R(ctx, [start[0], start[1], z_up], R, tol=0.03, settle=False, max_steps=40)
-        move_R(ctx, [pre[0], pre[1], z_up], R, tol=0.02, settle=False, max_steps=60)
-        move_R(ctx, pre, R, tol=0.008, max_steps=60)
+        cur = sc.eef_pos()
+        z_up = max(cur[2], start[2] + 0.08)
+        move_R(ctx, [start[0], start[1], z_up], R, tol=0.02, rot_tol=0.15, settle=False, max_steps=60)
+        move_R(ctx, start, R, tol=0.008, max_steps=40)
     with ctx.phase("push_drawer", joint=joint):
-        push_to = handle - pull * (abs(q) + 0.02)
-        move_R(ctx, push_to, R, tol=0.01, vmax=0.008, max_steps=70)
+        push_to = start + push_dir * (abs(q) + 0.03 + 0.005)
+        for _ in range(70):
+            if ctx.env.joint_info(joint)["qpos"] > -0.002:
+                break
+            ctx.step(ctx.servo.action(sc.eef_pos(), sc.hand_R(), push_to, R, ctx.grip_cmd,
+                                      vmax=0.009 * ctx.speed_scale))
     with ctx.phase("retreat", joint=joint):
-        move_R(ctx, sc.eef_pos() + pull * 0.06, R, tol=0.02, settle=False, max_steps=20)
+        move_R(ctx, sc.eef_pos() + pull * 0.05 + [0, 0, 0.04], R, tol=0.02, settle=False, max_steps=20)
 
 
 def turn_knob(ctx: Context, name: str, angle: float = 0.9) -> None:
