@@ -104,6 +104,7 @@ class Execution:
     path_err_mean_mm: float  # mean ||executed - recorded|| eef position over the plan's steps
     path_err_max_mm: float
     final_err_mm: float  # error at the plan's last step
+    max_err_step: int  # executed step index where the error peaks (where a method goes wrong)
     n_chunks: int
     frames_per_chunk: float
     mean_dt: float  # seconds per chunk (frames / 20 Hz)
@@ -204,6 +205,7 @@ def execute(
         path_err_mean_mm=float(err.mean()),
         path_err_max_mm=float(err.max()),
         final_err_mm=float(err[-1]),
+        max_err_step=int(err.argmax()),
         n_chunks=len(plan.lengths),
         frames_per_chunk=float(plan.lengths.mean()),
         mean_dt=float(plan.lengths.mean() / FPS),

@@ -44,6 +44,21 @@ def sweep_variants() -> list[Variant]:
     return out
 
 
+def speed_sweep_variants() -> list[Variant]:
+    """Trend's speed band: a tighter band splits acceleration ramps that the default band merges."""
+    t = TrendConfig()
+    out = [
+        Variant(f"trend[speed={lo:g}-{hi:g}]", "trend", replace(t, speed_ratio=(lo, hi)))
+        for lo, hi in ((0.67, 1.5), (0.8, 1.25))
+    ]
+    out += [
+        Variant(
+            "trend[speed=0.67-1.5,max=0.5s]", "trend", replace(t, speed_ratio=(0.67, 1.5), max_duration_s=0.5)
+        )
+    ]
+    return out
+
+
 def pick_demos(root: Path, suite: str, per_suite: int) -> list[tuple[Path, str]]:
     """Up to `per_suite` (file, demo key) pairs, round-robin over the suite's task files (task order)."""
     files = sorted((root / suite).glob("*_demo.hdf5"))
@@ -145,6 +160,7 @@ PROTOCOL = (
 
 def run(args: argparse.Namespace, on_suite=None) -> dict:
     variants = default_variants(args.methods) + (sweep_variants() if args.sweep else [])
+    variants += speed_sweep_variants() if args.sweep_speed else []
     cfg = ExecConfig(hold_steps=args.hold_steps)
     per_suite: dict[str, dict[str, list[dict]]] = {}
     episodes: list[dict] = []
@@ -234,6 +250,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--sweep", action="store_true", help="add trend angle/max-duration and AWE budget variants"
     )
+    p.add_argument("--sweep-speed", action="store_true", help="add trend speed-band variants")
     p.add_argument("--hold-steps", type=int, default=ExecConfig().hold_steps)
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/chunk_executability.json"))
     args = p.parse_args(argv)
