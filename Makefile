@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.vla4d-setup-stamp
 REQS   := requirements/lock.txt requirements/sim.txt pyproject.toml scripts/setup.sh
 PYTEST_ARGS ?=
 
-.PHONY: setup sysdeps test test-fast snapshot demos tasks-manifest lint clean
+.PHONY: setup sysdeps test test-fast snapshot demos render render-quick tasks-manifest lint clean
 
 setup: sysdeps $(STAMP)
 
@@ -36,6 +36,31 @@ snapshot: setup
 DEMOS ?= data/demos
 demos: setup
 	$(VENV)/bin/vla4d demos generate --out $(DEMOS) --num 50
+
+# The dataset: all 40 tasks x 50 demos of $(RENDER_INPUT) re-rendered into one LeRobot dataset at $(RENDER_OUT),
+# in resumable shards (a killed run continues with its unfinished shards; same bytes for any WORKERS), plus
+# manifests/dataset.json. With the default input it runs `make demos` first (resumable: complete tasks are
+# skipped). For official LIBERO files: make render RENDER_INPUT=path/to/libero (holding <suite>/<task>_demo.hdf5).
+# Extra options (--fps, --camera, --replay, --engine ray --address auto, ...): RENDER_ARGS="...".
+RENDER_INPUT ?= $(DEMOS)
+RENDER_OUT   ?= data/vla4d_libero
+WORKERS      ?= 2
+RENDER_ARGS  ?=
+render: setup
+ifeq ($(RENDER_INPUT),$(DEMOS))
+	$(MAKE) demos DEMOS=$(DEMOS)
+endif
+	$(VENV)/bin/vla4d build --input $(RENDER_INPUT) --output $(RENDER_OUT) --demos-per-task 50 --shard-size 10 \
+		--workers $(WORKERS) --manifest-out manifests/dataset.json $(RENDER_ARGS)
+
+# A few minutes: 2 scripted-expert demos of libero_spatial task 0, rendered in 2 shards into $(QUICK_OUT).
+# `make render-quick RENDER_ARGS="--check-manifest manifests/dataset.json"` compares with the checked-in manifest.
+QUICK_DEMOS ?= data/demos_quick
+QUICK_OUT   ?= data/vla4d_libero_quick
+render-quick: setup
+	$(VENV)/bin/vla4d demos generate --out $(QUICK_DEMOS) --suite libero_spatial --task 0 --num 2
+	$(VENV)/bin/vla4d build --input $(QUICK_DEMOS) --output $(QUICK_OUT) --suite libero_spatial --task 0 \
+		--demos-per-task 2 --shard-size 1 --workers $(WORKERS) --manifest-out $(QUICK_OUT).manifest.json $(RENDER_ARGS)
 
 # Regenerate manifests/tasks.json from the installed LIBERO (checked in; a test compares them).
 tasks-manifest: setup
