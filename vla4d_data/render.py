@@ -294,7 +294,9 @@ def run(cfg: RenderConfig, *, encoder_threads: int | None = None) -> RunReport:
     build = lerobot_io.prepare_output(cfg)
     report = RunReport(files=[str(f) for f in files])
     ds = lerobot_io.create_dataset(cfg, build, encoder_threads)
-    sim_cfg = sim.SimConfig(cameras=cfg.cameras, height=cfg.height, width=cfg.width, depth=cfg.depth)
+    sim_cfg = sim.SimConfig(
+        cameras=cfg.cameras, height=cfg.height, width=cfg.width, depth=cfg.depth, reflection=cfg.reflection
+    )
     versions = sim.versions()
     bar = tqdm(total=None, desc="render", unit="demo", disable=not cfg.progress)
     env: sim.LiberoSim | None = None

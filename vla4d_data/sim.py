@@ -326,6 +326,11 @@ class SimConfig:
     width: int = 128  # image width in pixels
     render: bool = True  # False: physics only (no GL context; the scripted expert does not need one)
     depth: bool = True  # render metric depth beside RGB
+    # Mirror reflections (MuJoCo's mjRND_REFLECTION scene flag, on by default as in LIBERO) on materials with
+    # reflectance > 0 (in LIBERO's scenes: bowls, plates, cabinets, stove knobs, table legs): each is drawn
+    # with the scene mirrored in it. False is the documented fast option: ~2.2x more frames per CPU second,
+    # ~1% of RGB pixels change (reflections gone), depth is identical (benchmarks/results/render.md).
+    reflection: bool = True
 
     def __post_init__(self) -> None:
         if self.height <= 0 or self.width <= 0:
@@ -357,6 +362,7 @@ class LiberoSim:
         else:
             self._env = ControlEnv(**kwargs, use_camera_obs=False, has_offscreen_renderer=False)
         self._env.reset()
+        self._apply_render_flags()
         self.cameras = tuple(self._resolve_camera(c) for c in self.config.cameras) if self.config.render else ()
 
     # -- state ---------------------------------------------------------------------------------------
@@ -407,6 +413,7 @@ class LiberoSim:
         if seed is not None:
             self._env.seed(seed)
         self._env.reset()
+        self._apply_render_flags()  # a hard reset rebuilds robosuite's render context with default flags
         return self.get_state()
 
     def reset_from_xml(self, model_xml: str, state: np.ndarray | None = None) -> None:
@@ -415,6 +422,7 @@ class LiberoSim:
         LIBERO's benchmark init files do not correspond to the demos: a demo is restored from its own model.
         """
         self._env.reset_from_xml_string(relocate_assets(model_xml))
+        self._apply_render_flags()  # the rebuilt sim has a fresh render context
         self._sim.reset()
         if state is not None:
             self.set_state(state)
@@ -487,11 +495,24 @@ class LiberoSim:
         if not self.config.render:
             raise SimError("this LiberoSim was built with render=False; build it with SimConfig(render=True)")
 
+    def _apply_render_flags(self) -> None:
+        """Puts the config's scene flags on robosuite's offscreen render context (a no-op without one).
+
+        robosuite builds a new context (default flags) on every hard reset and ``reset_from_xml_string``, so
+        this runs after each of them, and again before each render in case robosuite rebuilt it elsewhere.
+        """
+        ctx = getattr(self._sim, "_render_context_offscreen", None) if self.config.render else None
+        if ctx is not None:
+            import mujoco
+
+            ctx.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = int(self.config.reflection)
+
     def render(self, cameras: Sequence[str] | None = None) -> dict[str, CameraFrame]:
         """Renders the current state from each camera (default: the configured ones), keyed by alias/name."""
         self._need_renderer()
         names = list(cameras) if cameras is not None else list(self.config.cameras)
         h, w = self.config.height, self.config.width
+        self._apply_render_flags()
         frames = {}
         for key in names:
             cam = self._resolve_camera(key)
