@@ -1,4 +1,4 @@
-# vla4d: the two commands a new user types are `make snapshot` (or `make render` once rendering lands) and `make test`.
+# vla4d: the two commands a new user types are `make quick` (the main job on a small default) and `make test`.
 # Every target that runs code sets the project up first; `make setup` is idempotent (seconds when nothing changed).
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.vla4d-setup-stamp
 REQS   := requirements/lock.txt requirements/sim.txt pyproject.toml scripts/setup.sh
 PYTEST_ARGS ?=
 
-.PHONY: setup sysdeps test test-fast snapshot demos render render-quick tasks-manifest lint clean
+.PHONY: setup sysdeps test test-fast snapshot demos render render-quick quick tasks-manifest lint clean
 
 setup: sysdeps $(STAMP)
 
@@ -61,6 +61,15 @@ render-quick: setup
 	$(VENV)/bin/vla4d demos generate --out $(QUICK_DEMOS) --suite libero_spatial --task 0 --num 2
 	$(VENV)/bin/vla4d build --input $(QUICK_DEMOS) --output $(QUICK_OUT) --suite libero_spatial --task 0 \
 		--demos-per-task 2 --shard-size 1 --workers $(WORKERS) --manifest-out $(QUICK_OUT).manifest.json $(RENDER_ARGS)
+
+# The main job on a small built-in default: render-quick, then dt chunks (annotate chunk), validation of both
+# datasets and a preview of episode 0 (MP4 + contact sheet PNG).
+quick: render-quick
+	$(VENV)/bin/annotate chunk $(QUICK_OUT) --out $(QUICK_OUT)_chunked --overwrite
+	$(VENV)/bin/vla4d validate $(QUICK_OUT)
+	$(VENV)/bin/vla4d validate $(QUICK_OUT)_chunked
+	$(VENV)/bin/vla4d preview $(QUICK_OUT)_chunked --episode 0 --out $(QUICK_OUT)_preview
+	@echo "done: dataset $(QUICK_OUT), chunked $(QUICK_OUT)_chunked, preview $(QUICK_OUT)_preview/episode_0.{mp4,png}"
 
 # Regenerate manifests/tasks.json from the installed LIBERO (checked in; a test compares them).
 tasks-manifest: setup

@@ -208,7 +208,7 @@ def run(cfg: DemosConfig, on_event=None) -> dict:
     for t in skipped:
         reports[f"{t.suite}/{t.name}"] = json.loads(shard_paths(cfg.out, t)[1].read_text())
     ctx = mp.get_context("spawn")  # MuJoCo/GL state is not fork-safe
-    with mp.Manager() as manager:
+    with ctx.Manager() as manager:
         queue = manager.Queue()
         with ProcessPoolExecutor(max_workers=min(workers, max(len(todo), 1)), mp_context=ctx) as pool:
             futures = {pool.submit(_worker, t, cfg, queue): t for t in todo}
