@@ -3,7 +3,8 @@
 Two task files are recorded in the simulator (no expert): task 0 with 3 short demos, task 1 with 2 (one of
 them with a NaN action, a cleaning drop). With 2 demos per shard that is 3 shards. One camera keeps the
 rendering cheap (cameras are render.py's business, tested in test_render.py). Every build here must give the
-same bytes as the uninterrupted reference: killed and resumed, with 2 workers, and on a local Ray instance.
+same bytes as the uninterrupted 1-worker reference: killed and resumed with 2 workers, and on a local Ray
+instance with 2 CPUs.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from vla4d_data.pipeline_manifest import ManifestMismatch
 
 pytestmark = pytest.mark.slow
 
-DEMOS = {0: [(10, 1), (8, 2), (9, 3)], 1: [(9, 4), (8, 5)]}  # task index -> (steps, reset seed) per demo
+DEMOS = {0: [(10, 1), (8, 2), (9, 3)], 1: [(9, 4), (8, 5)]}  # task index -> (steps, action seed) per demo
 SHARD_IDS = ["libero_spatial-00-0000-0001", "libero_spatial-00-0002-0002", "libero_spatial-01-0000-0001"]
 FRAMES = {0: 10 + 8 + 9, 1: 9}  # every step moves (no no-ops); task 1's demo_1 is dropped (NaN action)
 
@@ -50,10 +51,12 @@ def demos(tmp_path_factory) -> Path:
         task = sim.get_task("libero_spatial", index)
         recorded = []
         with sim.LiberoSim(task, sim.SimConfig(render=False)) as env:
-            for n, seed in specs:
-                env.reset(seed=seed)
-                xml = env.model_xml()
-                env.reset_from_xml(xml, env.get_state())  # record in the model a replay rebuilds
+            env.reset(seed=index)
+            xml = env.model_xml()
+            env.reset_from_xml(xml, env.get_state())  # record in the model a replay rebuilds
+            start = env.get_state()
+            for n, seed in specs:  # one layout per task (each reset rebuilds the model: seconds); own actions
+                env.set_state(start)
                 acts, states = _actions(n, seed), []
                 for a in acts:
                     states.append(env.get_state())
@@ -137,7 +140,9 @@ def test_uninterrupted_build_opens_validates_and_reports_drops(reference):
     assert (t0["episodes"], t0["frames"], t0["dropped"]) == (3, FRAMES[0], 0)
 
 
-def test_killed_build_resumes_to_the_same_bytes(reference, demos, tmp_path):
+def test_killed_build_with_two_workers_resumes_to_the_same_bytes(reference, demos, tmp_path):
+    """kill -9 after the first shard, rerun: only unfinished shards are redone, and with 2 workers (before
+    and after the kill) the bytes equal those of the 1-worker reference."""
     out = tmp_path / "ds"
     cmd = [sys.executable, "-m", "vla4d_data.cli", "build", "--input", str(demos), "--output", str(out),
            "--suite", "libero_spatial", "--task", "1", "--task", "0", "--shard-size", "2", "--workers", "2",
@@ -161,16 +166,10 @@ def test_killed_build_resumes_to_the_same_bytes(reference, demos, tmp_path):
     # Never mistaken for complete: no output folder; validate refuses it.
     assert not out.exists() and not pipeline_merge.is_complete(out.with_name("ds.partial"))
     assert val.run(val.ValidateConfig(dataset=out))[0].message.startswith("not a LeRobot dataset")
-    summary = pipeline.run(_cfg(demos, out, manifest_out=tmp_path / "m.json"))
+    summary = pipeline.run(_cfg(demos, out, workers=2, manifest_out=tmp_path / "m.json"))
     assert summary["shards_skipped"] >= 1 and summary["shards_rendered"] == 3 - summary["shards_skipped"]
     assert tree(out) == tree(reference[0])
     assert (tmp_path / "m.json").read_bytes() == (reference[0].parent / "manifest.json").read_bytes()
-
-
-def test_two_workers_give_the_same_bytes(reference, demos, tmp_path):
-    summary = pipeline.run(_cfg(demos, tmp_path / "ds", workers=2, manifest_out=None))
-    assert summary["shards_rendered"] == 3
-    assert tree(tmp_path / "ds") == tree(reference[0])
 
 
 def test_ray_engine_gives_the_same_bytes(reference, demos, tmp_path):
