@@ -80,6 +80,46 @@ def is_pushable(ctx: P.Context, obj: str) -> bool:
     return ext[0] > 0.09 and (pts[:, 2].max() - pts[:, 2].min()) < 0.03
 
 
+def under_opening_drawer(ctx: P.Context, joint: str, travel: float = 0.17) -> list[tuple[str, np.ndarray, float]]:
+    """Objects on the table right under where a drawer will be pulled out (their top below the drawer's
+    bottom): (name, push direction, distance) that clears them sideways, toward the robot where possible.
+    A hand cannot reach down to them past the open drawer."""
+    sc = ctx.scene
+    m = sc.m
+    _, pull, q = P.drawer_geometry(ctx, joint)
+    body = int(m.jnt_bodyid[m.joint(joint).id])
+    dpts = G.geoms_points(m, sc.d, G.collision_geoms(m, body))
+    lat = np.array([-pull[1], pull[0], 0.0])
+    s_lo, s_hi = float((dpts @ pull).min()), float((dpts @ pull).max()) + travel - abs(q)
+    l_lo, l_hi = float((dpts @ lat).min()), float((dpts @ lat).max())
+    bottom = float(dpts[:, 2].min())
+    out = []
+    later = {s.obj for s in ctx.plan if s.kind == "place"}
+    for name in sc.objects:
+        if name not in later:  # only what the hand must reach down to later
+            continue
+        pts = sc.points(name)
+        if pts[:, 2].max() > bottom - 0.005 or pts[:, 2].min() > bottom:
+            continue
+        ps, pl = pts @ pull, pts @ lat
+        margin = 0.012
+        if ps.max() < s_lo - margin or ps.min() > s_hi + margin or pl.max() < l_lo - margin or pl.min() > l_hi + margin:
+            continue
+        # clear sideways (either lateral side) or out past the drawer's front: the shortest that is not away
+        # from the robot (+x)
+        options = [(l_lo - margin - 0.012 - pl.max(), -lat), (pl.min() - l_hi - margin - 0.012, lat),
+                   (ps.min() - s_hi - margin - 0.012, pull)]
+        best = None
+        for gap, direction in options:
+            dist = -gap if gap < 0 else 0.0
+            cost = dist + (0.5 if direction[0] > 0.3 else 0.0)
+            if best is None or cost < best[0]:
+                best = (cost, direction, dist)
+        if best[2] > 0:
+            out.append((name, best[1][:2].copy(), float(best[2])))
+    return out
+
+
 def run_step(ctx: P.Context, st: Step) -> None:
     env = ctx.env
     if st.kind == "open":
@@ -89,6 +129,9 @@ def run_step(ctx: P.Context, st: Step) -> None:
                 rng = env.joint_info(joint)["range"]
                 q = env.joint_info(joint)["qpos"]
                 if abs(q) < 0.8 * max(abs(rng[0]), abs(rng[1])):
+                    for name, direction, dist in under_opening_drawer(ctx, joint):
+                        with ctx.phase("clear_drawer_path", obj=name, dist=round(dist, 3)):
+                            P.push_straight(ctx, name, direction, dist)
                     P.open_drawer(ctx, st.obj)
                 return
         raise P.PrimitiveFailed(f"no primitive to open {st.obj}")

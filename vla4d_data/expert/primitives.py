@@ -44,6 +44,7 @@ class Context:
     t_success: int | None = None
     grip_cmd: float = OPEN
     speed_scale: float = 1.0
+    plan: list = field(default_factory=list)  # the episode's plan steps (goals.Step), for look-ahead
 
     def __post_init__(self) -> None:
         self.scene = Scene(self.env)
@@ -250,6 +251,21 @@ def travel_height(ctx: Context, a: np.ndarray, b: np.ndarray, hang: float, exclu
     return float(np.clip(top + hang + margin, 0.0, a[2] + 0.6))
 
 
+def segment_clear(ctx: Context, a: np.ndarray, b: np.ndarray, hang: float, exclude: tuple[str, ...],
+                  margin: float = 0.03, radius: float = 0.06) -> bool:
+    """Whether the straight 3-D path a -> b keeps ``hang`` metres below the grip site ``margin`` above every
+    obstacle near it (then a diagonal move replaces "up, across, down")."""
+    sc = ctx.scene
+    boxes = sc.obstacle_boxes(exclude)
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    n = max(2, int(np.linalg.norm(b - a) / 0.015) + 1)
+    for t in np.linspace(0.0, 1.0, n):
+        p = a + t * (b - a)
+        if p[2] - hang - margin < sc.world_geom_top(p[:2], radius, boxes=boxes):
+            return False
+    return True
+
+
 def pick(ctx: Context, obj: str) -> Grasp:
     sc = ctx.scene
     with ctx.phase("plan_grasp", obj=obj) as ph:
@@ -258,13 +274,16 @@ def pick(ctx: Context, obj: str) -> Grasp:
     jitter = ctx.rng.uniform(-0.004, 0.004, size=2)
     gpos = g.pos + np.array([jitter[0], jitter[1], 0.0])
     start = sc.eef_pos()
-    above = gpos + np.array([0.0, 0.0, 0.08 + ctx.rng.uniform(0, 0.02)])
-    with ctx.phase("reach", obj=obj):
-        z_travel = max(above[2], travel_height(ctx, start, above, hang=0.03, exclude=(obj,)))
-        if start[2] < z_travel - 0.02:
-            ctx.move([start[0], start[1], z_travel], g.yaw, tol=0.02, settle=False, max_steps=40)
-        ctx.move([above[0], above[1], max(above[2], z_travel)], g.yaw, tol=0.01, settle=False)
-        ctx.move(above, g.yaw, tol=0.006, max_steps=40)
+    above = gpos + np.array([0.0, 0.0, 0.065 + ctx.rng.uniform(0, 0.02)])
+    # coming from a horizontal hand (after a drawer): turn faster, and turn while travelling
+    tilted = np.linalg.norm(G.mat_to_axisangle(G.rot_z(g.yaw) @ G.R_DOWN @ sc.hand_R().T)) > 0.5
+    with ctx.phase("reach", obj=obj), fast_rotation(ctx, 0.09 if tilted else ctx.servo.limits.rot_vmax):
+        if not segment_clear(ctx, start, above, hang=0.03, exclude=(obj,)):
+            z_travel = max(above[2], travel_height(ctx, start, above, hang=0.03, exclude=(obj,)))
+            if start[2] < z_travel - 0.02:
+                ctx.move([start[0], start[1], z_travel], g.yaw, tol=0.03, rot_tol=0.8, settle=False, max_steps=40)
+            ctx.move([above[0], above[1], max(above[2], z_travel)], g.yaw, tol=0.03, rot_tol=0.3, settle=False)
+        ctx.move(above, g.yaw, tol=0.006, max_steps=60)
     with ctx.phase("descend", obj=obj):
         ctx.move(gpos, g.yaw, tol=0.004, vmax=0.007, max_steps=60)
     with ctx.phase("grasp", obj=obj):
@@ -309,8 +328,8 @@ def place(ctx: Context, obj: str, xy: np.ndarray, support_z: float, mode: str, e
         z_travel = travel_height(ctx, eef, dest, hang=hang, exclude=(obj, *exclude), margin=0.035)
         z_travel = max(z_travel, dest[2] + 0.05)
         if eef[2] < z_travel - 0.01:
-            ctx.move([eef[0], eef[1], z_travel], yaw, tol=0.015, settle=False, max_steps=40)
-        ctx.move([dest[0], dest[1], z_travel], yaw, tol=0.012, settle=False, max_steps=80)
+            ctx.move([eef[0], eef[1], z_travel], yaw, tol=0.03, settle=False, max_steps=40)
+        ctx.move([dest[0], dest[1], z_travel], yaw, tol=0.025, settle=False, max_steps=80)
         # re-aim with the in-hand offset measured now (the object may have slipped or swung)
         eef = sc.eef_pos()
         off = eef - sc.pos(obj)
@@ -395,26 +414,48 @@ def slide_target_joint(ctx: Context, name: str) -> str:
     return joints[0]
 
 
+@contextlib.contextmanager
+def fast_rotation(ctx: Context, rot_vmax: float = 0.09):
+    """Lets the servo turn the hand faster (rad/step) for a while: reorienting to a horizontal grasp."""
+    old = ctx.servo.limits.rot_vmax
+    ctx.servo.limits.rot_vmax = rot_vmax
+    try:
+        yield
+    finally:
+        ctx.servo.limits.rot_vmax = old
+
+
 def open_drawer(ctx: Context, name: str, travel: float = 0.17) -> None:
+    """Pinches the drawer's handle bar with a horizontal hand (closing axis vertical) and pulls it open. The
+    hand turns horizontal while it travels to the handle."""
     joint = slide_target_joint(ctx, name)
     handle, pull, _ = drawer_geometry(ctx, joint)
     R = horizontal_R(-pull)
     sc = ctx.scene
+    rng = ctx.env.joint_info(joint)["range"]
+    q_open = 0.92 * (rng[0] if abs(rng[0]) > abs(rng[1]) else rng[1])
     with ctx.phase("reach_handle", joint=joint):
         ctx.grip_cmd = OPEN
         start = sc.eef_pos()
-        pre = handle + pull * 0.10
-        z_up = max(start[2], pre[2] + 0.03)
-        move_R(ctx, [start[0], start[1], z_up], R, tol=0.03, settle=False, max_steps=40)
-        move_R(ctx, pre + [0, 0, 0.0], R, tol=0.008, max_steps=80)
-        move_R(ctx, handle + pull * 0.005, R, tol=0.005, vmax=0.006, max_steps=50)
+        pre = handle + pull * 0.06
+        with fast_rotation(ctx):
+            if start[2] < pre[2] - 0.03:
+                move_R(ctx, [start[0], start[1], pre[2] + 0.02], R, tol=0.03, rot_tol=0.5, settle=False,
+                       max_steps=40)
+            move_R(ctx, pre, R, tol=0.02, rot_tol=0.1, settle=False, max_steps=70)
+            move_R(ctx, handle + pull * 0.005, R, tol=0.005, vmax=0.008, max_steps=40)
     with ctx.phase("grasp_handle", joint=joint):
-        hold_R(ctx, R, 8, CLOSE)
+        hold_R(ctx, R, 6, CLOSE)
     with ctx.phase("pull", joint=joint):
-        move_R(ctx, sc.eef_pos() + pull * travel, R, tol=0.01, vmax=0.006, max_steps=70)
+        goal = sc.eef_pos() + pull * travel
+        for _ in range(60):
+            q = ctx.env.joint_info(joint)["qpos"]
+            if abs(q) >= abs(q_open):
+                break
+            ctx.step(ctx.servo.action(sc.eef_pos(), sc.hand_R(), goal, R, ctx.grip_cmd, vmax=0.009 * ctx.speed_scale))
     with ctx.phase("release_handle", joint=joint):
-        hold_R(ctx, R, 5, OPEN)
-        move_R(ctx, sc.eef_pos() + pull * 0.06 + [0, 0, 0.03], R, tol=0.02, settle=False, max_steps=25)
+        hold_R(ctx, R, 4, OPEN)
+        move_R(ctx, sc.eef_pos() + pull * 0.05 + [0, 0, 0.03], R, tol=0.03, settle=False, max_steps=20)
 
 
 def tilted_down_R(push: np.ndarray, tilt: float, ref_yaw: float) -> np.ndarray:
@@ -490,6 +531,38 @@ def turn_knob(ctx: Context, name: str, angle: float = 0.9) -> None:
     with ctx.phase("release_knob", joint=joint):
         ctx.set_gripper(OPEN, min_steps=4, max_steps=8)
         ctx.move(sc.eef_pos() + [0, 0, 0.06], None, tol=0.02, settle=False, max_steps=20)
+
+
+def push_straight(ctx: Context, obj: str, d: np.ndarray, dist: float) -> None:
+    """Pushes ``obj`` by ``dist`` metres along the horizontal unit vector ``d``: closed fingers against its side
+    at mid-height, the hand's wide side across the push."""
+    sc = ctx.scene
+    d = np.asarray(d, dtype=np.float64)[:2]
+    d = d / np.linalg.norm(d)
+    pts = sc.points(obj)
+    box = G.Box(pts.min(0), pts.max(0))
+    p0 = sc.pos(obj)
+    back = float(((pts[:, :2] - p0[:2]) @ -d).max())  # the object's extent behind its origin
+    z = box.lo[2] + 0.5 * box.size[2]
+    yaw = yaw_for_axis(np.array([-d[1], d[0]]), ctx.current_yaw())
+    start = np.array([p0[0] - d[0] * (back + 0.02), p0[1] - d[1] * (back + 0.02), z])
+    ctx.grip_cmd = CLOSE
+    with ctx.phase("push_reach", obj=obj):
+        cur = sc.eef_pos()
+        above = start + [0, 0, max(0.06, box.hi[2] - z + 0.03)]
+        if not segment_clear(ctx, cur, above, hang=0.03, exclude=(obj,)):
+            z_travel = max(above[2], travel_height(ctx, cur, above, hang=0.03, exclude=(obj,)))
+            ctx.move([above[0], above[1], z_travel], yaw, tol=0.03, settle=False, max_steps=60)
+        ctx.move(above, yaw, tol=0.02, settle=False, max_steps=60)
+        ctx.move(start, yaw, tol=0.006, vmax=0.009, max_steps=40)
+    with ctx.phase("push", obj=obj):
+        goal = start + np.r_[d * (dist + 0.012), 0.0]
+        for _ in range(40):
+            if float((sc.pos(obj)[:2] - p0[:2]) @ d) >= dist - 0.003:
+                break
+            ctx.servo_step(goal, yaw, vmax=0.008)
+    with ctx.phase("push_retreat", obj=obj):
+        ctx.move(sc.eef_pos() - np.r_[d * 0.015, 0] + [0, 0, 0.05], yaw, tol=0.03, settle=False, max_steps=12)
 
 
 def slide_pinched(ctx: Context, obj: str, xy: np.ndarray, tol: float = 0.012) -> bool:

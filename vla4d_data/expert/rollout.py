@@ -40,6 +40,7 @@ def rollout(env, seed: int, max_steps: int | None = None) -> ExpertResult:
     ctx = P.Context(env=env, rng=rng, max_steps=max_steps)
     ctx.speed_scale = float(rng.uniform(0.9, 1.1))
     steps = plan_from_goal(env.goal(), env)
+    ctx.plan = list(steps)
     info: dict = {"plan": [s.describe() for s in steps], "speed_scale": round(ctx.speed_scale, 3)}
     reason = "plan_finished"
     try:
