@@ -306,6 +306,7 @@ def build(
     replay: Annotated[str, typer.Option(help="'states' (exact) or 'actions' (re-simulate, keep successes)")] = "states",
     drop_noops: Annotated[bool, typer.Option(help="Drop OpenVLA no-op steps")] = True,
     depth: Annotated[bool, typer.Option(help="Also write metric depth videos")] = True,
+    reflection: Annotated[bool, typer.Option(help="Table reflection (off: ~2x faster, different RGB)")] = True,
     encoder_threads: Annotated[int, typer.Option(help="Threads per video encoder (pinned: byte-identical output)")] = 1,
     overwrite: Annotated[bool, typer.Option(help="Replace a different dataset vla4d built at --output")] = False,
     manifest_out: Annotated[Path | None, typer.Option(
@@ -329,7 +330,7 @@ def build(
                              tasks=tuple(task or ()), demos_per_task=demos_per_task, shard_size=shard_size,
                              workers=workers, engine=engine, address=address, repo_id=repo_id,
                              cameras=tuple(camera) if camera else sim.DEFAULT_CAMERAS, height=height, width=width,
-                             fps=fps, replay=replay, drop_noops=drop_noops, depth=depth,
+                             fps=fps, replay=replay, drop_noops=drop_noops, depth=depth, reflection=reflection,
                              encoder_threads=encoder_threads, overwrite=overwrite, manifest_out=manifest_out,
                              check_manifest=check_manifest, scope=scope)
         summary = pl.run(cfg)

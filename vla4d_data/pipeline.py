@@ -82,6 +82,7 @@ class BuildConfig:
     replay: ReplayMode = "states"  # "states" (exact) or "actions" (re-simulate, keep successes)
     drop_noops: bool = True  # OpenVLA's no-op rule
     depth: bool = True  # metric depth videos
+    reflection: bool = True  # the table's mirror reflection (RenderConfig.reflection); False: ~2x faster, other RGB
     encoder_threads: int = 1  # pinned for byte-identical videos on every machine (see the module doc)
     overwrite: bool = False  # replace a different dataset vla4d built at `output`
     manifest_out: Path | None = None  # write the per-task manifest here (None: do not write one)
@@ -124,7 +125,7 @@ class BuildConfig:
         return RenderConfig(
             inputs=(source or self.input,), output=output, repo_id=self.repo_id, cameras=self.cameras,
             height=self.height, width=self.width, fps=self.fps, replay=self.replay, drop_noops=self.drop_noops,
-            depth=self.depth, overwrite=True, progress=False, demo_keys=demo_keys,
+            depth=self.depth, reflection=self.reflection, overwrite=True, progress=False, demo_keys=demo_keys,
         )
 
     def render_options(self) -> dict[str, Any]:
@@ -132,7 +133,7 @@ class BuildConfig:
         return {
             "repo_id": self.repo_id, "cameras": list(self.cameras), "height": self.height, "width": self.width,
             "fps": self.fps, "replay": self.replay, "drop_noops": self.drop_noops, "depth": self.depth,
-            "encoder_threads": self.encoder_threads,
+            "reflection": self.reflection, "encoder_threads": self.encoder_threads,
         }
 
     def to_dict(self) -> dict[str, Any]:
