@@ -328,8 +328,9 @@ class SimConfig:
     depth: bool = True  # render metric depth beside RGB
     # Mirror reflections (MuJoCo's mjRND_REFLECTION scene flag, on by default as in LIBERO) on materials with
     # reflectance > 0 (in LIBERO's scenes: bowls, plates, cabinets, stove knobs, table legs): each is drawn
-    # with the scene mirrored in it. False is the documented fast option: ~2.2x more frames per CPU second,
-    # ~1% of RGB pixels change (reflections gone), depth is identical (benchmarks/results/render.md).
+    # with the scene mirrored in it. False is the documented fast option: measured 1.87x / 1.73x more frames
+    # per CPU second at 128 / 256 px, 0.8% of RGB pixels change (mean |diff| 0.57 of 255, reflections gone),
+    # depth bit-identical (benchmarks/results/render.md).
     reflection: bool = True
 
     def __post_init__(self) -> None:
