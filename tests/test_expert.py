@@ -55,14 +55,11 @@ def test_open_loop_replay_reaches_success(spatial_env, spatial_demo):
     env, r = spatial_env, spatial_demo
     env.reset_from_xml(r.model_xml, r.states[0])
     np.testing.assert_array_equal(env.get_state(), r.states[0])
-    first = None
     for t, a in enumerate(r.actions):
-        if t == 1:
-            first = float(np.abs(env.get_state() - r.states[1]).max())
+        # Bit-exact: the expert records in the model rebuilt from its own XML, and reset_from_xml zeroes
+        # robosuite's gripper command level, so the replay retraces the demo state for state.
+        np.testing.assert_array_equal(env.get_state(), r.states[t], err_msg=f"step {t}")
         env.step(a)
-    # Not bit-exact: robosuite's gripper keeps a rate-limited internal command (-1 after the settle steps,
-    # 0 after reset_from_xml), so the first steps differ by ~1e-4; the replay must still succeed.
-    assert first is not None and first < 1e-2
     assert env.check_success()
 
 
@@ -82,3 +79,24 @@ def test_object_layout_perturbation_varies_target():
         assert np.all(np.abs(xy - [-0.12, -0.24]) < 0.03)  # ... but stays in its BDDL region
     finally:
         env.close()
+
+
+def test_plan_orders_steps_and_gives_slots_on_a_shared_region():
+    from vla4d_data.expert.goals import plan_from_goal
+
+    class FakeEnv:
+        def object_bodies(self):
+            return {"moka_pot_1": "m1", "moka_pot_2": "m2", "bowl_1": "b"}
+
+        def site_info(self, name):
+            return {"joints": ["drawer_joint"] if name == "cabinet_bottom_region" else []}
+
+    goal = [["on", "moka_pot_1", "stove_cook_region"], ["on", "moka_pot_2", "stove_cook_region"],
+            ["turnon", "stove_1"], ["in", "bowl_1", "cabinet_bottom_region"], ["close", "cabinet_bottom_region"]]
+    steps = plan_from_goal(goal, FakeEnv())
+    kinds = [s.kind for s in steps]
+    assert kinds[0] in ("turn_on", "open") and kinds[-1] == "close"
+    assert "open" in kinds and kinds.index("open") < kinds.index("place")
+    slots = {s.obj: s.slot for s in steps if s.kind == "place"}
+    assert slots["moka_pot_1"] == (0, 2) and slots["moka_pot_2"] == (1, 2)
+    assert slots["bowl_1"] == (0, 1)

@@ -77,3 +77,23 @@ def test_demo_model_from_another_machine_is_relocated_to_local_assets():
         assert sim.relocate_assets(foreign) == xml
         env.reset_from_xml(foreign, state)
         np.testing.assert_array_equal(env.get_state(), state)
+
+
+@pytest.mark.slow
+def test_replay_after_reset_from_xml_does_not_depend_on_env_history():
+    spec = sim.get_task("libero_spatial", 0)
+    actions = np.tile([0.2, 0.0, -0.1, 0.0, 0.0, 0.0, 1.0], (8, 1))
+    with sim.LiberoSim(spec, sim.SimConfig(render=False)) as env:
+        env.reset(seed=4)
+        xml, state = env.model_xml(), env.get_state()
+
+        def replay():
+            env.reset_from_xml(xml, state)
+            for a in actions:
+                env.step(a)
+            return env.get_state()
+
+        first = replay()
+        for _ in range(3):  # leave the gripper half closed
+            env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
+        np.testing.assert_array_equal(replay(), first)

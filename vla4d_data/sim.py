@@ -425,6 +425,11 @@ class LiberoSim:
         self._env.reset_from_xml_string(relocate_assets(model_xml))
         self._apply_render_flags()  # the rebuilt sim has a fresh render context
         self._sim.reset()
+        # robosuite keeps the gripper model object across reset_from_xml_string, and with it the gripper's
+        # rate-limited command level (Panda: moves 0.2 per step towards the commanded sign). Zero it, as a
+        # fresh reset does, so that a replay does not depend on what this env did before.
+        gripper = self._env.env.robots[0].gripper
+        gripper.current_action = np.zeros(gripper.dof)
         if state is not None:
             self.set_state(state)
 

@@ -37,6 +37,10 @@ def rollout(env, seed: int, max_steps: int | None = None) -> ExpertResult:
     rng = np.random.default_rng([int(seed), 0x5EED])
     layout = prepare_layout(env, seed, rng, perturb=suite in PERTURB_SUITES)
     model_xml = env.model_xml()
+    # Record in the model rebuilt from its own XML, exactly as a replay restores it (the saved MJCF does not
+    # round-trip the BDDL-built model bit for bit, and reset_from_xml zeroes robosuite's gripper command
+    # level): an open-loop replay from model_xml + states[0] then reproduces the demo.
+    env.reset_from_xml(model_xml, env.get_state())
     ctx = P.Context(env=env, rng=rng, max_steps=max_steps)
     ctx.speed_scale = float(rng.uniform(0.9, 1.1))
     steps = plan_from_goal(env.goal(), env)
