@@ -34,8 +34,11 @@ class TrendConfig:
     trans_eps: float = 0.05
     # Rotation norm below which a step has no rotation direction (and may be still).
     rot_eps: float = 0.05
-    # Longest chunk in seconds, converted to steps at the episode's fps (1 s = 20 steps at 20 Hz).
-    max_duration_s: float | None = 1.0
+    # Longest chunk in seconds, converted to steps at the episode's fps (0.5 s = 10 steps at 20 Hz). Chosen on
+    # benchmarks/results/chunk_executability.md (17 expert episodes, 4 suites, each chunk's mean action held
+    # open loop): 0.5 s vs 1.0 s keeps 94% success and cuts the eef path error from 5.6 to 3.5 mm mean,
+    # 17.7 to 10.3 mm max, for 5.1 instead of 6.5 frames per chunk; 2.0 s is worse on every measure.
+    max_duration_s: float | None = 0.5
     # Longest chunk in steps; when set it overrides `max_duration_s` and does not scale with fps.
     max_len: int | None = None
 

@@ -38,6 +38,8 @@ from annotate.run import (
 from annotate.stats import EpisodeChunks, chunk_stats
 from vla4d_data.constants import ACTION, OBS_JOINT_POS, OBS_STATE, RUN_FILE
 
+TREND_1S = TrendConfig(max_duration_s=1.0)
+
 FPS = 20
 OPEN, CLOSE = -1.0, 1.0
 X, Y, Z = [0.5, 0, 0, 0, 0, 0], [0, 0.5, 0, 0, 0, 0], [0, 0, 0.5, 0, 0, 0]
@@ -117,7 +119,8 @@ def chunked(source, tmp_path_factory) -> tuple[Path, dict, object]:
     """(output root, digest of the input before the run, summary)."""
     before = tree_digest(source)
     out = tmp_path_factory.mktemp("chunked") / "tiny_chunked"
-    summary = run_chunk(ChunkRunConfig(source, out, progress=False))
+    # 1 s chunks (not the 0.5 s default) so that the tiny dataset's 20-step runs stay one chunk each.
+    summary = run_chunk(ChunkRunConfig(source, out, method_config=TREND_1S, progress=False))
     return out, before, summary
 
 
@@ -167,7 +170,7 @@ def test_chunk_sidecars(chunked, source):
     out, _, _ = chunked
     ann = json.loads((out / ANNOTATION_FILE).read_text())
     assert ann["method"] == "trend" and ann["params"] == json.loads(
-        json.dumps(dataclasses.asdict(TrendConfig()))
+        json.dumps(dataclasses.asdict(TREND_1S))
     )
     assert (ann["num_samples"], ann["num_episodes"], ann["num_frames"], ann["fps"]) == (10, 3, 120, FPS)
     assert ann["edited_by_hand"] is False and ann["edited_episodes"] == []

@@ -128,10 +128,12 @@ def test_trend_gripper_flip_is_a_boundary():
 
 def test_trend_max_len_splits_in_steps_and_seconds():
     a = steps((45, X, OPEN))
-    assert trend_starts(a, fps=20.0).tolist() == [0, 20, 40]  # default 1 s = 20 steps
-    assert trend_starts(a, fps=10.0).tolist() == [0, 10, 20, 30, 40]  # 1 s = 10 steps at 10 Hz
+    assert trend_starts(a, fps=20.0).tolist() == [0, 10, 20, 30, 40]  # default 0.5 s = 10 steps
+    assert trend_starts(a, fps=10.0).tolist() == [0, 5, 10, 15, 20, 25, 30, 35, 40]  # 5 steps at 10 Hz
+    one_s = TrendConfig(max_duration_s=1.0)
+    assert trend_starts(a, fps=20.0, config=one_s).tolist() == [0, 20, 40]
     assert trend_starts(a, fps=10.0, config=TrendConfig(max_len=15)).tolist() == [0, 15, 30]
-    assert trend_starts(steps((25, STILL, OPEN))).tolist() == [0, 20]  # still chunks are bounded too
+    assert trend_starts(steps((25, STILL, OPEN))).tolist() == [0, 10, 20]  # still chunks are bounded too
 
 
 def test_trend_rotation_direction_and_onset():
