@@ -1,10 +1,12 @@
-"""Frames/s per process of the render stage, two views RGB + depth, against a floor and the naive path.
+"""Frames/s of the render stage, two views RGB + depth: floor / naive / ours, the fast option, GL threads.
 
-One "frame" = both cameras (agentview + wrist), RGB and depth, at one control step. Measured, in one run
-and one process, on the same scripted libero_spatial demo:
+One "frame" = both cameras (agentview + wrist), RGB and depth, at one control step. Sections (``--bench``):
+
+``frames`` (default; the original table), in one run and one process, on the same scripted libero_spatial
+demo, best of 2:
 
 * floor: a bare MuJoCo loop (``mjv_updateScene`` + ``mjr_render`` + one ``mjr_readPixels`` of RGB and
-  depth per camera) on the same model with the same scene flags (LIBERO's 4x MSAA, table reflection),
+  depth per camera) on the same model with the same scene flags (LIBERO's 4x MSAA, reflections),
   after ``mj_forward`` of each recorded state: what rendering these scenes costs at all;
 * naive: LIBERO's own observation path, ``env.step(action)`` of an ``OffScreenRenderEnv`` with
   ``camera_depths=True``: physics plus robosuite's rendering of both views (the usual way to re-render);
@@ -12,16 +14,44 @@ and one process, on the same scripted libero_spatial demo:
 * ours/run: ``render.run`` end to end, LeRobot writing included (image staging, AV1 + HEVC encoding,
   parquet, stats), which is the number to plan a dataset with.
 
+``reflection``: the fast option (``RenderConfig/SimConfig(reflection=False)``: MuJoCo's mjRND_REFLECTION off)
+against the default on one sim and the same states, passes interleaved, medians; speed-up and image
+difference (mean / fraction / max RGB, depth).
+
+``threads``: total frames per wall second of 1 or 2 rendering processes (demos dealt round robin, a
+barrier before rendering) for each Mesa llvmpipe rasteriser thread count ``LP_NUM_THREADS`` (``--lp``).
+
+``task``: a whole task's demos (``--task-demos``, per-demo resets included), ``render.run`` against LIBERO's
+naive replay (``env.reset()`` + ``reset_from_xml_string`` + first state per demo, ``env.step`` with camera
+observations), total wall and CPU, each pass from scratch; ``--task-fast`` adds ``reflection=False``.
+
 LIBERO is reached only through ``vla4d_data.sim`` (``sim._libero()`` for the naive path's env class).
 
-Run: .venv/bin/python benchmarks/render.py [--frames 20] [--sizes 128 256]
+Run: .venv/bin/python benchmarks/render.py [--bench frames reflection threads task] [--frames 20]
+     [--sizes 128 256] [--repeats 3] [--json benchmarks/results/render.json]
 
-Measured 2026-12-12 on the 2-core shared dev machine (Mesa llvmpipe via EGL, load average 3-8, so wall
-numbers are noisy; CPU seconds are the stable measure). Frames per CPU second, 20-step demo:
-floor 4.18 / 3.80, naive 3.94 / 3.61, ours 4.27 / 3.82 at 128 / 256 px: ours = floor (the same GL calls,
-identical pictures), naive is ~6-8% slower (physics and robosuite's obs dict on top of the same renders).
-render.run on a 150-step demo: 2.99 (128) and 2.49 (256) frames per CPU second end to end (1.7 per wall s),
-LeRobot writing 28 / 62 ms per frame, restore from model_xml 1.7-2.7 s CPU per demo.
+Measured on the 2-core shared dev machine (Mesa llvmpipe via EGL, load average 3-10, so wall numbers are
+noisy; CPU seconds are the stable measure). Exact commands and all passes: benchmarks/results/render.md
+and render.json.
+
+frames (2026-12-12), frames per CPU second, 20-step demo: floor 4.18 / 3.80, naive 3.94 / 3.61, ours
+4.27 / 3.82 at 128 / 256 px: ours = floor (the same GL calls, identical pictures), naive is ~6-8% slower
+(physics and robosuite's obs dict on top of the same renders). render.run on a 150-step demo: 2.99 (128)
+and 2.49 (256) frames per CPU second end to end (1.7 per wall s), LeRobot writing 28 / 62 ms per frame,
+restore from model_xml 1.7-2.7 s CPU per demo.
+
+reflection (medians of 3): off renders 7.69 vs 4.12 frames per CPU s at 128 px (1.87x; wall 1.89x) and
+6.22 vs 3.60 at 256 (1.73x; wall 1.80x); 0.8% of RGB pixels change (mean |diff| 0.57 of 255, max 133:
+the mirror images in bowls, plates, cabinet, knobs, table legs), depth bit-identical.
+
+threads (48 frames at 128 px, restores included, median of 2 rounds): frames/s wall LP_NUM_THREADS x
+processes: 1x1 1.12, 1x2 1.16, 2x1 0.83 (llvmpipe's default here), 2x2 1.09; CPU per frame equal for 1
+and 2 threads. No clear winner between 1 and 2 threads with 2 processes, so the LP_NUM_THREADS default is
+left to Mesa; 2 worker processes are recommended (+31-40%).
+
+task (5 demos x 20 steps at 128 px, median of 2): naive 56.3 s CPU / 90.1 s wall, render.run 43.2 / 53.3
+(naive / ours = 1.30x CPU, 1.69x wall), render.run with reflection=False 31.9 / 37.1 (1.77x CPU, 2.43x
+wall): one scene rebuild per demo instead of naive's two, no physics.
 """
 
 from __future__ import annotations
