@@ -129,3 +129,14 @@ def test_preview_writes_video_and_contact_sheet(dataset, tmp_path):
     assert sheet.shape[0] > 300 and sheet.std() > 10
     with pytest.raises(ValueError, match="no episode 7"):
         run_preview(PreviewConfig(dataset=dataset, episode=7, out=tmp_path))
+
+
+def test_unfinished_build_output_is_not_valid(dataset, tmp_path):
+    ds = _copy(dataset, tmp_path)
+    run_file = ds / "meta" / "vla4d" / "run.json"
+    record = json.loads(run_file.read_text())
+    run_file.write_text(json.dumps(record | {"shards": ["libero_spatial-00-0000-0001"]}))  # as `vla4d build` writes
+    msg = _messages(val.run(val.ValidateConfig(ds, sample_frames=0)))
+    assert "COMPLETE" in msg and "not finished" in msg
+    partial = ds.rename(tmp_path / "ds.partial")
+    assert ".partial folder" in _messages(val.run(val.ValidateConfig(partial, sample_frames=0)))

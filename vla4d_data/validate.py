@@ -254,6 +254,22 @@ def _check_manifest(path: Path, eps_df, rep: _Report) -> None:
                 rep.add(str(path), None, None, f"task '{task}': {have[k]} {k}, manifest says {counts[k]}")
 
 
+def _check_complete(root: Path, rep: _Report) -> None:
+    """A ``vla4d build`` output (its run record lists shards) is complete only with its COMPLETE marker."""
+    from vla4d_data.pipeline_merge import COMPLETE_FILE
+
+    run_file = root / C.RUN_FILE
+    if root.name.endswith(".partial"):
+        rep.add(str(root), None, None, "a .partial folder: an unfinished run's output, not a dataset")
+    try:
+        built = run_file.exists() and "shards" in json.loads(run_file.read_text())
+    except json.JSONDecodeError:
+        rep.add(C.RUN_FILE, None, None, "unreadable JSON")
+        return
+    if built and not (root / COMPLETE_FILE).is_file():
+        rep.add(COMPLETE_FILE, None, None, "missing: this vla4d build output was not finished (rerun the build)")
+
+
 def run(cfg: ValidateConfig) -> list[Problem]:
     """Checks the dataset; returns every problem found (empty list: valid)."""
     import pyarrow.parquet as pq
@@ -264,6 +280,7 @@ def run(cfg: ValidateConfig) -> list[Problem]:
     if not info_path.exists():
         return [Problem(str(root), None, None, "not a LeRobot dataset: meta/info.json is missing")]
     info = json.loads(info_path.read_text())
+    _check_complete(root, rep)
     _check_schema(info, rep)
     try:
         from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
