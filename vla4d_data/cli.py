@@ -16,6 +16,16 @@ from vla4d_data import sim, tasks_manifest
 app = typer.Typer(help="vla4d: spatiotemporal robot-learning data from LIBERO.", no_args_is_help=True)
 console = Console()
 
+# Render options shared by `vla4d render` and `vla4d build` (one definition, one help text).
+CameraOpt = Annotated[list[str] | None, typer.Option(help="Cameras (repeatable); default agentview, wrist")]
+HeightOpt = Annotated[int, typer.Option(help="Image height (px)")]
+WidthOpt = Annotated[int, typer.Option(help="Image width (px)")]
+FpsOpt = Annotated[int, typer.Option(help="Frame rate; must divide the 20 Hz control rate")]
+ReplayOpt = Annotated[str, typer.Option(help="'states' (exact) or 'actions' (re-simulate, keep successes)")]
+DropNoopsOpt = Annotated[bool, typer.Option(help="Drop OpenVLA no-op steps")]
+DepthOpt = Annotated[bool, typer.Option(help="Also write metric depth videos")]
+ReflectionOpt = Annotated[bool, typer.Option(help="Table reflection (off: ~1.8x faster, different RGB)")]
+
 
 def _fail(err: Exception) -> None:
     console.print(f"[red]error:[/red] {err}", markup=True, highlight=False)
@@ -91,9 +101,9 @@ def snapshot(
     suite: Annotated[str, typer.Argument(help="libero_spatial, libero_object, libero_goal or libero_10")],
     task: Annotated[str, typer.Argument(help="Task index (0-9) or full task name")],
     out: Annotated[Path, typer.Option(help="Output folder")] = Path("out/snapshot"),
-    camera: Annotated[list[str] | None, typer.Option(help="Cameras (repeatable); default agentview, wrist")] = None,
-    height: Annotated[int, typer.Option(help="Image height (px)")] = 128,
-    width: Annotated[int, typer.Option(help="Image width (px)")] = 128,
+    camera: CameraOpt = None,
+    height: HeightOpt = 128,
+    width: WidthOpt = 128,
     init_state: Annotated[int, typer.Option(help="Benchmark init state to show")] = 0,
 ) -> None:
     """Write both views and a colour-mapped depth image of a task's init state as PNG."""
@@ -251,13 +261,14 @@ def render(
     inputs: Annotated[list[Path], typer.Argument(help="LIBERO *_demo.hdf5 files or folders holding them")],
     output: Annotated[Path, typer.Option(help="Dataset root to create (must not hold another dataset)")],
     repo_id: Annotated[str, typer.Option(help="LeRobot repo id recorded in the dataset")] = "vla4d/libero_rendered",
-    camera: Annotated[list[str] | None, typer.Option(help="Cameras (repeatable); default agentview, wrist")] = None,
-    height: Annotated[int, typer.Option(help="Image height (px)")] = 128,
-    width: Annotated[int, typer.Option(help="Image width (px)")] = 128,
-    fps: Annotated[int, typer.Option(help="Frame rate; must divide the 20 Hz control rate")] = 20,
-    replay: Annotated[str, typer.Option(help="'states' (exact) or 'actions' (re-simulate, keep successes)")] = "states",
-    drop_noops: Annotated[bool, typer.Option(help="Drop OpenVLA no-op steps")] = True,
-    depth: Annotated[bool, typer.Option(help="Also write metric depth videos")] = True,
+    camera: CameraOpt = None,
+    height: HeightOpt = 128,
+    width: WidthOpt = 128,
+    fps: FpsOpt = 20,
+    replay: ReplayOpt = "states",
+    drop_noops: DropNoopsOpt = True,
+    depth: DepthOpt = True,
+    reflection: ReflectionOpt = True,
     max_demos: Annotated[int | None, typer.Option(help="Render at most this many demos")] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace a dataset vla4d wrote at --output")] = False,
 ) -> None:
@@ -269,7 +280,8 @@ def render(
     try:
         cfg = RenderConfig(inputs=tuple(inputs), output=output, repo_id=repo_id,
                            cameras=tuple(camera) if camera else sim.DEFAULT_CAMERAS, height=height, width=width,
-                           fps=fps, replay=replay, drop_noops=drop_noops, depth=depth, max_demos=max_demos,
+                           fps=fps, replay=replay, drop_noops=drop_noops, depth=depth, reflection=reflection,
+                           max_demos=max_demos,
                            overwrite=overwrite)
         report = rd.run(cfg)
     except (ValueError, NotImplementedError, FileNotFoundError, lerobot_io.OutputExistsError, sim.SimError) as err:
@@ -299,14 +311,14 @@ def build(
     engine: Annotated[str, typer.Option(help="'local' (processes) or 'ray'")] = "local",
     address: Annotated[str | None, typer.Option(help="Ray cluster address (default: a local instance)")] = None,
     repo_id: Annotated[str, typer.Option(help="LeRobot repo id recorded in the dataset")] = "vla4d/libero",
-    camera: Annotated[list[str] | None, typer.Option(help="Cameras (repeatable); default agentview, wrist")] = None,
-    height: Annotated[int, typer.Option(help="Image height (px)")] = 128,
-    width: Annotated[int, typer.Option(help="Image width (px)")] = 128,
-    fps: Annotated[int, typer.Option(help="Frame rate; must divide the 20 Hz control rate")] = 20,
-    replay: Annotated[str, typer.Option(help="'states' (exact) or 'actions' (re-simulate, keep successes)")] = "states",
-    drop_noops: Annotated[bool, typer.Option(help="Drop OpenVLA no-op steps")] = True,
-    depth: Annotated[bool, typer.Option(help="Also write metric depth videos")] = True,
-    reflection: Annotated[bool, typer.Option(help="Table reflection (off: ~2x faster, different RGB)")] = True,
+    camera: CameraOpt = None,
+    height: HeightOpt = 128,
+    width: WidthOpt = 128,
+    fps: FpsOpt = 20,
+    replay: ReplayOpt = "states",
+    drop_noops: DropNoopsOpt = True,
+    depth: DepthOpt = True,
+    reflection: ReflectionOpt = True,
     encoder_threads: Annotated[int, typer.Option(help="Threads per video encoder (pinned: byte-identical output)")] = 1,
     overwrite: Annotated[bool, typer.Option(help="Replace a different dataset vla4d built at --output")] = False,
     manifest_out: Annotated[Path | None, typer.Option(
