@@ -86,7 +86,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"{100 * row['success_rate']:5.1f}%  len mean {row['mean_length']:6.1f} max {row['max_length']:4d}"
                   f"  {row['seconds']:6.1f}s  {row['failures'] or ''}", flush=True)
             args.out.parent.mkdir(parents=True, exist_ok=True)
-            args.out.write_text(json.dumps({"seeds": seeds, "tasks": rows}, indent=1))
+            report = {"command": " ".join([Path(sys.executable).name, *sys.argv]), "seeds": seeds,
+                      "max_steps": args.max_steps, "versions": sim.versions(), "tasks": rows}
+            args.out.write_text(json.dumps(report, indent=1))
     print("\nsuite           task  succ/att   rate   mean   max  name")
     for r in rows:
         print(f"{r['suite']:15s} {r['index']:4d}  {r['successes']:3d}/{r['attempts']:<3d} "

@@ -141,6 +141,9 @@ def run_step(ctx: P.Context, st: Step) -> None:
             if env.joint_info(joint)["type"] == "slide":
                 P.close_drawer(ctx, st.obj)
                 return
+            if env.joint_info(joint)["type"] == "hinge" and abs(env.joint_info(joint)["axis"][2]) > 0.9:
+                P.close_door(ctx, st.obj)
+                return
         raise P.PrimitiveFailed(f"no primitive to close {st.obj}")
     if st.kind == "turn_on":
         with ctx.phase("step", step=st.describe()):
@@ -151,11 +154,21 @@ def run_step(ctx: P.Context, st: Step) -> None:
             xy, _, _, _ = place_target(ctx, st)
             if not P.slide_pinched(ctx, st.obj, xy):
                 P.push(ctx, st.obj, xy)
+            # the rim can slip out of the pinch: take it again from where it stopped
+            for _ in range(2):
+                if np.linalg.norm(ctx.scene.pos(st.obj)[:2] - xy) < 0.02 or ctx.env.check_success():
+                    break
+                if not P.slide_pinched(ctx, st.obj, xy):
+                    break
         return
     if st.kind == "place":
         with ctx.phase("step", step=st.describe()):
             P.pick(ctx, st.obj)
             xy, support_z, min_z, _ = place_target(ctx, st)
-            P.place(ctx, st.obj, xy, support_z, st.mode, exclude=(), min_z=min_z)
+            half = None
+            if st.mode == "in" and st.target in env.site_names():
+                info = env.site_info(st.target)
+                half = np.abs(info["xmat"] @ info["size"])[:2]
+            P.place(ctx, st.obj, xy, support_z, st.mode, exclude=(), min_z=min_z, region_half=half)
         return
     raise P.PrimitiveFailed(f"no primitive for step {st.describe()}")

@@ -297,9 +297,11 @@ def pick(ctx: Context, obj: str) -> Grasp:
     return g
 
 
-def lower_until_supported(ctx: Context, dest: np.ndarray, yaw: float, obj: str, max_steps: int = 60) -> None:
-    """Lowers the held object toward ``dest`` and stops early once it rests on something (it stops sinking
-    although the hand is still being driven down)."""
+def lower_until_supported(ctx: Context, dest: np.ndarray, yaw: float, obj: str, support_z: float,
+                          max_steps: int = 60) -> None:
+    """Lowers the held object toward ``dest`` and stops early once it rests on its support (it stops sinking
+    within 2 cm of ``support_z`` although the hand is still being driven down). Stalled higher up, it keeps
+    pressing, which seats an object that caught on a rim."""
     sc = ctx.scene
     target_R = G.rot_z(yaw) @ G.R_DOWN
     zs = []
@@ -310,16 +312,29 @@ def lower_until_supported(ctx: Context, dest: np.ndarray, yaw: float, obj: str, 
             return
         ctx.servo_step(dest, yaw, 0.007)
         zs.append(float(sc.pos(obj)[2]))
-        if len(zs) >= 6 and zs[-5] - zs[-1] < 0.001 and sc.eef_pos()[2] > dest[2] + 0.004:
+        if (len(zs) >= 6 and zs[-5] - zs[-1] < 0.001 and sc.eef_pos()[2] > dest[2] + 0.004
+                and sc.box(obj).lo[2] < support_z + 0.02):
             return
 
 
 def place(ctx: Context, obj: str, xy: np.ndarray, support_z: float, mode: str, exclude: tuple[str, ...],
-          drop: float = 0.01, min_z: float = -np.inf) -> None:
+          drop: float = 0.01, min_z: float = -np.inf, region_half: np.ndarray | None = None) -> None:
     """Carries the held ``obj`` so its origin ends above ``xy`` and releases it with its bottom ``drop``
-    above ``support_z``."""
+    above ``support_z``. With ``region_half`` (the target box's world x/y half extents) the hand turns a
+    quarter turn on the way when that makes the object's footprint fit the box (a book into a slot)."""
     sc = ctx.scene
     yaw = ctx.current_yaw()
+    if region_half is not None:
+        _, ext, _, u = footprint(sc.points(obj))
+        w = np.array([-u[1], u[0]])
+
+        def overhang(rot: float) -> float:
+            R2 = G.rot_z(rot)[:2, :2]
+            span = np.abs(R2 @ u) * ext[0] + np.abs(R2 @ w) * ext[1]
+            return float(np.maximum(span - 2 * np.asarray(region_half)[:2], 0).sum())
+
+        if overhang(np.pi / 2) + 0.01 < overhang(0.0):
+            yaw = min(yaw + np.pi / 2, yaw - np.pi / 2, key=abs)
     with ctx.phase("carry", obj=obj, mode=mode):
         eef = sc.eef_pos()
         off = eef - sc.pos(obj)
@@ -337,7 +352,7 @@ def place(ctx: Context, obj: str, xy: np.ndarray, support_z: float, mode: str, e
         dest = np.array([xy[0] + off[0], xy[1] + off[1], max(support_z + hang + drop, min_z)])
         ctx.move([dest[0], dest[1], z_travel], yaw, tol=0.006, max_steps=40)
     with ctx.phase("lower", obj=obj):
-        lower_until_supported(ctx, dest, yaw, obj)
+        lower_until_supported(ctx, dest, yaw, obj, support_z)
     with ctx.phase("release", obj=obj):
         ctx.set_gripper(OPEN, min_steps=4, max_steps=10)
     with ctx.phase("retreat", obj=obj):
@@ -501,6 +516,67 @@ def close_drawer(ctx: Context, name: str, tilt: float = np.deg2rad(45)) -> None:
                                       vmax=0.009 * ctx.speed_scale))
     with ctx.phase("retreat", joint=joint):
         move_R(ctx, sc.eef_pos() + pull * 0.05 + [0, 0, 0.04], R, tol=0.02, settle=False, max_steps=20)
+
+
+def door_geometry(ctx: Context, joint: str) -> tuple[np.ndarray, np.ndarray, float, float, float, float]:
+    """(hinge xy, door direction u (unit xy, hinge -> door centre), door length, z_lo, z_hi, closing sign) of a
+    vertical-axis hinged door; the closing sign is the direction q must move toward 0."""
+    env, m, d = ctx.env, ctx.scene.m, ctx.scene.d
+    info = env.joint_info(joint)
+    body = int(m.jnt_bodyid[m.joint(joint).id])
+    pts = G.geoms_points(m, d, G.collision_geoms(m, body))
+    hinge = info["anchor"][:2]
+    rel = pts[:, :2] - hinge
+    c = rel.mean(0)
+    u = c / np.linalg.norm(c)
+    length = float((rel @ u).max())
+    sign = 1.0 if info["qpos"] < 0 else -1.0
+    sign *= 1.0 if info["axis"][2] >= 0 else -1.0
+    return hinge, u, length, float(pts[:, 2].min()), float(pts[:, 2].max()), sign
+
+
+def close_door(ctx: Context, name: str, lead: float = 0.3, tol: float = 0.004) -> None:
+    """Sweeps a vertical-axis hinged door (a microwave's) shut: the closed fingers, pointing down, press on the
+    door's face about 60 % of the way out from the hinge and follow it around the hinge as it turns."""
+    env = ctx.env
+    joint = slide_target_joint(ctx, name)
+    hinge, u, length, z_lo, z_hi, sign = door_geometry(ctx, joint)
+    q0 = env.joint_info(joint)["qpos"]
+    rho = 0.6 * length
+    z = z_lo + 0.45 * (z_hi - z_lo)
+    sc = ctx.scene
+
+    def frame(q: float) -> tuple[np.ndarray, np.ndarray]:
+        uq = G.rot_z(sign * (abs(q0) - abs(q)))[:2, :2] @ u
+        vq = sign * np.array([-uq[1], uq[0]])  # the door's motion direction while closing
+        return uq, vq
+
+    def pusher(q: float, ahead: float, off: float) -> np.ndarray:
+        uq, vq = frame(q)
+        ua = G.rot_z(sign * ahead)[:2, :2] @ uq
+        va = G.rot_z(sign * ahead)[:2, :2] @ vq
+        xy = hinge + rho * ua - off * va
+        return np.array([xy[0], xy[1], z])
+
+    ctx.grip_cmd = CLOSE
+    with ctx.phase("reach_door", joint=joint):
+        start = pusher(q0, 0.0, 0.045)
+        uq, _ = frame(q0)
+        yaw = yaw_for_axis(uq, ctx.current_yaw())
+        above = start + [0, 0, z_hi - z + 0.05]
+        ctx.move(above, yaw, tol=0.02, settle=False, max_steps=70)
+        ctx.move(start, yaw, tol=0.01, vmax=0.009, max_steps=40)
+    with ctx.phase("sweep_door", joint=joint):
+        for _ in range(90):
+            q = env.joint_info(joint)["qpos"]
+            if q * np.sign(q0) < tol:  # at (or pushed just past) the closed end
+                break
+            uq, _ = frame(q)
+            yaw = yaw_for_axis(uq, ctx.current_yaw())
+            ctx.servo_step(pusher(q, lead, 0.02), yaw, vmax=0.009)
+    with ctx.phase("retreat", joint=joint):
+        _, vq = frame(env.joint_info(joint)["qpos"])
+        ctx.move(sc.eef_pos() - np.r_[vq * 0.04, 0] + [0, 0, 0.04], None, tol=0.02, settle=False, max_steps=20)
 
 
 def turn_knob(ctx: Context, name: str, angle: float = 0.9) -> None:
