@@ -300,7 +300,7 @@ def pick(ctx: Context, obj: str) -> Grasp:
 def lower_until_supported(ctx: Context, dest: np.ndarray, yaw: float, obj: str, support_z: float,
                           max_steps: int = 60) -> None:
     """Lowers the held object toward ``dest`` and stops early once it rests on its support (it stops sinking
-    within 2 cm of ``support_z`` although the hand is still being driven down). Stalled higher up, it keeps
+    within 6 cm of ``support_z`` although the hand is still being driven down). Stalled higher up, it keeps
     pressing, which seats an object that caught on a rim."""
     sc = ctx.scene
     target_R = G.rot_z(yaw) @ G.R_DOWN
@@ -313,7 +313,7 @@ def lower_until_supported(ctx: Context, dest: np.ndarray, yaw: float, obj: str, 
         ctx.servo_step(dest, yaw, 0.007)
         zs.append(float(sc.pos(obj)[2]))
         if (len(zs) >= 6 and zs[-5] - zs[-1] < 0.001 and sc.eef_pos()[2] > dest[2] + 0.004
-                and sc.box(obj).lo[2] < support_z + 0.02):
+                and sc.box(obj).lo[2] < support_z + 0.06):
             return
 
 
