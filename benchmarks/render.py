@@ -71,9 +71,10 @@ from typing import Any, Self
 import numpy as np
 
 from vla4d_data import sim
-from vla4d_data.libero_hdf5 import DemoWriter, open_demo_file
+from vla4d_data.libero_hdf5 import open_demo_file
 from vla4d_data.render import render_demo, restore, run
 from vla4d_data.render_config import RenderConfig
+from vla4d_data.scripted import record_states, write_demo_file
 
 TASK = ("libero_spatial", 0)
 CAMERAS = ("agentview", "robot0_eye_in_hand")
@@ -94,27 +95,8 @@ def scripted_demos(path: Path, steps: int, seeds: list[int]) -> None:
     actions[:, 1] = 0.2 * np.sin(4 * np.pi * t / steps)
     actions[:, 2] = -0.1
     actions[:, 6] = np.where(t < steps // 2, -1.0, 1.0)
-    recorded = []
-    with sim.LiberoSim(task, sim.SimConfig(render=False)) as env:
-        for seed in seeds:
-            env.reset(seed=seed)
-            xml = env.model_xml()
-            env.reset_from_xml(xml, env.get_state())
-            states = []
-            for a in actions:
-                states.append(env.get_state())
-                env.step(a)
-            recorded.append((np.array(states), xml))
-    pi = {"problem_name": task.scene, "domain_name": "robosuite", "language_instruction": task.language}
-    with DemoWriter(
-        path,
-        problem_info=pi,
-        bddl_file_name=str(task.bddl_path),
-        bddl_content=task.bddl_path.read_text(),
-        env_args={"env_name": task.scene},
-    ) as w:
-        for states, xml in recorded:
-            w.add_demo(actions, states, xml)
+    recorded = record_states(task, actions, seeds)
+    write_demo_file(path, task, [(actions, states, xml) for states, xml in recorded])
 
 
 class Clock:

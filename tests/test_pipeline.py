@@ -26,8 +26,8 @@ import pytest
 from vla4d_data import constants as C
 from vla4d_data import pipeline, pipeline_merge, sim
 from vla4d_data import validate as val
-from vla4d_data.libero_hdf5 import DemoWriter
 from vla4d_data.pipeline_manifest import ManifestMismatch
+from vla4d_data.scripted import write_demo_file
 
 pytestmark = pytest.mark.slow
 
@@ -64,11 +64,7 @@ def demos(tmp_path_factory) -> Path:
                 recorded.append((acts, np.array(states), xml))
         path = pipeline.demo_file_path(root, task)
         path.parent.mkdir(parents=True, exist_ok=True)
-        pi = {"problem_name": task.scene, "domain_name": "robosuite", "language_instruction": task.language}
-        with DemoWriter(path, problem_info=pi, bddl_file_name=task.bddl_file,
-                        bddl_content=task.bddl_path.read_text(), env_args={"env_name": task.scene}) as w:
-            for acts, states, xml in recorded:
-                w.add_demo(acts, states, xml)
+        write_demo_file(path, task, recorded)
     with h5py.File(pipeline.demo_file_path(root, sim.get_task("libero_spatial", 1)), "r+") as f:
         f["data/demo_1/actions"][3, 0] = np.nan
     return root

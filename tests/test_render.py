@@ -15,10 +15,11 @@ import pytest
 
 from vla4d_data import constants as C
 from vla4d_data import lerobot_io, sim
-from vla4d_data.libero_hdf5 import DemoWriter, open_demo_file
+from vla4d_data.libero_hdf5 import open_demo_file
 from vla4d_data.render import RenderError, run
 from vla4d_data.render_actions import compose_actions, noop_mask, plan_frames
 from vla4d_data.render_config import RenderConfig
+from vla4d_data.scripted import record_states, write_demo_file
 
 TABLE_Z = 0.9  # libero_spatial table top, metres (tests/test_sim_geometry.py reads it from the model)
 
@@ -122,30 +123,12 @@ def demo_path(tmp_path_factory):
     demo); demo_2: its states deleted; demo_3: a NaN action."""
     task = sim.get_task("libero_spatial", 0)
     actions = _scripted_actions()
-    with sim.LiberoSim(task, sim.SimConfig(render=False)) as env:
-        env.reset(seed=7)
-        xml = env.model_xml()
-        # Record in the model rebuilt from its own saved XML, as an actions replay will run it. (Recording in
-        # the BDDL-built model instead gives a state error of ~0.05 at step 1-5 in the gripper fingers when
-        # replayed: the saved MJCF does not round-trip the model exactly. Real LIBERO demos have this drift.)
-        env.reset_from_xml(xml, env.get_state())
-        states = []
-        for a in actions:
-            states.append(env.get_state())
-            env.step(a)
-    states = np.array(states)
+    # Recorded in the model rebuilt from its own saved XML, as an actions replay will run it
+    # (vla4d_data.scripted.record_states).
+    [(states, xml)] = record_states(task, actions, [7])
     path = tmp_path_factory.mktemp("demos") / f"{task.name}_demo.hdf5"
-    pi = {"problem_name": task.scene, "domain_name": "robosuite", "language_instruction": task.language}
-    with DemoWriter(
-        path,
-        problem_info=pi,
-        bddl_file_name=str(task.bddl_path),
-        bddl_content=task.bddl_path.read_text(),
-        env_args={"env_name": task.scene},
-    ) as w:
-        w.add_demo(actions, states, "<mujoco><worldbody><geom type='nope'/></worldbody></mujoco>")
-        for _ in range(3):
-            w.add_demo(actions, states, xml)
+    bad_model = "<mujoco><worldbody><geom type='nope'/></worldbody></mujoco>"
+    write_demo_file(path, task, [(actions, states, bad_model)] + [(actions, states, xml)] * 3)
     with h5py.File(path, "r+") as f:
         del f["data/demo_2/states"]
         f["data/demo_3/actions"][5, 0] = np.nan
