@@ -17,8 +17,8 @@ from vla4d_data import constants as C
 from vla4d_data import lerobot_io, sim
 from vla4d_data.libero_hdf5 import open_demo_file
 from vla4d_data.render import RenderError, run
-from vla4d_data.render_actions import compose_actions, noop_mask, plan_frames
-from vla4d_data.render_config import RenderConfig
+from vla4d_data.render_actions import compose_actions, noop_mask, plan_frames, plan_substep_frames
+from vla4d_data.render_config import PHYSICS_HZ, SUBSTEP_FPS, SUBSTEPS_PER_CONTROL, RenderConfig
 from vla4d_data.scripted import record_states, write_demo_file
 
 TABLE_Z = 0.9  # libero_spatial table top, metres (tests/test_sim_geometry.py reads it from the model)
@@ -59,6 +59,20 @@ def test_plan_frames_subsamples_kept_steps_and_composes_windows():
     assert no_drop.steps.tolist() == list(range(7)) and no_drop.num_noops == 0
 
 
+def test_plan_substep_frames_spaces_frames_evenly_and_drops_noop_steps():
+    actions = np.array([_a(0.4, -1), _a(0, -1), _a(0.3, -1)])  # step 1 is a no-op
+    # 10 substeps per frame (50 Hz), 25 per control step: frames at global substeps 0, 10, ..., 70
+    plan = plan_substep_frames(actions, substeps_per_frame=10, substeps_per_control=25, drop_noops=True)
+    assert plan.num_noops == 1
+    assert plan.steps.tolist() == [0, 0, 0, 2, 2, 2]  # step 1's frames (substeps 30, 40) are dropped
+    assert plan.substeps.tolist() == [0, 10, 20, 0, 10, 20]  # 50 = 2 * 25 -> step 2 at substep 0
+    keep_all = plan_substep_frames(actions, 5, 25, drop_noops=False)  # 100 Hz: 5 frames per step
+    assert keep_all.steps.tolist() == [t for t in range(3) for _ in range(5)]
+    assert keep_all.substeps.tolist() == [0, 5, 10, 15, 20] * 3
+    uneven = plan_substep_frames(actions, 20, 25, drop_noops=False)  # 25 Hz: 1 or 2 frames per step
+    assert uneven.steps.tolist() == [0, 0, 1, 2] and uneven.substeps.tolist() == [0, 20, 15, 10]
+
+
 def test_compose_actions_clips_and_counts():
     actions = np.array([_a(0.8, -1), _a(0.7, 1), [0, -0.9, 0, 0, 0, -0.6, 1], [0, -0.9, 0, 0, 0, -0.6, -1]])
     composed, clipped = compose_actions(actions, (np.array([0, 1]), np.array([2, 3])))
@@ -69,8 +83,13 @@ def test_compose_actions_clips_and_counts():
 def test_config_rejects_bad_fps_and_inputs(tmp_path):
     with pytest.raises(ValueError, match="does not divide"):
         RenderConfig(inputs=(tmp_path,), output=tmp_path / "o", fps=7)
-    with pytest.raises(NotImplementedError, match="above LIBERO's 20 Hz"):
-        RenderConfig(inputs=(tmp_path,), output=tmp_path / "o", fps=40)
+    with pytest.raises(ValueError, match="not a whole number of 2 ms physics steps"):
+        RenderConfig(inputs=(tmp_path,), output=tmp_path / "o", fps=40, replay="actions")
+    with pytest.raises(ValueError, match="use replay='actions'"):
+        RenderConfig(inputs=(tmp_path,), output=tmp_path / "o", fps=100)
+    high = RenderConfig(inputs=(tmp_path,), output=tmp_path / "o", fps=100, replay="actions")
+    assert high.substeps_per_frame == 5 and high.stride == 1
+    assert SUBSTEP_FPS == (25, 50, 100, 125, 250, 500) and PHYSICS_HZ // 20 == SUBSTEPS_PER_CONTROL
     with pytest.raises(ValueError, match="inputs is empty"):
         RenderConfig(inputs=(), output=tmp_path / "o")
     with pytest.raises(ValueError, match="replay"):
@@ -304,3 +323,84 @@ def test_unknown_camera_fails_the_run_before_anything_is_published(demo_path, tm
     with pytest.raises(sim.SimError, match="unknown camera 'nope'"):
         run(cfg)
     assert not cfg.output.exists()  # only <output>.partial, which the next run clears
+
+
+# -- above the control rate: physics substeps ------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def expert_demo_path(tmp_path_factory):
+    """One successful scripted-expert demo (libero_spatial task 0), so that an actions replay keeps it."""
+    from vla4d_data.expert import rollout
+
+    task = sim.get_task("libero_spatial", 0)
+    with sim.LiberoSim(task, sim.SimConfig(render=False)) as env:
+        r = rollout(env, seed=7)
+        assert env.substeps_per_control == SUBSTEPS_PER_CONTROL
+        assert abs(env.model.opt.timestep * PHYSICS_HZ - 1.0) < 1e-12
+    assert r.success, r.info
+    path = tmp_path_factory.mktemp("expert") / f"{task.name}_demo.hdf5"
+    return write_demo_file(path, task, [(r.actions, r.states, r.model_xml)])
+
+
+@pytest.mark.slow
+def test_step_capture_is_the_same_physics_as_step(expert_demo_path):
+    with open_demo_file(expert_demo_path) as f:
+        demo = f["demo_0"]
+    with sim.LiberoSim(sim.get_task("libero_spatial", 0), sim.SimConfig(render=False)) as env:
+        env.reset_from_xml(demo.model_xml, demo.states[0])
+        for t in range(40):
+            caught = env.step_capture(demo.actions[t], range(1, SUBSTEPS_PER_CONTROL + 1))
+            # bit-exact: capturing never perturbs the physics, so the replay stays on the recorded states
+            np.testing.assert_array_equal(env.get_state(), demo.states[t + 1])
+            np.testing.assert_array_equal(caught[SUBSTEPS_PER_CONTROL], demo.states[t + 1])
+            times = [caught[r][0] - demo.states[t][0] for r in range(1, SUBSTEPS_PER_CONTROL + 1)]
+            np.testing.assert_allclose(times, np.arange(1, SUBSTEPS_PER_CONTROL + 1) / PHYSICS_HZ, atol=1e-9)
+        with pytest.raises(ValueError, match="substeps must lie in 1..25"):
+            env.step_capture(demo.actions[40], [0])
+
+
+@pytest.mark.slow
+def test_fps_above_control_rate_renders_physics_substeps(expert_demo_path, tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    common = dict(inputs=(expert_demo_path,), cameras=("wrist",), height=64, width=64, replay="actions",
+                  progress=False)
+    high = RenderConfig(output=tmp_path / "ds25", repo_id="test/fps25", fps=25, **common)
+    base = RenderConfig(output=tmp_path / "ds20", repo_id="test/fps20", fps=20, **common)
+    rep_high, rep_base = run(high), run(base)
+    with open_demo_file(expert_demo_path) as f:
+        actions = f["demo_0"].actions
+    plan = plan_substep_frames(actions, PHYSICS_HZ // 25, SUBSTEPS_PER_CONTROL, drop_noops=True)
+    assert rep_high.frames_out == len(plan.steps) > rep_base.frames_out
+    assert not rep_high.dropped and rep_high.episodes_out == 1
+    ds, ds20 = LeRobotDataset(high.repo_id, root=high.output), LeRobotDataset(base.repo_id, root=base.output)
+    assert ds.fps == 25 and len(ds) == len(plan.steps)
+    record, _, _ = lerobot_io.read_sidecar(high.output, 0)
+    assert record[C.EP_SOURCE_STEPS] == plan.steps.tolist()
+    assert record[C.EP_SOURCE_SUBSTEPS] == plan.substeps.tolist()
+    sim_t = _column(ds, C.OBS_SIM_TIME).reshape(-1)
+    g = plan.steps * SUBSTEPS_PER_CONTROL + plan.substeps  # global substep of each frame
+    # 40 ms apart (LeRobot hands float64 columns out as float32 tensors: ~1e-7 s at a few seconds)
+    np.testing.assert_allclose(sim_t - sim_t[0], (g - g[0]) / PHYSICS_HZ, atol=2e-6)
+    # Each frame carries the recorded action of the control step it falls in, unscaled.
+    np.testing.assert_array_equal(_column(ds, C.ACTION), actions[plan.steps].astype(np.float32))
+    # Frames on a control step are the 20 Hz frames of that step; frames between them lie on the path.
+    record20, _, _ = lerobot_io.read_sidecar(base.output, 0)
+    index20 = {s: j for j, s in enumerate(record20[C.EP_SOURCE_STEPS])}
+    state, state20 = _column(ds, C.OBS_STATE), _column(ds20, C.OBS_STATE)
+    on_step = [j for j in range(len(ds)) if plan.substeps[j] == 0]
+    assert len(on_step) >= len(ds) // 6
+    for j in on_step:
+        np.testing.assert_array_equal(state[j], state20[index20[int(plan.steps[j])]])
+    between = [j for j in range(len(ds)) if plan.substeps[j] and plan.steps[j] + 1 in index20]
+    assert len(between) >= len(ds) // 2
+    for j in between:
+        a, b = state20[index20[int(plan.steps[j])], :3], state20[index20[int(plan.steps[j]) + 1], :3]
+        # between the two control-step positions (a 2 mm slack for the servo's curvature)
+        assert np.linalg.norm(state[j, :3] - a) + np.linalg.norm(b - state[j, :3]) <= np.linalg.norm(b - a) + 2e-3
+
+
+def _column(ds, key: str) -> np.ndarray:
+    """A non-video column of a LeRobotDataset as one array (no video decoding)."""
+    return np.stack([np.asarray(x) for x in ds.hf_dataset[key]])

@@ -20,7 +20,9 @@ console = Console()
 CameraOpt = Annotated[list[str] | None, typer.Option(help="Cameras (repeatable); default agentview, wrist")]
 HeightOpt = Annotated[int, typer.Option(help="Image height (px)")]
 WidthOpt = Annotated[int, typer.Option(help="Image width (px)")]
-FpsOpt = Annotated[int, typer.Option(help="Frame rate; must divide the 20 Hz control rate")]
+FpsOpt = Annotated[
+    int, typer.Option(help="Frame rate: divides 20 Hz; above 20 (25 50 100 125 250 500) needs --replay actions")
+]
 ReplayOpt = Annotated[str, typer.Option(help="'states' (exact) or 'actions' (re-simulate, keep successes)")]
 DropNoopsOpt = Annotated[bool, typer.Option(help="Drop OpenVLA no-op steps")]
 DepthOpt = Annotated[bool, typer.Option(help="Also write metric depth videos")]

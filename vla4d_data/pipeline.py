@@ -78,7 +78,7 @@ class BuildConfig:
     cameras: tuple[str, ...] = sim.DEFAULT_CAMERAS  # as in RenderConfig
     height: int = 128  # image height, px
     width: int = 128  # image width, px
-    fps: int = CONTROL_FREQ_HZ  # must divide 20
+    fps: int = CONTROL_FREQ_HZ  # as in RenderConfig: divides 20, or divides 500 with replay="actions"
     replay: ReplayMode = "states"  # "states" (exact) or "actions" (re-simulate, keep successes)
     drop_noops: bool = True  # OpenVLA's no-op rule
     depth: bool = True  # metric depth videos

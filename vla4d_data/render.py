@@ -27,7 +27,7 @@ import numpy as np
 from vla4d_data import constants as C
 from vla4d_data import lerobot_io, sim
 from vla4d_data.libero_hdf5 import Demo, DemoFile, DemoFormatError, demo_content_hash, open_demo_file
-from vla4d_data.render_actions import compose_actions, plan_frames
+from vla4d_data.render_actions import compose_actions, plan_frames, plan_substep_frames
 from vla4d_data.render_config import RenderConfig
 from vla4d_data.render_report import RunReport
 
@@ -88,6 +88,7 @@ class RenderedEpisode:
     model_xml: str  # the source demo's MJCF
     state_error: np.ndarray | None = None  # (T - 1,) actions mode: ||replayed - recorded state|| per step
     replay_success: bool | None = None  # actions mode: the replay ended in task success
+    source_substeps: np.ndarray | None = None  # (F,) fps > 20: physics substeps into each frame's step
 
     @property
     def num_frames(self) -> int:
@@ -99,22 +100,33 @@ def restore(env: sim.LiberoSim, demo: Demo) -> None:
     env.reset_from_xml(demo.model_xml, demo.states[0])
 
 
-def replay_actions(env: sim.LiberoSim, demo: Demo) -> tuple[np.ndarray, np.ndarray, bool]:
+def replay_actions(
+    env: sim.LiberoSim, demo: Demo, capture: dict[int, list[int]] | None = None
+) -> tuple[np.ndarray, np.ndarray, bool, dict[tuple[int, int], np.ndarray]]:
     """Re-simulates a demo's actions from ``states[0]`` (physics only, no rendering).
 
+    ``capture`` maps a control step t to physics substeps r (1 .. 24) whose states to keep as well.
+
     Returns:
-        (states (T, D) before each action, state error (T - 1,) against the recorded states, success).
+        (states (T, D) before each action, state error (T - 1,) against the recorded states, success,
+        {(t, r): state r substeps into step t}).
     """
     restore(env, demo)
     T = demo.num_samples
+    capture = capture or {}
     states = np.empty_like(np.asarray(demo.states, dtype=np.float64))
     err = np.empty(T - 1)
+    sub: dict[tuple[int, int], np.ndarray] = {}
     for t in range(T):
         states[t] = env.get_state()
         if t > 0:
             err[t - 1] = np.linalg.norm(states[t] - demo.states[t])  # LIBERO's replay-check metric
-        env.step(demo.actions[t])
-    return states, err, env.check_success()
+        if capture.get(t):
+            for r, st in env.step_capture(demo.actions[t], capture[t]).items():
+                sub[(t, r)] = st
+        else:
+            env.step(demo.actions[t])
+    return states, err, env.check_success(), sub
 
 
 def render_demo(env: sim.LiberoSim, demo: Demo, cfg: RenderConfig) -> RenderedEpisode:
@@ -124,12 +136,26 @@ def render_demo(env: sim.LiberoSim, demo: Demo, cfg: RenderConfig) -> RenderedEp
         DemoDropped: all steps are no-ops, or (actions mode) the replay does not end in success.
         ValueError / sim.SimError: the demo does not fit the scene (wrong state size, broken model).
     """
-    plan = plan_frames(demo.actions, cfg.stride, cfg.drop_noops)
-    if len(plan.steps) == 0:
+    substeps = None
+    if cfg.substeps_per_frame is not None:  # above the control rate: frames at physics substeps
+        splan = plan_substep_frames(
+            demo.actions, cfg.substeps_per_frame, env.substeps_per_control, cfg.drop_noops
+        )
+        frame_steps, substeps, num_noops = splan.steps, splan.substeps, splan.num_noops
+        action, clipped = np.asarray(demo.actions, dtype=np.float32)[frame_steps], 0
+    else:
+        plan = plan_frames(demo.actions, cfg.stride, cfg.drop_noops)
+        frame_steps, num_noops = plan.steps, plan.num_noops
+    if len(frame_steps) == 0:
         raise DemoDropped("all_noops", f"all {demo.num_samples} steps are no-ops")
     state_error, success = None, None
     if cfg.replay == "actions":
-        states, state_error, success = replay_actions(env, demo)
+        capture: dict[int, list[int]] = {}
+        if substeps is not None:
+            for t, r in zip(frame_steps.tolist(), substeps.tolist(), strict=True):
+                if r:
+                    capture.setdefault(t, []).append(r)
+        states, state_error, success, sub_states = replay_actions(env, demo, capture)
         if not success:
             raise DemoDropped(
                 "replay_failed",
@@ -137,10 +163,15 @@ def render_demo(env: sim.LiberoSim, demo: Demo, cfg: RenderConfig) -> RenderedEp
                 max_state_error=float(state_error.max()),
             )
     else:
-        states = np.asarray(demo.states)
+        states, sub_states = np.asarray(demo.states), {}
         restore(env, demo)
-    action, clipped = compose_actions(demo.actions, plan.windows)
-    F = len(plan.steps)
+    if substeps is None:
+        action, clipped = compose_actions(demo.actions, plan.windows)
+        frame_states = [states[s] for s in frame_steps]
+    else:
+        frame_states = [states[t] if r == 0 else sub_states[(t, r)]
+                        for t, r in zip(frame_steps.tolist(), substeps.tolist(), strict=True)]
+    F = len(frame_steps)
     rgb: dict[str, list] = {c: [] for c in cfg.cameras}
     depth: dict[str, list] = {c: [] for c in cfg.cameras}
     Ks: dict[str, list] = {c: [] for c in cfg.cameras}
@@ -148,8 +179,8 @@ def render_demo(env: sim.LiberoSim, demo: Demo, cfg: RenderConfig) -> RenderedEp
     state = np.empty((F, C.STATE_DIM))
     joints = np.empty((F, 7))
     sim_time = np.empty(F)
-    for j, s in enumerate(plan.steps):
-        env.set_state(states[s])
+    for j, st in enumerate(frame_states):
+        env.set_state(st)
         for cam, f in env.render(cfg.cameras).items():
             rgb[cam].append(f.rgb)
             depth[cam].append(f.depth)
@@ -174,13 +205,14 @@ def render_demo(env: sim.LiberoSim, demo: Demo, cfg: RenderConfig) -> RenderedEp
         joint_pos=joints,
         sim_time=sim_time,
         action=action,
-        source_steps=plan.steps,
-        num_noops=plan.num_noops,
+        source_steps=frame_steps,
+        num_noops=num_noops,
         num_clipped=clipped,
         init_state=np.asarray(demo.states[0]),
         model_xml=demo.model_xml,
         state_error=state_error,
         replay_success=success,
+        source_substeps=substeps,
     )
 
 
@@ -265,6 +297,8 @@ def _provenance(cfg: RenderConfig, path: Path, demo: Demo, ep: RenderedEpisode, 
         C.EP_VERSIONS: versions,
         C.EP_RENDER_CONFIG: cfg.to_dict(),
     }
+    if ep.source_substeps is not None:
+        record[C.EP_SOURCE_SUBSTEPS] = ep.source_substeps.tolist()
     if ep.state_error is not None:
         record["replay_state_error"] = ep.state_error.tolist()
         record["replay_success"] = ep.replay_success

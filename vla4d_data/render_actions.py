@@ -89,3 +89,40 @@ def compose_actions(actions: np.ndarray, windows: tuple[np.ndarray, ...]) -> tup
         out[j, SPATIAL] = np.clip(spatial, -1.0, 1.0)
         out[j, GRIPPER] = actions[w[-1], GRIPPER]
     return out.astype(np.float32), clipped
+
+
+@dataclass(frozen=True)
+class SubstepPlan:
+    """Frames above the control rate: each is a physics substep inside a control step.
+
+    Attributes:
+        steps: (F,) control step each frame falls in (its action is the one in force at the frame).
+        substeps: (F,) physics substeps into that step, 0 <= substeps < substeps_per_control; 0 is the state
+            before the step's action (the recorded ``states[step]``).
+        num_noops: control steps removed by the no-op rule (with all their frames).
+    """
+
+    steps: np.ndarray
+    substeps: np.ndarray
+    num_noops: int
+
+
+def plan_substep_frames(
+    actions: np.ndarray, substeps_per_frame: int, substeps_per_control: int, drop_noops: bool
+) -> SubstepPlan:
+    """Frames every ``substeps_per_frame`` physics steps over the whole demo, evenly spaced in time.
+
+    Frame k is taken ``k * substeps_per_frame`` physics steps after ``states[0]``, for every k before the
+    end of the last control step; it belongs to control step ``g // substeps_per_control`` (g its global
+    substep). The frames of a no-op control step (OpenVLA's rule at the control rate) are dropped, so that
+    a still hand is removed exactly as at 20 Hz.
+    """
+    if substeps_per_frame < 1 or substeps_per_control < 1:
+        raise ValueError(f"substep counts must be >= 1, got {substeps_per_frame}, {substeps_per_control}")
+    actions = np.asarray(actions)
+    total = len(actions) * substeps_per_control
+    g = np.arange(0, total, substeps_per_frame, dtype=np.int64)  # (F0,) global substep of each frame
+    steps, sub = g // substeps_per_control, g % substeps_per_control
+    drop = noop_mask(actions) if drop_noops else np.zeros(len(actions), dtype=bool)
+    keep = ~drop[steps]
+    return SubstepPlan(steps=steps[keep], substeps=sub[keep], num_noops=int(drop.sum()))

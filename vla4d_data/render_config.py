@@ -8,7 +8,13 @@ from pathlib import Path
 from typing import Any, Literal
 
 CONTROL_FREQ_HZ = 20  # LIBERO's control rate (sim.CONTROL_FREQ_HZ); kept here so configs build without sim
+PHYSICS_HZ = 500  # robosuite's physics rate (macros.SIMULATION_TIMESTEP = 2 ms; a test checks it against sim)
+SUBSTEPS_PER_CONTROL = PHYSICS_HZ // CONTROL_FREQ_HZ  # 25 physics steps per control step
 SUPPORTED_FPS = tuple(f for f in range(1, CONTROL_FREQ_HZ + 1) if CONTROL_FREQ_HZ % f == 0)  # 1 2 4 5 10 20
+# Above the control rate, frames are physics substeps: the frame interval must be a whole number of 2 ms
+# physics steps (frames are then evenly spaced in time; they fall on control steps only where they coincide).
+SUBSTEP_FPS = tuple(f for f in range(CONTROL_FREQ_HZ + 1, PHYSICS_HZ + 1) if PHYSICS_HZ % f == 0)
+# 25 50 100 125 250 500
 NOOP_THRESHOLD = 1e-4  # OpenVLA's no-op rule: ||a[:6]|| below this and an unchanged gripper command
 ReplayMode = Literal["states", "actions"]
 
@@ -19,7 +25,10 @@ class RenderConfig:
 
     Frames are rendered from simulator states at ``fps``. ``fps`` = 20 keeps every control step; a lower rate
     that divides 20 keeps every k-th step (k = 20 / fps) and composes the k actions between kept frames
-    (see :func:`vla4d_data.render_actions.compose_actions`).
+    (see :func:`vla4d_data.render_actions.compose_actions`). A higher rate (one of ``SUBSTEP_FPS``: 25, 50,
+    100, 125, 250, 500 Hz) needs ``replay="actions"``: the recorded actions are re-simulated and the state is
+    captured every 500 / fps physics substeps; each frame carries the control action in force at its time
+    (see :func:`vla4d_data.render_actions.plan_substep_frames`).
     """
 
     inputs: tuple[Path, ...]  # LIBERO HDF5 files, or folders searched (recursively) for *.hdf5
@@ -28,7 +37,7 @@ class RenderConfig:
     cameras: tuple[str, ...] = ("agentview", "wrist")  # sim.CAMERA_ALIASES or model camera names
     height: int = 128  # image height in px (128 and 256 are the tested sizes)
     width: int = 128  # image width in px
-    fps: int = CONTROL_FREQ_HZ  # output frame rate; must divide the 20 Hz control rate
+    fps: int = CONTROL_FREQ_HZ  # output frame rate: divides 20 Hz, or (actions replay) divides 500 Hz
     replay: ReplayMode = "states"  # "states": set the recorded state at every frame (exact);
     # "actions": restore states[0], re-simulate the recorded actions, drop demos that do not end in success
     drop_noops: bool = True  # OpenVLA's rule: drop step t if ||a_t[:6]|| < 1e-4 and gripper == last kept one
@@ -56,19 +65,26 @@ class RenderConfig:
             raise ValueError(f"RenderConfig.cameras has duplicates: {self.cameras}")
         if self.height <= 0 or self.width <= 0:
             raise ValueError(f"image size must be positive, got height={self.height} width={self.width}")
-        if self.fps > CONTROL_FREQ_HZ:
-            raise NotImplementedError(
-                f"fps={self.fps} is above LIBERO's {CONTROL_FREQ_HZ} Hz control rate: that needs frames rendered"
-                f" between control steps (actions replay at physics substeps), which is not implemented yet."
-                f" Use one of {SUPPORTED_FPS}."
-            )
-        if self.fps not in SUPPORTED_FPS:
-            raise ValueError(
-                f"fps={self.fps} does not divide the {CONTROL_FREQ_HZ} Hz control rate, so frames would not sit"
-                f" on control steps; use one of {SUPPORTED_FPS}"
-            )
         if self.replay not in ("states", "actions"):
             raise ValueError(f"replay must be 'states' or 'actions', got {self.replay!r}")
+        if self.fps > CONTROL_FREQ_HZ:
+            if self.fps not in SUBSTEP_FPS:
+                raise ValueError(
+                    f"fps={self.fps} is above the {CONTROL_FREQ_HZ} Hz control rate but its frame interval is"
+                    f" not a whole number of {1000 // PHYSICS_HZ} ms physics steps; use one of {SUBSTEP_FPS}"
+                    f" (or one of {SUPPORTED_FPS})"
+                )
+            if self.replay != "actions":
+                raise ValueError(
+                    f"fps={self.fps} is above the {CONTROL_FREQ_HZ} Hz control rate: frames between control"
+                    f" steps exist only when the actions are re-simulated; use replay='actions'"
+                    f" (recorded states are only at control steps)"
+                )
+        elif self.fps not in SUPPORTED_FPS:
+            raise ValueError(
+                f"fps={self.fps} does not divide the {CONTROL_FREQ_HZ} Hz control rate, so frames would not sit"
+                f" on control steps; use one of {SUPPORTED_FPS} (or, with replay='actions', {SUBSTEP_FPS})"
+            )
         if not self.repo_id or "/" not in self.repo_id:
             raise ValueError(f"repo_id must look like 'owner/name', got {self.repo_id!r}")
         if self.max_demos is not None and self.max_demos <= 0:
@@ -76,8 +92,13 @@ class RenderConfig:
 
     @property
     def stride(self) -> int:
-        """Control steps per output frame (20 / fps)."""
-        return CONTROL_FREQ_HZ // self.fps
+        """Control steps per output frame (20 / fps); 1 above the control rate."""
+        return max(1, CONTROL_FREQ_HZ // self.fps)
+
+    @property
+    def substeps_per_frame(self) -> int | None:
+        """Physics substeps per output frame (500 / fps) above the control rate, else None."""
+        return PHYSICS_HZ // self.fps if self.fps > CONTROL_FREQ_HZ else None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready copy (paths as strings), for provenance records."""

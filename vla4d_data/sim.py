@@ -444,6 +444,44 @@ class LiberoSim:
             raise ValueError(f"action must be 7 finite numbers, got {action!r}")
         self._env.step(action)
 
+    @property
+    def substeps_per_control(self) -> int:
+        """Physics steps robosuite takes per control step (control period / model timestep: 25)."""
+        env = self._env.env
+        return int(round(env.control_timestep / env.model_timestep))
+
+    def step_capture(self, action: np.ndarray, substeps: Sequence[int]) -> dict[int, np.ndarray]:
+        """One control step, like :meth:`step`, that also returns the flattened state after each listed
+        physics substep (1 .. :attr:`substeps_per_control`), keyed by substep.
+
+        robosuite's own control loop runs unchanged (the physics is bit-identical to :meth:`step`); this
+        sim's ``step`` is wrapped on the instance for the call only, to read the state after each ``mj_step``.
+        """
+        want = {int(s) for s in substeps}
+        n = self.substeps_per_control
+        if any(not 1 <= s <= n for s in want):
+            raise ValueError(f"substeps must lie in 1..{n}, got {sorted(want)}")
+        sim_ = self._sim
+        inner = sim_.step
+        captured: dict[int, np.ndarray] = {}
+        count = 0
+
+        def step_and_capture(*args, **kwargs):
+            nonlocal count
+            inner(*args, **kwargs)
+            count += 1
+            if count in want:
+                captured[count] = self.get_state()
+
+        sim_.step = step_and_capture
+        try:
+            self.step(action)
+        finally:
+            del sim_.step  # back to the class's method
+        if count != n:
+            raise SimError(f"{self.task.name}: a control step took {count} physics steps, expected {n}")
+        return captured
+
     def check_success(self) -> bool:
         """Whether the task's BDDL goal holds in the current state."""
         return bool(self._env.check_success())
