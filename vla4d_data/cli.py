@@ -258,6 +258,12 @@ def pull(
                       markup=False, highlight=False)
 
 
+def _render_options(camera, height, width, fps, replay, drop_noops, depth, reflection) -> dict:
+    """The render options `render` and `build` share, as RenderConfig / BuildConfig keyword arguments."""
+    return dict(cameras=tuple(camera) if camera else sim.DEFAULT_CAMERAS, height=height, width=width, fps=fps,
+                replay=replay, drop_noops=drop_noops, depth=depth, reflection=reflection)
+
+
 @app.command()
 def render(
     inputs: Annotated[list[Path], typer.Argument(help="LIBERO *_demo.hdf5 files or folders holding them")],
@@ -280,11 +286,9 @@ def render(
     from vla4d_data.render_config import RenderConfig
 
     try:
-        cfg = RenderConfig(inputs=tuple(inputs), output=output, repo_id=repo_id,
-                           cameras=tuple(camera) if camera else sim.DEFAULT_CAMERAS, height=height, width=width,
-                           fps=fps, replay=replay, drop_noops=drop_noops, depth=depth, reflection=reflection,
-                           max_demos=max_demos,
-                           overwrite=overwrite)
+        cfg = RenderConfig(inputs=tuple(inputs), output=output, repo_id=repo_id, max_demos=max_demos,
+                           overwrite=overwrite, **_render_options(camera, height, width, fps, replay, drop_noops,
+                                                                  depth, reflection))
         report = rd.run(cfg)
     except (ValueError, NotImplementedError, FileNotFoundError, lerobot_io.OutputExistsError, sim.SimError) as err:
         _fail(err)
@@ -343,8 +347,7 @@ def build(
         cfg = pl.BuildConfig(input=input, output=output, work_dir=work_dir, suites=tuple(suite) if suite else sim.SUITES,
                              tasks=tuple(task or ()), demos_per_task=demos_per_task, shard_size=shard_size,
                              workers=workers, engine=engine, address=address, repo_id=repo_id,
-                             cameras=tuple(camera) if camera else sim.DEFAULT_CAMERAS, height=height, width=width,
-                             fps=fps, replay=replay, drop_noops=drop_noops, depth=depth, reflection=reflection,
+                             **_render_options(camera, height, width, fps, replay, drop_noops, depth, reflection),
                              encoder_threads=encoder_threads, overwrite=overwrite, manifest_out=manifest_out,
                              check_manifest=check_manifest, scope=scope)
         summary = pl.run(cfg)

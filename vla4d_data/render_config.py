@@ -77,7 +77,7 @@ class RenderConfig:
             if self.replay != "actions":
                 raise ValueError(
                     f"fps={self.fps} is above the {CONTROL_FREQ_HZ} Hz control rate: frames between control"
-                    f" steps exist only when the actions are re-simulated; use replay='actions'"
+                    f" steps exist only when the actions are re-simulated; use replay='actions' (--replay actions)"
                     f" (recorded states are only at control steps)"
                 )
         elif self.fps not in SUPPORTED_FPS:
