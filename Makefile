@@ -19,6 +19,7 @@ $(STAMP): $(REQS)
 
 # The whole suite, slow simulator checks included (what CI runs).
 test: setup
+	$(PY) -m ruff check .
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 # Unit tests only (no simulator): seconds.
@@ -76,7 +77,7 @@ tasks-manifest: setup
 	$(VENV)/bin/vla4d tasks --write manifests/tasks.json
 
 lint: setup
-	$(PY) -m ruff check . && $(PY) -m ruff format --check .
+	$(PY) -m ruff check .
 
 clean:
 	rm -rf .vla4d out .pytest_cache

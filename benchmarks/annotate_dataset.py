@@ -75,7 +75,7 @@ def build(root: Path, tasks: list[tuple[str, list[np.ndarray]]], per_task: int) 
                     frame = {C.TASK: text, C.ACTION: a, C.OBS_STATE: np.zeros(C.STATE_DIM, np.float32),
                              C.OBS_JOINT_POS: np.zeros(7, np.float32),
                              C.OBS_SIM_TIME: np.array([t / 20.0])}
-                    for k, spec in feats.items():
+                    for k in feats:
                         if k.endswith(".intrinsics"):
                             frame[k] = K
                         elif k.endswith(".extrinsics"):
@@ -93,8 +93,7 @@ def time_copy(nbytes: int, work: Path, repeats: int) -> list[float]:
     if not src.exists() or src.stat().st_size != nbytes:
         with open(src, "wb") as f:
             chunk = os.urandom(1 << 20)
-            for _ in range(nbytes >> 20):
-                f.write(chunk)
+            f.writelines(chunk for _ in range(nbytes >> 20))
             f.write(chunk[: nbytes & ((1 << 20) - 1)])
     times = []
     for _ in range(repeats):

@@ -364,8 +364,8 @@ def test_step_capture_is_the_same_physics_as_step(expert_demo_path):
 def test_fps_above_control_rate_renders_physics_substeps(expert_demo_path, tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    common = dict(inputs=(expert_demo_path,), cameras=("wrist",), height=64, width=64, replay="actions",
-                  progress=False)
+    common = {"inputs": (expert_demo_path,), "cameras": ("wrist",), "height": 64, "width": 64,
+              "replay": "actions", "progress": False}
     high = RenderConfig(output=tmp_path / "ds25", repo_id="test/fps25", fps=25, **common)
     base = RenderConfig(output=tmp_path / "ds20", repo_id="test/fps20", fps=20, **common)
     rep_high, rep_base = run(high), run(base)

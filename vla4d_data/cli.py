@@ -260,8 +260,8 @@ def pull(
 
 def _render_options(camera, height, width, fps, replay, drop_noops, depth, reflection) -> dict:
     """The render options `render` and `build` share, as RenderConfig / BuildConfig keyword arguments."""
-    return dict(cameras=tuple(camera) if camera else sim.DEFAULT_CAMERAS, height=height, width=width, fps=fps,
-                replay=replay, drop_noops=drop_noops, depth=depth, reflection=reflection)
+    return {"cameras": tuple(camera) if camera else sim.DEFAULT_CAMERAS, "height": height, "width": width,
+            "fps": fps, "replay": replay, "drop_noops": drop_noops, "depth": depth, "reflection": reflection}
 
 
 @app.command()

@@ -448,7 +448,7 @@ class LiberoSim:
     def substeps_per_control(self) -> int:
         """Physics steps robosuite takes per control step (control period / model timestep: 25)."""
         env = self._env.env
-        return int(round(env.control_timestep / env.model_timestep))
+        return round(env.control_timestep / env.model_timestep)
 
     def step_capture(self, action: np.ndarray, substeps: Sequence[int]) -> dict[int, np.ndarray]:
         """One control step, like :meth:`step`, that also returns the flattened state after each listed
