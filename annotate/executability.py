@@ -38,7 +38,6 @@ from vla4d_data.render_actions import noop_mask
 
 FPS = 20.0  # LIBERO's control rate: with no-ops removed, each kept step is one frame
 BASELINES: tuple[str, ...] = ("recorded", "kept")
-GRIPPER_PRIME_STEPS = 10  # >= 8 control steps take robosuite's gripper level from -1 to +1
 
 
 @dataclass(frozen=True)
@@ -79,7 +78,6 @@ class RecordedPath:
     eef_quat: np.ndarray  # (T, 4) (x, y, z, w)
     joint_vel: np.ndarray  # (T, 7) rad/s
     kept: np.ndarray  # (K,) int64 indices of the steps the no-op rule keeps
-    grip0: float = -1.0  # the demo's first gripper command (what the gripper level is primed to)
 
 
 @dataclass(frozen=True)
@@ -125,7 +123,7 @@ def recorded_path(
     kept = np.flatnonzero(~drop).astype(np.int64)
     if kept.size == 0:
         raise ValueError(f"all {T} steps are no-ops: nothing to chunk")
-    return RecordedPath(pos, quat, vel, kept, float(actions[0, 6]))
+    return RecordedPath(pos, quat, vel, kept)
 
 
 def baseline_plans(actions: np.ndarray, rec: RecordedPath) -> list[Plan]:
@@ -156,32 +154,18 @@ def chunk_plan(variant: Variant, actions: np.ndarray, rec: RecordedPath) -> Plan
     return Plan(variant.label, held, k, lengths)
 
 
-def prime_gripper(env: sim.LiberoSim, state0: np.ndarray, command: float) -> None:
-    """Saturates robosuite's internal gripper command at `command`'s sign before a restore.
-
-    robosuite's Panda gripper integrates the command (0.01 per physics substep, 0.25 per control step)
-    into an internal level that neither `set_state` nor `reset_from_xml` resets, so without this an
-    execution would start from whatever level the previous one left (measured: 0.1 max state error one
-    step into the same replay run twice). The expert records after open-gripper settle steps, so a
-    saturated level is also what its demos start from (first-step state error 0.1 -> 0.002).
-    """
-    env.set_state(state0)
-    hold = np.zeros(7)
-    hold[6] = 1.0 if command > 0 else -1.0
-    for _ in range(GRIPPER_PRIME_STEPS):
-        env.step(hold)
-
-
 def execute(
     env: sim.LiberoSim, model_xml: str, state0: np.ndarray, plan: Plan, rec: RecordedPath, cfg: ExecConfig
 ) -> Execution:
     """Restores states[0] from the demo's model, runs `plan` open loop, scores it against `rec`."""
-    prime_gripper(env, state0, rec.grip0)
+    # reset_from_xml also zeroes robosuite's gripper command level, as when the demo was recorded (the
+    # expert and vla4d_data.scripted record in the model rebuilt from its XML), so "recorded" is exact.
     env.reset_from_xml(model_xml, state0)
     N = len(plan.actions)
     pos = np.empty((N, 3))
     first: int | None = None
     for i, a in enumerate(plan.actions):
+        env.forward()  # poses of this state, as set_state gave them for the recorded path
         pos[i] = env.proprio().eef_pos  # state before executed step i, like rec.eef_pos[ref_steps[i]]
         env.step(a)
         if first is None and env.check_success():
@@ -273,6 +257,5 @@ __all__ = [
     "chunk_plan",
     "execute",
     "measure_demo",
-    "prime_gripper",
     "recorded_path",
 ]

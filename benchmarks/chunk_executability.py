@@ -146,8 +146,8 @@ def markdown(result: dict) -> str:
 
 PROTOCOL = (
     "Per demo: recorded eef path from set_state on every recorded state; OpenVLA no-op rule drops steps; "
-    "each method chunks the K kept steps at 20 Hz; from states[0] (demo's own model, gripper level primed "
-    "to the first command) each chunk's mean spatial action + gripper command is held for its step count, "
+    "each method chunks the K kept steps at 20 Hz; from states[0] (demo's own model, restored with "
+    "reset_from_xml as recorded: the `recorded` baseline is exact) each chunk's mean spatial action + gripper command is held for its step count, "
     "open loop. Baselines: `recorded` = all T recorded actions, `kept` = the K kept actions unchunked. "
     "Path error = ||executed - recorded|| eef position before each executed step vs the matching recorded "
     "step (kept[i]; t for `recorded`), mm; `err max` is the mean over episodes of each episode's max, "

@@ -46,8 +46,8 @@ def test_open_loop_replay_is_exact_and_trend_chunks_stay_close(tmp_path):
             baselines=("recorded", "kept"),
         )
     assert rec.steps == 30 and rec.n_chunks == 30
-    # Same model, same actions: only the primed gripper level (recorded from 0, replayed from -1) differs.
-    assert rec.path_err_max_mm < 1.0
+    # Same model, same actions, same (zeroed) gripper level: the replay retraces the recording exactly.
+    assert rec.path_err_max_mm < 1e-6 and rec.success == kept.success
     assert kept.steps == trend.steps < 30  # the 3 still steps at the start (and the pause) are no-ops
     assert trend.n_chunks < trend.steps
     # Chunking changes the speed profile, not the commanded totals: the path stays within a few cm.

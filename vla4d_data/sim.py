@@ -444,6 +444,16 @@ class LiberoSim:
             raise ValueError(f"action must be 7 finite numbers, got {action!r}")
         self._env.step(action)
 
+    def forward(self) -> None:
+        """Recomputes derived quantities (body and site poses) from the current state.
+
+        After :meth:`step` they describe the state one physics substep earlier (``mj_step`` integrates
+        after computing them), so read :meth:`proprio` after this to get the current state's pose. The
+        state itself is unchanged, and so is the physics that follows (robosuite runs ``mj_forward`` before
+        every substep anyway).
+        """
+        self._sim.forward()
+
     @property
     def substeps_per_control(self) -> int:
         """Physics steps robosuite takes per control step (control period / model timestep: 25)."""
