@@ -404,3 +404,22 @@ def test_fps_above_control_rate_renders_physics_substeps(expert_demo_path, tmp_p
 def _column(ds, key: str) -> np.ndarray:
     """A non-video column of a LeRobotDataset as one array (no video decoding)."""
     return np.stack([np.asarray(x) for x in ds.hf_dataset[key]])
+
+
+@pytest.mark.slow
+def test_actions_replay_flags_or_drops_a_drifting_demo(expert_demo_path, tmp_path):
+    with open_demo_file(expert_demo_path) as f:
+        demo = f["demo_0"]
+        actions, states, xml = demo.actions, np.array(demo.states), demo.model_xml
+    states[1:, 1] += 0.02  # the recording drifts 2 cm from what its actions re-simulate to (qpos[0])
+    task = sim.get_task("libero_spatial", 0)
+    path = write_demo_file(tmp_path / f"{task.name}_demo.hdf5", task, [(actions, states, xml)])
+    common = {"inputs": (path,), "cameras": ("agentview",), "height": 64, "width": 64, "depth": False,
+              "replay": "actions", "progress": False}
+    kept = run(RenderConfig(output=tmp_path / "kept", repo_id="test/kept", **common))
+    assert kept.episodes_out == 1 and kept.replays_flagged == 1 and kept.episodes[0]["flagged"]
+    assert abs(kept.episodes[0]["max_state_error"] - 0.02) < 1e-9
+    with pytest.raises(RenderError, match="no episode was rendered") as info:
+        run(RenderConfig(output=tmp_path / "strict", repo_id="test/strict", max_state_error=0.01, **common))
+    (drop,) = info.value.report.dropped
+    assert drop["kind"] == "replay_diverged" and drop["step"] == 1 and "> max_state_error 0.01" in drop["reason"]

@@ -26,6 +26,8 @@ FpsOpt = Annotated[
 ReplayOpt = Annotated[str, typer.Option(help="'states' (exact) or 'actions' (re-simulate, keep successes)")]
 DropNoopsOpt = Annotated[bool, typer.Option(help="Drop OpenVLA no-op steps")]
 DepthOpt = Annotated[bool, typer.Option(help="Also write metric depth videos")]
+MaxStateErrorOpt = Annotated[float | None, typer.Option(
+    help="--replay actions: drop demos whose state error exceeds this (default: keep, flag above 0.01)")]
 ReflectionOpt = Annotated[bool, typer.Option(help="Table reflection (off: ~1.8x faster, different RGB)")]
 
 
@@ -258,10 +260,11 @@ def pull(
                       markup=False, highlight=False)
 
 
-def _render_options(camera, height, width, fps, replay, drop_noops, depth, reflection) -> dict:
+def _render_options(camera, height, width, fps, replay, drop_noops, max_state_error, depth, reflection) -> dict:
     """The render options `render` and `build` share, as RenderConfig / BuildConfig keyword arguments."""
     return {"cameras": tuple(camera) if camera else sim.DEFAULT_CAMERAS, "height": height, "width": width,
-            "fps": fps, "replay": replay, "drop_noops": drop_noops, "depth": depth, "reflection": reflection}
+            "fps": fps, "replay": replay, "drop_noops": drop_noops, "max_state_error": max_state_error,
+            "depth": depth, "reflection": reflection}
 
 
 @app.command()
@@ -275,6 +278,7 @@ def render(
     fps: FpsOpt = 20,
     replay: ReplayOpt = "states",
     drop_noops: DropNoopsOpt = True,
+    max_state_error: MaxStateErrorOpt = None,
     depth: DepthOpt = True,
     reflection: ReflectionOpt = True,
     max_demos: Annotated[int | None, typer.Option(help="Render at most this many demos")] = None,
@@ -288,7 +292,7 @@ def render(
     try:
         cfg = RenderConfig(inputs=tuple(inputs), output=output, repo_id=repo_id, max_demos=max_demos,
                            overwrite=overwrite, **_render_options(camera, height, width, fps, replay, drop_noops,
-                                                                  depth, reflection))
+                                                                  max_state_error, depth, reflection))
         report = rd.run(cfg)
     except (ValueError, NotImplementedError, FileNotFoundError, lerobot_io.OutputExistsError, sim.SimError) as err:
         _fail(err)
@@ -323,6 +327,7 @@ def build(
     fps: FpsOpt = 20,
     replay: ReplayOpt = "states",
     drop_noops: DropNoopsOpt = True,
+    max_state_error: MaxStateErrorOpt = None,
     depth: DepthOpt = True,
     reflection: ReflectionOpt = True,
     encoder_threads: Annotated[int, typer.Option(help="Threads per video encoder (pinned: byte-identical output)")] = 1,
@@ -347,7 +352,8 @@ def build(
         cfg = pl.BuildConfig(input=input, output=output, work_dir=work_dir, suites=tuple(suite) if suite else sim.SUITES,
                              tasks=tuple(task or ()), demos_per_task=demos_per_task, shard_size=shard_size,
                              workers=workers, engine=engine, address=address, repo_id=repo_id,
-                             **_render_options(camera, height, width, fps, replay, drop_noops, depth, reflection),
+                             **_render_options(camera, height, width, fps, replay, drop_noops, max_state_error, depth,
+                                               reflection),
                              encoder_threads=encoder_threads, overwrite=overwrite, manifest_out=manifest_out,
                              check_manifest=check_manifest, scope=scope)
         summary = pl.run(cfg)

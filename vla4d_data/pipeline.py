@@ -81,6 +81,7 @@ class BuildConfig:
     fps: int = CONTROL_FREQ_HZ  # as in RenderConfig: divides 20, or divides 500 with replay="actions"
     replay: ReplayMode = "states"  # "states" (exact) or "actions" (re-simulate, keep successes)
     drop_noops: bool = True  # OpenVLA's no-op rule
+    max_state_error: float | None = None  # actions replay: drop demos drifting further (RenderConfig)
     depth: bool = True  # metric depth videos
     reflection: bool = True  # the table's mirror reflection (RenderConfig.reflection); False: ~2x faster, other RGB
     encoder_threads: int = 1  # pinned for byte-identical videos on every machine (see the module doc)
@@ -126,15 +127,19 @@ class BuildConfig:
             inputs=(source or self.input,), output=output, repo_id=self.repo_id, cameras=self.cameras,
             height=self.height, width=self.width, fps=self.fps, replay=self.replay, drop_noops=self.drop_noops,
             depth=self.depth, reflection=self.reflection, overwrite=True, progress=False, demo_keys=demo_keys,
+            max_state_error=self.max_state_error,
         )
 
     def render_options(self) -> dict[str, Any]:
         """The options that change rendered bytes (part of every shard's fingerprint)."""
-        return {
+        options = {
             "repo_id": self.repo_id, "cameras": list(self.cameras), "height": self.height, "width": self.width,
             "fps": self.fps, "replay": self.replay, "drop_noops": self.drop_noops, "depth": self.depth,
             "reflection": self.reflection, "encoder_threads": self.encoder_threads,
         }
+        if self.max_state_error is not None:  # only when set: fingerprints and manifests of older runs hold
+            options["max_state_error"] = self.max_state_error
+        return options
 
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)

@@ -166,7 +166,7 @@ def _merge_sidecars_and_reports(
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """Copies every shard's episode sidecars under their merged indices; returns (report, shard records)."""
     totals = dict.fromkeys(("episodes_in", "episodes_out", "frames_out", "source_steps_in", "noops_removed",
-                            "actions_clipped", "invalid_actions_rejected"), 0)
+                            "actions_clipped", "invalid_actions_rejected", "replays_flagged"), 0)
     dropped: list[dict[str, Any]] = [dict(d, shard=None) for d in plan.unreadable]
     episodes: list[dict[str, Any]] = []
     shards_out: list[dict[str, Any]] = []
@@ -174,7 +174,7 @@ def _merge_sidecars_and_reports(
     for shard, root, rep in zip(plan.shards, roots, reports, strict=True):
         n = rep["episodes_out"]
         for k in totals:
-            totals[k] += rep[k]
+            totals[k] += rep.get(k, 0)
         for i in range(n):
             _copy_sidecar(cfg, shard.id, root, i, build, offset + i)
         for e in rep["episodes"]:

@@ -156,11 +156,21 @@ def render_demo(env: sim.LiberoSim, demo: Demo, cfg: RenderConfig) -> RenderedEp
                 if r:
                     capture.setdefault(t, []).append(r)
         states, state_error, success, sub_states = replay_actions(env, demo, capture)
+        worst = float(state_error.max()) if state_error.size else 0.0
         if not success:
             raise DemoDropped(
                 "replay_failed",
-                f"action replay did not end in task success (max state error {state_error.max():.4g})",
-                max_state_error=float(state_error.max()),
+                f"action replay did not end in task success (max state error {worst:.4g})",
+                max_state_error=worst,
+            )
+        if cfg.max_state_error is not None and worst > cfg.max_state_error:
+            step = int(np.argmax(state_error > cfg.max_state_error)) + 1  # the first step past it
+            raise DemoDropped(
+                "replay_diverged",
+                f"action replay diverged: state error {state_error[step - 1]:.4g} at step {step} > "
+                f"max_state_error {cfg.max_state_error:g} (max {worst:.4g})",
+                max_state_error=worst,
+                step=step,
             )
     else:
         states, sub_states = np.asarray(demo.states), {}
@@ -391,7 +401,12 @@ def run(cfg: RenderConfig, *, encoder_threads: int | None = None) -> RunReport:
                     "task": demo_file.language_instruction,
                 }
                 if ep.state_error is not None:
-                    entry["max_state_error"] = float(ep.state_error.max())
+                    entry["max_state_error"] = float(ep.state_error.max()) if ep.state_error.size else 0.0
+                    entry["flagged"] = entry["max_state_error"] > LIBERO_STATE_ERROR_WARN
+                    report.replays_flagged += int(entry["flagged"])
+                    if entry["flagged"]:
+                        logger.warning("%s %s: kept, but its action replay drifted (max state error %.4g > %g)",
+                                       path, key, entry["max_state_error"], LIBERO_STATE_ERROR_WARN)
                 report.episodes.append(entry)
                 bar.set_postfix(
                     episodes=report.episodes_out, frames=report.frames_out, dropped=len(report.dropped)

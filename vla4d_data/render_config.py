@@ -40,6 +40,9 @@ class RenderConfig:
     fps: int = CONTROL_FREQ_HZ  # output frame rate: divides 20 Hz, or (actions replay) divides 500 Hz
     replay: ReplayMode = "states"  # "states": set the recorded state at every frame (exact);
     # "actions": restore states[0], re-simulate the recorded actions, drop demos that do not end in success
+    # actions replay: drop a demo whose state error against its recording exceeds this at any step (None:
+    # keep it; demos above LIBERO's 0.01 warning level are flagged in the report either way)
+    max_state_error: float | None = None
     drop_noops: bool = True  # OpenVLA's rule: drop step t if ||a_t[:6]|| < 1e-4 and gripper == last kept one
     depth: bool = True  # also write metric depth videos
     reflection: bool = True  # mirror reflections (sim.SimConfig.reflection); False: ~2x faster, depth identical
@@ -85,6 +88,8 @@ class RenderConfig:
                 f"fps={self.fps} does not divide the {CONTROL_FREQ_HZ} Hz control rate, so frames would not sit"
                 f" on control steps; use one of {SUPPORTED_FPS} (or, with replay='actions', {SUBSTEP_FPS})"
             )
+        if self.max_state_error is not None and not self.max_state_error > 0:
+            raise ValueError(f"max_state_error must be positive or None, got {self.max_state_error}")
         if not self.repo_id or "/" not in self.repo_id:
             raise ValueError(f"repo_id must look like 'owner/name', got {self.repo_id!r}")
         if self.max_demos is not None and self.max_demos <= 0:

@@ -11,7 +11,7 @@ logger = logging.getLogger(__name__)
 
 # Kinds of dropped demos. Cleaning drops are expected and leave the run successful; the others are errors:
 # the run still renders every other demo, writes its report, and then fails (non-zero exit in the CLI).
-CLEANING_KINDS = frozenset({"invalid_actions", "replay_failed", "all_noops"})
+CLEANING_KINDS = frozenset({"invalid_actions", "replay_failed", "replay_diverged", "all_noops"})
 ERROR_KINDS = frozenset({"unreadable_file", "corrupt_demo", "unknown_task", "sim_error"})
 
 
@@ -27,6 +27,7 @@ class RunReport:
     noops_removed: int = 0  # in the episodes written
     actions_clipped: int = 0  # composed action components clipped to [-1, 1] (fps < 20)
     invalid_actions_rejected: int = 0  # demos with NaN / inf / out-of-range actions
+    replays_flagged: int = 0  # actions replay: episodes kept whose state error exceeded LIBERO's 0.01 warning
     dropped: list[dict[str, Any]] = field(default_factory=list)  # {file, demo, kind, reason, ...}
     episodes: list[dict[str, Any]] = field(default_factory=list)  # {index, file, demo, frames, noops, ...}
     render_s: float = 0.0  # simulator time: restores, replays and renders
