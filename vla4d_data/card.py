@@ -153,9 +153,9 @@ def _provenance_section(run: dict[str, Any] | None, report: dict[str, Any] | Non
             out += f"Source demo files ({len(files)}):\n\n" + "".join(f"- `{f}`\n" for f in files[:MAX_ROWS])
             out += f"- ... {len(files) - MAX_ROWS} more\n\n" if len(files) > MAX_ROWS else "\n"
     if report is not None:
-        counts = [(k, report[k]) for k in ("episodes_in", "episodes_out", "frames_out", "source_steps_in",
-                                           "noops_removed", "actions_clipped", "invalid_actions_rejected", "replays_flagged",
-                                           "errors", "wall_s") if k in report]
+        names = ("episodes_in", "episodes_out", "frames_out", "source_steps_in", "noops_removed", "actions_clipped",
+                 "invalid_actions_rejected", "replays_flagged", "errors", "wall_s")
+        counts = [(k, report[k]) for k in names if k in report]
         kinds: dict[str, int] = {}
         for d in report.get("dropped") or []:
             kinds[d.get("kind", "?")] = kinds.get(d.get("kind", "?"), 0) + 1
