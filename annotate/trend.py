@@ -19,13 +19,21 @@ from annotate.inputs import check_actions, check_fps
 
 @dataclass(frozen=True)
 class TrendConfig:
-    """Thresholds of the consistent-trend merge. Action norms are in LIBERO action units ([-1, 1])."""
+    """Thresholds of the consistent-trend merge. Action norms are in LIBERO action units ([-1, 1]).
+
+    The defaults are chosen on benchmarks/results/chunk_executability.md: 40 scripted-expert episodes, 10 per
+    suite, each chunk's mean action held open loop for its dt from states[0]. With these defaults all 40
+    still succeed (4.0 mm mean / 12.2 mm mean-of-max path error, 5.2 frames per chunk); awe 82%, keyframe 8%.
+    """
 
     # Max angle (degrees) between a step's translation (actions[:, :3]) and the chunk's mean translation.
+    # 15 and 40 both lose 2 of the 40 episodes (95%): 25 is the only one measured at 100%.
     angle_deg: float = 25.0
     # Same for rotation (actions[:, 3:6]); only checked when both rotations are above `rot_eps`.
     rot_angle_deg: float = 30.0
     # Allowed band for step speed / chunk mean speed (translation norms, each floored at `trans_eps`).
+    # Tighter bands cut the path error (0.67-1.5: 2.5 mm, 0.8-1.25: 1.3 mm) but split more: 3.8 and 2.7
+    # frames per chunk, and 0.67-1.5 lost 3 of 40 episodes (92%); this band keeps 100% at 5.2 frames.
     speed_ratio: tuple[float, float] = (0.5, 2.0)
     # Apply the same band to rotation norms (floored at `rot_eps`), so a rotation that starts or stops
     # mid-translation ends the chunk instead of being averaged over it.
@@ -34,10 +42,9 @@ class TrendConfig:
     trans_eps: float = 0.05
     # Rotation norm below which a step has no rotation direction (and may be still).
     rot_eps: float = 0.05
-    # Longest chunk in seconds, converted to steps at the episode's fps (0.5 s = 10 steps at 20 Hz). Chosen on
-    # benchmarks/results/chunk_executability.md (17 expert episodes, 4 suites, each chunk's mean action held
-    # open loop): 0.5 s vs 1.0 s keeps 94% success and cuts the eef path error from 5.6 to 3.5 mm mean,
-    # 17.7 to 10.3 mm max, for 5.1 instead of 6.5 frames per chunk; 2.0 s is worse on every measure.
+    # Longest chunk in seconds, converted to steps at the episode's fps (0.5 s = 10 steps at 20 Hz). 2.0 s:
+    # 95% success, 7.2 mm mean error at 7.1 frames per chunk (40 episodes); 1.0 s on an earlier 17-episode
+    # run: same success as 0.5 s, 5.6 vs 3.5 mm mean error, 6.5 vs 5.1 frames per chunk.
     max_duration_s: float | None = 0.5
     # Longest chunk in steps; when set it overrides `max_duration_s` and does not scale with fps.
     max_len: int | None = None
