@@ -39,7 +39,7 @@ def sweep_variants() -> list[Variant]:
     """One factor at a time around the defaults: trend angle and max duration, AWE budget."""
     t = TrendConfig()
     out = [Variant(f"trend[angle={a:g}]", "trend", replace(t, angle_deg=a)) for a in (15.0, 40.0)]
-    out += [Variant(f"trend[max={d:g}s]", "trend", replace(t, max_duration_s=d)) for d in (0.5, 2.0)]
+    out += [Variant(f"trend[max={d:g}s]", "trend", replace(t, max_duration_s=d)) for d in (1.0, 2.0)]
     out += [Variant("awe[budget=0.01]", "awe", replace(AweConfig(), budget=0.01))]
     return out
 
@@ -53,7 +53,7 @@ def speed_sweep_variants() -> list[Variant]:
     ]
     out += [
         Variant(
-            "trend[speed=0.67-1.5,max=0.5s]", "trend", replace(t, speed_ratio=(0.67, 1.5), max_duration_s=0.5)
+            "trend[speed=0.67-1.5,max=1s]", "trend", replace(t, speed_ratio=(0.67, 1.5), max_duration_s=1.0)
         )
     ]
     return out
