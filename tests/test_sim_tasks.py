@@ -97,3 +97,18 @@ def test_replay_after_reset_from_xml_does_not_depend_on_env_history():
         for _ in range(3):  # leave the gripper half closed
             env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
         np.testing.assert_array_equal(replay(), first)
+
+
+@pytest.mark.slow
+def test_seeded_reset_is_a_function_of_the_seed_not_of_earlier_resets():
+    # libero_10 task 3 starts with a drawer state in its BDDL: LIBERO's property samplers used to pile up
+    # with every hard reset, so the same seed drew a different layout each time (see LiberoSim._hard_reset).
+    spec = sim.get_task("libero_10", 3)
+    with sim.LiberoSim(spec, sim.SimConfig(render=False)) as env:
+        first, xml = env.reset(seed=1001), env.model_xml()
+        env.reset(seed=5)
+        again = env.reset(seed=1001)
+        np.testing.assert_array_equal(again, first)
+        assert env.model_xml() == xml  # fixtures (model body poses) too
+    with sim.LiberoSim(spec, sim.SimConfig(render=False)) as fresh:
+        np.testing.assert_array_equal(fresh.reset(seed=1001), first)

@@ -362,8 +362,7 @@ class LiberoSim:
             self._env = OffScreenRenderEnv(**kwargs, use_camera_obs=False)
         else:
             self._env = ControlEnv(**kwargs, use_camera_obs=False, has_offscreen_renderer=False)
-        self._env.reset()
-        self._apply_render_flags()
+        self._hard_reset()
         self.cameras = tuple(self._resolve_camera(c) for c in self.config.cameras) if self.config.render else ()
 
     # -- state ---------------------------------------------------------------------------------------
@@ -413,9 +412,18 @@ class LiberoSim:
         """Hard reset: a new layout sampled from the task's BDDL regions (seeded). Returns the state."""
         if seed is not None:
             self._env.seed(seed)
+        self._hard_reset()
+        return self.get_state()
+
+    def _hard_reset(self) -> None:
+        # LIBERO appends the open/close and turn-on/off samplers of the BDDL's initial state to
+        # `object_property_initializers` on every model load (each hard reset) and never clears the list, so
+        # the n-th reset draws each articulated fixture's initial joint n times and the seed's random stream
+        # shifts: the same seed gave a different layout depending on how many resets came before. Emptying
+        # it first leaves the one set this reset's model load adds: a seeded reset is a function of the seed.
+        self._env.env.object_property_initializers.clear()
         self._env.reset()
         self._apply_render_flags()  # a hard reset rebuilds robosuite's render context with default flags
-        return self.get_state()
 
     def reset_from_xml(self, model_xml: str, state: np.ndarray | None = None) -> None:
         """Rebuilds the scene from a demo's MJCF (``model_file`` attr) and optionally restores ``state``.
