@@ -1,9 +1,8 @@
 """LeRobot I/O of `annotate`: per-episode arrays in, an annotated copy of the dataset out.
 
-The input dataset is only read. The output is written by lerobot's own
-``dataset_tools.modify_features`` (it copies the data parquet files with the label columns added and the
-videos without re-encoding), into a staging folder that is renamed into place once complete, so a failed
-run never leaves a half-written dataset under the output name.
+The input dataset is only read. The output is a copy (videos byte for byte, never re-encoded) whose data
+parquet files carry the label columns, written with pyarrow into a staging folder that is renamed into place
+once complete, so a failed run never leaves a half-written dataset under the output name.
 """
 
 from __future__ import annotations
@@ -32,7 +31,7 @@ from annotate.keys import (
     CHUNKS_FILE,
 )
 from annotate.labels import chunk_actions, labels_from_starts, validate_partition
-from vla4d_data.constants import ACTION, OBS_JOINT_POS, OBS_STATE, STATE_DIM, VLA4D_META_DIR
+from vla4d_data.constants import ACTION, OBS_JOINT_POS, OBS_STATE, STATE_DIM
 
 INFO_FILE = "meta/info.json"
 DATA_DIR = "data"
@@ -245,10 +244,9 @@ def read_annotation(root: Path) -> dict | None:
 
 
 def _label_columns(loaded: LoadedDataset, partitions: dict[int, np.ndarray]) -> dict[str, np.ndarray]:
-    """Per-frame labels in the row order `modify_features` consumes them.
+    """Per-frame labels in the row order of the data files (data/*/*.parquet sorted, rows as stored).
 
-    `modify_features` pairs a values array with rows by position, reading data/*/*.parquet in sorted
-    order; the labels are computed per episode and placed by each row's global `index`.
+    The labels are computed per episode and placed by each row's global `index`.
     """
     ids, cols = [], {k: [] for k in CHUNK_KEYS}
     for ep in loaded.episodes:
@@ -269,7 +267,7 @@ def _label_columns(loaded: LoadedDataset, partitions: dict[int, np.ndarray]) -> 
 
 
 def _verify_labels(root: Path, labels: dict[str, np.ndarray]) -> None:
-    """Re-reads the written label columns: a guard on the positional pairing `modify_features` relies on."""
+    """Re-reads the written label columns: a guard on the positional pairing of labels and rows."""
     files = sorted((root / DATA_DIR).glob("*/*.parquet"))
     got = np.concatenate([pq.read_table(f, columns=[CHUNK_INDEX])[CHUNK_INDEX].to_numpy() for f in files])
     if not np.array_equal(got, labels[CHUNK_INDEX]):
@@ -307,8 +305,9 @@ def write_annotated(
 ) -> pd.DataFrame:
     """Writes a new dataset: the input plus the chunk labels, the chunk table and annotation.json.
 
-    Existing chunk labels of the input are replaced. The input's meta/vla4d/ sidecars are copied
-    (provenance), except the annotation files, which are rewritten.
+    Existing chunk labels of the input are replaced. Everything else is copied byte for byte (videos,
+    episode and task metadata, the meta/vla4d/ sidecars), except the data parquet files, which get the
+    label columns, and info.json / stats.json, which get the label features.
 
     Args:
         loaded: The input, from `load_dataset`.
@@ -316,14 +315,12 @@ def write_annotated(
         partitions: episode_index -> chunk starts, for every episode.
         annotation: Contents of annotation.json.
         overwrite: Replace an existing output folder.
-        repo_id: LeRobot repo_id recorded in the output; default "local/<out name>".
+        repo_id: Unused by the files (LeRobot v3.0 stores no repo id); kept for callers' symmetry.
 
     Returns:
         The chunk table that was written.
     """
-    from lerobot.datasets.dataset_tools import modify_features
-    from lerobot.datasets.io_utils import load_stats, write_stats
-
+    del repo_id
     out = check_output(out, loaded.root, overwrite)
     missing = [ep.index for ep in loaded.episodes if ep.index not in partitions]
     if missing:
@@ -331,29 +328,10 @@ def write_annotated(
     labels = _label_columns(loaded, partitions)
     table = chunk_table(loaded.episodes, partitions, loaded.fps)
     stage = out.with_name(f".{out.name}.tmp-{os.getpid()}")
-    ds = loaded.dataset
-    existing = [k for k in CHUNK_KEYS if k in ds.meta.features]
-    bare = stage.with_name(stage.name + "-unlabelled")
-    repo_id = repo_id or f"local/{out.name}"
     try:
-        if existing:
-            # modify_features refuses to add a feature the input has, even when removing it in the same
-            # call: drop the old labels into a first copy (videos are copied, not re-encoded, twice).
-            ds = modify_features(ds, remove_features=existing, output_dir=bare, repo_id=repo_id)
-        modify_features(
-            ds,
-            add_features={k: (labels[k], dict(CHUNK_FEATURES[k])) for k in CHUNK_KEYS},
-            output_dir=stage,
-            repo_id=repo_id,
-        )
-        # modify_features keeps the input's stats for kept keys (stale for replaced labels) and has none
-        # for new keys: write the labels' own.
-        stats = load_stats(stage) or {}
-        stats.update(_label_stats(labels))
-        write_stats(stats, stage)
-        src_meta = loaded.root / VLA4D_META_DIR
-        if src_meta.is_dir():
-            shutil.copytree(src_meta, stage / VLA4D_META_DIR, dirs_exist_ok=True)
+        if stage.exists():
+            shutil.rmtree(stage)
+        _copy_with_labels(loaded.root, stage, labels)
         (stage / CHUNKS_FILE).parent.mkdir(parents=True, exist_ok=True)
         action_type = pa.list_(pa.float64(), 8)
         arrow = pa.Table.from_pandas(table, preserve_index=False)
@@ -367,7 +345,46 @@ def write_annotated(
             shutil.rmtree(out)
         stage.rename(out)
     finally:
-        for tmp in (stage, bare):
-            if tmp.exists():
-                shutil.rmtree(tmp)
+        if stage.exists():
+            shutil.rmtree(stage)
     return table
+
+
+def _copy_with_labels(src: Path, dst: Path, labels: dict[str, np.ndarray]) -> None:
+    """Copies the dataset at `src` to `dst` with the label columns set in every data file.
+
+    The data files are rewritten with pyarrow in one pass (old label columns dropped, new ones appended in
+    the row order `_label_columns` computed, every column cast to the types of the features in info.json,
+    as LeRobot writes them); lerobot's `dataset_tools.modify_features` does the same through
+    `datasets.Dataset.from_dict`, which encodes every value in Python (~35 s for a full-size dataset
+    against ~2 s here, benchmarks/annotate_dataset.py).
+    """
+    from lerobot.datasets.feature_utils import get_hf_features_from_features
+    from lerobot.datasets.io_utils import load_stats, write_stats
+
+    shutil.copytree(src, dst, ignore=lambda d, names: [DATA_DIR] if Path(d) == src else [])
+    info = json.loads((src / INFO_FILE).read_text())
+    features = {k: v for k, v in info["features"].items() if k not in CHUNK_KEYS}
+    features.update({k: dict(v) for k, v in CHUNK_FEATURES.items()})
+    info["features"] = features  # shapes as tuples here (as LeRobot's load_info gives them), lists in JSON
+    schema = get_hf_features_from_features(
+        {k: {**v, "shape": tuple(v["shape"])} for k, v in features.items()}
+    ).arrow_schema
+    offset = 0
+    for f in sorted((src / DATA_DIR).glob("*/*.parquet")):
+        t = pq.read_table(f)
+        t = t.drop_columns([k for k in CHUNK_KEYS if k in t.column_names])
+        n = t.num_rows
+        for k in CHUNK_KEYS:
+            t = t.append_column(k, pa.array(labels[k][offset : offset + n]))
+        offset += n
+        target = dst / f.relative_to(src)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        pq.write_table(t.select(schema.names).cast(schema), target, compression="snappy")
+    if offset != len(labels[CHUNK_INDEX]):
+        raise ValueError(f"dataset {src}: data files hold {offset} frames, labels {len(labels[CHUNK_INDEX])}")
+    (dst / INFO_FILE).write_text(json.dumps(info, indent=4) + "\n")
+    # The input's stats for the kept keys stay valid; the labels get their own (replacing stale ones).
+    stats = {k: v for k, v in (load_stats(dst) or {}).items() if k not in CHUNK_KEYS}
+    stats.update(_label_stats(labels))
+    write_stats(stats, dst)

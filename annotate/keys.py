@@ -1,6 +1,6 @@
 """Keys and files that `annotate` adds to a LeRobot dataset (the dataset's own keys are in vla4d_data.constants).
 
-Per-frame features (one value per frame, written with lerobot's ``dataset_tools.modify_features``; the
+Per-frame features (one value per frame, added to the data parquet files by `annotate.dataset.write_annotated`; the
 values are `annotate.labels.ChunkLabels`):
 
 * ``chunk.index`` int64: index of the frame's chunk within its episode (0, 1, ...).
