@@ -186,7 +186,15 @@ def top_knob(ctx: Context, obj: str) -> tuple[np.ndarray, np.ndarray] | None:
     return np.array([c[0], c[1], z]), u
 
 
-def plan_grasp(ctx: Context, obj: str, max_width: float = 0.072) -> Grasp:
+def near_failed(g: Grasp, avoid: tuple[Grasp, ...], dist: float = 0.012, dyaw: float = 0.3) -> bool:
+    """Whether ``g`` is (about) a grasp that already failed: the same place, the same closing axis."""
+    return any(np.linalg.norm(g.pos[:2] - a.pos[:2]) < dist and abs(G.wrap_half_pi(g.yaw - a.yaw)) < dyaw
+               for a in avoid)
+
+
+def plan_grasp(ctx: Context, obj: str, max_width: float = 0.072, avoid: tuple[Grasp, ...] = ()) -> Grasp:
+    """Best grasp of ``obj`` from its current pose. ``avoid``: grasps that failed before (a re-grasp): those
+    are ranked last, and a long box also gets grasps shifted along its length and turned a little more."""
     sc = ctx.scene
     pts = sc.points(obj)
     box = G.Box(pts.min(0), pts.max(0))
@@ -206,6 +214,17 @@ def plan_grasp(ctx: Context, obj: str, max_width: float = 0.072) -> Grasp:
             if width_there > max_width:
                 continue
             cands.append((0.02 * k, Grasp(pos, yaw_for_axis(axis, ref), "centre", 0)))
+        if avoid and ext[1] > max_width:
+            # re-grasp of a long box (the hand met a neighbour): off-centre along its length, turned up to 20 deg
+            w = np.array([-u[1], u[0]])
+            lim = max(0.0, 0.5 * ext[1] - 0.02)
+            for s in (-0.024, -0.012, 0.0, 0.012, 0.024):
+                if abs(s) > lim:
+                    continue
+                for off in np.deg2rad([0, 10, -10, 20, -20]):
+                    axis = G.rot_z(off)[:2, :2] @ u
+                    p2 = np.array([c[0] + s * w[0], c[1] + s * w[1], z])
+                    cands.append((0.1 + 2.0 * abs(s) + 0.2 * abs(off), Grasp(p2, yaw_for_axis(axis, ref), "centre", 0)))
     knob = top_knob(ctx, obj)
     if ext[0] > max_width and knob is not None:
         # a small protrusion on top (a moka pot's lid knob): pinch it, the object hangs straight below
@@ -234,9 +253,9 @@ def plan_grasp(ctx: Context, obj: str, max_width: float = 0.072) -> Grasp:
         n = 0
         for dz in (0.0, 0.04, 0.10):
             n += sc.hand_collisions(g.pos + [0, 0, dz], g.yaw, exclude=(obj,), boxes=boxes)
-        scored.append((n > 0, cost + 0.05 * n, Grasp(g.pos, g.yaw, g.kind, n)))
-    scored.sort(key=lambda s: (s[0], s[1]))
-    return scored[0][2]
+        scored.append((near_failed(g, avoid), n > 0, cost + 0.05 * n, Grasp(g.pos, g.yaw, g.kind, n)))
+    scored.sort(key=lambda s: (s[0], s[1], s[2]))
+    return scored[0][3]
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -266,11 +285,51 @@ def segment_clear(ctx: Context, a: np.ndarray, b: np.ndarray, hang: float, exclu
     return True
 
 
-def pick(ctx: Context, obj: str) -> Grasp:
+def descend_to(ctx: Context, target, yaw: float, block_z: float, tol: float = 0.004, vmax: float = 0.007,
+               max_steps: int = 60) -> bool:
+    """``ctx.move`` down to the grasp pose, except that it gives up (returns False) when the hand stops sinking
+    with the grip site still above ``block_z``: it sits on something (a neighbour, a wall) and the fingers
+    would close over the object."""
+    target = np.asarray(target, dtype=np.float64)
+    target_R = G.rot_z(yaw) @ G.R_DOWN
     sc = ctx.scene
-    with ctx.phase("plan_grasp", obj=obj) as ph:
-        g = plan_grasp(ctx, obj)
-        ph.update(kind=g.kind, yaw=round(g.yaw, 3), collisions=g.collisions)
+    zs = []
+    for _ in range(max_steps):
+        err = np.linalg.norm(target - sc.eef_pos())
+        rerr = np.linalg.norm(G.mat_to_axisangle(target_R @ sc.hand_R().T))
+        if err < tol and rerr < 0.06 and np.linalg.norm(ctx.servo.prev[:3]) < 0.25:
+            return True
+        zs.append(float(sc.eef_pos()[2]))
+        if len(zs) >= 8 and zs[-8] - zs[-1] < 0.002 and zs[-1] > block_z:
+            return False
+        ctx.servo_step(target, yaw, vmax)
+    return sc.eef_pos()[2] <= block_z
+
+
+def pick(ctx: Context, obj: str, attempts: int = 3) -> Grasp:
+    """Reach, descend, close, lift. A grasp that misses (the hand stalls on something above the grasp pose, or
+    the fingers close on nothing and the object stays down) is retried from the object's current pose: open,
+    back up, re-plan avoiding the grasps that failed."""
+    sc = ctx.scene
+    failed: list[Grasp] = []
+    why = ""
+    for attempt in range(attempts):
+        with ctx.phase("plan_grasp", obj=obj, attempt=attempt) as ph:
+            g = plan_grasp(ctx, obj, avoid=tuple(failed))
+            ph.update(kind=g.kind, yaw=round(g.yaw, 3), collisions=g.collisions)
+        ok, why = _try_grasp(ctx, obj, g)
+        if ok:
+            return g
+        failed.append(g)
+        with ctx.phase("regrasp_backoff", obj=obj, why=why):
+            if ctx.grip_cmd != OPEN:
+                ctx.set_gripper(OPEN, min_steps=4, max_steps=10)
+            ctx.move(sc.eef_pos() + [0, 0, 0.05], None, tol=0.015, settle=False, max_steps=20)
+    raise PrimitiveFailed(f"grasp of {obj} missed ({why})")
+
+
+def _try_grasp(ctx: Context, obj: str, g: Grasp) -> tuple[bool, str]:
+    sc = ctx.scene
     jitter = ctx.rng.uniform(-0.004, 0.004, size=2)
     gpos = g.pos + np.array([jitter[0], jitter[1], 0.0])
     start = sc.eef_pos()
@@ -284,17 +343,27 @@ def pick(ctx: Context, obj: str) -> Grasp:
                 ctx.move([start[0], start[1], z_travel], g.yaw, tol=0.03, rot_tol=0.8, settle=False, max_steps=40)
             ctx.move([above[0], above[1], max(above[2], z_travel)], g.yaw, tol=0.03, rot_tol=0.3, settle=False)
         ctx.move(above, g.yaw, tol=0.006, max_steps=60)
-    with ctx.phase("descend", obj=obj):
-        ctx.move(gpos, g.yaw, tol=0.004, vmax=0.007, max_steps=60)
+    with ctx.phase("descend", obj=obj) as ph:
+        # blocked: the grip site stays above the object's top (the finger pads barely reach it)
+        block_z = max(gpos[2] + 0.012, float(sc.box(obj).hi[2]) - 0.004)
+        if not descend_to(ctx, gpos, g.yaw, block_z):
+            ph["blocked"] = True
+            return False, "the hand stalled above the grasp"
     with ctx.phase("grasp", obj=obj):
         ctx.set_gripper(CLOSE, min_steps=6, max_steps=16)
     with ctx.phase("lift", obj=obj) as ph:
         p = sc.eef_pos()
+        z_obj = float(sc.pos(obj)[2])
         ctx.move(p + [0, 0, 0.06], g.yaw, tol=0.01, vmax=0.008, settle=False, max_steps=30)
-        ph["width"] = round(sc.gripper_width(), 4)
-        if sc.gripper_width() < 0.004:
-            raise PrimitiveFailed(f"grasp of {obj} missed (gripper closed on nothing)")
-    return g
+        width = sc.gripper_width()
+        rise_hand = float(sc.eef_pos()[2] - p[2])
+        rise_obj = float(sc.pos(obj)[2]) - z_obj
+        ph.update(width=round(width, 4), rise=round(rise_obj, 4))
+        # fingers (almost) shut and the object left behind: a miss. A thin rim squeezed to < 4 mm that rises
+        # with the hand is held.
+        if width < 0.004 and rise_obj < 0.5 * rise_hand:
+            return False, "gripper closed on nothing"
+    return True, ""
 
 
 def lower_until_supported(ctx: Context, dest: np.ndarray, yaw: float, obj: str, support_z: float,
