@@ -187,9 +187,14 @@ def top_knob(ctx: Context, obj: str) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def near_failed(g: Grasp, avoid: tuple[Grasp, ...], dist: float = 0.012, dyaw: float = 0.3) -> bool:
-    """Whether ``g`` is (about) a grasp that already failed: the same place, the same closing axis."""
-    return any(np.linalg.norm(g.pos[:2] - a.pos[:2]) < dist and abs(G.wrap_half_pi(g.yaw - a.yaw)) < dyaw
-               for a in avoid)
+    """Whether ``g`` is (about) a grasp that already failed: the same place, the same closing axis. Rim grasps
+    at the same yaw count as the same anywhere around the rim: the hand, 21 cm long across the rim, covers
+    about the same ground (the walls of a drawer the bowl stands in)."""
+    def same(a: Grasp) -> bool:
+        if abs(G.wrap_half_pi(g.yaw - a.yaw)) >= dyaw:
+            return False
+        return (a.kind == g.kind == "rim") or np.linalg.norm(g.pos[:2] - a.pos[:2]) < dist
+    return any(same(a) for a in avoid)
 
 
 def plan_grasp(ctx: Context, obj: str, max_width: float = 0.072, avoid: tuple[Grasp, ...] = ()) -> Grasp:
@@ -253,6 +258,10 @@ def plan_grasp(ctx: Context, obj: str, max_width: float = 0.072, avoid: tuple[Gr
         n = 0
         for dz in (0.0, 0.04, 0.10):
             n += sc.hand_collisions(g.pos + [0, 0, dz], g.yaw, exclude=(obj,), boxes=boxes)
+        # the hand itself inside an obstacle 4 cm above the grasp (no margin): it would land on it (a wall
+        # of the drawer a bowl stands in, a tall neighbour) and stall before the fingers reach the object
+        hard = sc.hand_collisions(g.pos + [0, 0, 0.04], g.yaw, exclude=(obj,), margin=0.0, boxes=boxes)
+        cost += 0.1 * hard
         scored.append((near_failed(g, avoid), n > 0, cost + 0.05 * n, Grasp(g.pos, g.yaw, g.kind, n)))
     scored.sort(key=lambda s: (s[0], s[1], s[2]))
     return scored[0][3]
@@ -340,7 +349,7 @@ def _try_grasp(ctx: Context, obj: str, g: Grasp) -> tuple[bool, str]:
         if not segment_clear(ctx, start, above, hang=0.03, exclude=(obj,)):
             z_travel = max(above[2], travel_height(ctx, start, above, hang=0.03, exclude=(obj,)))
             if start[2] < z_travel - 0.02:
-                ctx.move([start[0], start[1], z_travel], g.yaw, tol=0.03, rot_tol=0.8, settle=False, max_steps=40)
+                ctx.move([start[0], start[1], z_travel], g.yaw, tol=0.03, rot_tol=np.pi, settle=False, max_steps=40)
             ctx.move([above[0], above[1], max(above[2], z_travel)], g.yaw, tol=0.03, rot_tol=0.3, settle=False)
         ctx.move(above, g.yaw, tol=0.006, max_steps=60)
     with ctx.phase("descend", obj=obj) as ph:
