@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import geometry as G
+from . import placing
 from . import primitives as P
 from .goals import Step
 
@@ -160,6 +161,13 @@ def run_step(ctx: P.Context, st: Step) -> None:
                     break
                 if not P.slide_pinched(ctx, st.obj, xy):
                     break
+        return
+    if (st.kind == "place" and st.mode == "on" and st.target in env.site_names()
+            and placing.tilted_site(env.site_info(st.target)) and placing.is_tall(ctx, st.obj)
+            and placing.sloped_support(ctx, env.site_info(st.target)) is not None):
+        # a tall object onto a sloped shelf's region (a bottle on a wine rack): laid down along the shelf
+        with ctx.phase("step", step=st.describe(), how="lay"):
+            placing.lay_on_slope(ctx, st.obj, st.target)
         return
     if st.kind == "place":
         with ctx.phase("step", step=st.describe()):

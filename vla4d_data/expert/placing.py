@@ -1,0 +1,167 @@
+"""Placements that a top-down carry cannot do: laying a tall object down on a sloped shelf (a wine bottle on a
+rack), selected from the target region's geometry.
+
+LIBERO's "on a site" test (``SiteObject.under``) maps the object's origin into the site frame with
+``delta = xmat @ (p - site_pos)`` and wants ``|delta_x| < size_x``, ``|delta_y| < size_y`` and
+``size_z - 0.005 < delta_z < size_z + 0.10``. For a wine rack's region the frame is tilted with the rack's
+sloped shelf: the region is a thin slab along the shelf's front lip, so the bottle must lie on the shelf (its
+origin, the bottom centre, ~2 cm above the shelf) and not stand on it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import geometry as G
+from . import primitives as P
+from .scene import FINGER_BOX_Z, FINGER_HALF_O, FINGER_THICK, HAND_BOX
+
+
+def tilted_site(info: dict, min_tilt_deg: float = 30.0) -> bool:
+    """Whether a site's "up" axis (the third row of the matrix LIBERO's ``under`` test applies) is tilted."""
+    up = np.asarray(info["xmat"])[2]
+    return abs(float(up[2])) < np.cos(np.deg2rad(min_tilt_deg))
+
+
+def is_tall(ctx: P.Context, obj: str, ratio: float = 2.5) -> bool:
+    pts = ctx.scene.points(obj)
+    _, ext, _, _ = P.footprint(pts)
+    return float(np.ptp(pts[:, 2])) > ratio * float(ext[1])
+
+
+def sloped_support(ctx: P.Context, info: dict) -> tuple[np.ndarray, np.ndarray, float, np.ndarray] | None:
+    """The tilted board of the site's parent that the region lies on: (centre, upward normal, half thickness,
+    world corner points), or None. The board is the parent's box geom whose face is nearest the site and whose
+    in-plane extent contains it."""
+    sc = ctx.scene
+    m, d = sc.m, sc.d
+    parent = info["parent"]
+    if not parent:
+        return None
+    pos = np.asarray(info["pos"])
+    best = None
+    for g in G.collision_geoms(m, sc.body_of(parent)):
+        if int(m.geom_type[g]) != 6:  # mjGEOM_BOX
+            continue
+        size = m.geom_size[g]
+        k = int(np.argmin(size))
+        R = d.geom_xmat[g].reshape(3, 3)
+        n = R[:, k] * (1.0 if R[2, k] >= 0 else -1.0)
+        if n[2] > np.cos(np.deg2rad(10)) or n[2] < 0.2:  # flat or vertical: not a slope
+            continue
+        c = d.geom_xpos[g]
+        local = R.T @ (pos - c)
+        inplane = [i for i in range(3) if i != k]
+        if any(abs(local[i]) > size[i] + 0.02 for i in inplane):
+            continue
+        gap = abs(abs(float(local[k])) - float(size[k]))
+        if best is None or gap < best[0]:
+            best = (gap, c.copy(), n.copy(), float(size[k]), G.geoms_points(m, d, [g]))
+    if best is None:
+        return None
+    return best[1], best[2], best[3], best[4]
+
+
+def robot_base_xy(ctx: P.Context) -> np.ndarray:
+    return ctx.scene.d.xpos[ctx.scene.m.body("robot0_base").id][:2].copy()
+
+
+def hand_points_R(sc, pos: np.ndarray, R: np.ndarray, width: float = 0.08) -> np.ndarray:
+    """Scene.hand_points for any hand orientation R (columns: o, closing, approach)."""
+    o, c, z = R[:, 0], R[:, 1], -R[:, 2]
+    pts = []
+    for u in np.linspace(*HAND_BOX[0], 9):
+        for v in np.linspace(*HAND_BOX[1], 3):
+            for w in np.linspace(*HAND_BOX[2], 3):
+                pts.append(pos + u * c + v * o + w * z)
+    for side in (-1, 1):
+        for u in np.linspace(width / 2, width / 2 + FINGER_THICK, 2):
+            for v in (-FINGER_HALF_O, FINGER_HALF_O):
+                for w in np.linspace(*FINGER_BOX_Z, 4):
+                    pts.append(pos + side * u * c + v * o + w * z)
+    return np.array(pts)
+
+
+def collisions_R(sc, pos, R, boxes, margin: float = 0.004) -> int:
+    lo, hi = boxes
+    pts = hand_points_R(sc, np.asarray(pos, dtype=np.float64), R)
+    inside = np.all((pts[:, None, :] > lo[None] - margin) & (pts[:, None, :] < hi[None] + margin), axis=2)
+    return int(inside.any(axis=1).sum())
+
+
+def horizontal_grip_R(app: np.ndarray) -> np.ndarray:
+    """Hand pointing horizontally along ``app`` with the closing axis horizontal (across ``app``)."""
+    z = np.array([app[0], app[1], 0.0])
+    z /= np.linalg.norm(z)
+    y = np.array([z[1], -z[0], 0.0])  # at app = +x: closing along -y, as R_DOWN at yaw 0
+    x = np.cross(y, z)
+    return np.stack([x, y, z], axis=1)
+
+
+def board_z(surf: np.ndarray, n: np.ndarray, xy: np.ndarray) -> float:
+    """Height of the (infinite) board plane through ``surf`` with normal ``n`` at ``xy``."""
+    return float(surf[2] - (n[0] * (xy[0] - surf[0]) + n[1] * (xy[1] - surf[1])) / n[2])
+
+
+def lay_on_slope(ctx: P.Context, obj: str, site: str, pitch: float = np.deg2rad(60)) -> bool:
+    """Lays a tall object (a bottle) down on a sloped board, along the board, a few cm above the board's lip,
+    and lets it roll against the lip. The top (the neck) is taken from above; the hand then pitches back toward
+    the robot by ``pitch`` (the Panda's wrist bends that way far more easily than forward), so the bottle hangs
+    tilted, its bottom toward the robot; its bottom is set down just above the board and the hand opens: the
+    bottle tips down onto the board along its horizontal direction. Returns False (nothing done) when the
+    site has no sloped board."""
+    env, sc = ctx.env, ctx.scene
+    info = env.site_info(site)
+    board = sloped_support(ctx, info)
+    if board is None:
+        return False
+    c, n, half_t, corners = board
+    site_pos = np.asarray(info["pos"])
+    up = np.array([0.0, 0.0, 1.0])
+    uphill = up - (up @ n) * n
+    uphill /= np.linalg.norm(uphill)
+    lay = np.cross(n, uphill)  # horizontal, along the board
+    if float(lay[:2] @ (site_pos[:2] - robot_base_xy(ctx))) < 0:
+        lay = -lay  # away from the robot: the bottle's bottom goes toward the robot (-lay), its top along +lay
+    surf = site_pos - n * (float((site_pos - c) @ n) - half_t)  # the site dropped onto the board's surface
+    P.pick(ctx, obj)
+    _, ext, _, _ = P.footprint(sc.points(obj))
+    radius = 0.5 * float(ext[1])
+    # the tilted hand: its approach axis (down) turned by ``pitch`` toward -lay, about the horizontal axis
+    # across the board
+    R0 = sc.hand_R()
+    axis = np.cross(np.array([0.0, 0.0, -1.0]), -lay)
+    R_t = G.rot_axis(axis, pitch) @ G.rot_z(ctx.current_yaw()) @ G.R_DOWN
+    # the object's origin and lowest point relative to the grip site, once turned (rigid in the hand)
+    rel = sc.points(obj) - sc.eef_pos()
+    turn = R_t @ R0.T
+    off_o = turn @ (sc.pos(obj) - sc.eef_pos())
+    low = float((rel @ turn.T)[:, 2].min())
+    # the origin's goal: over the site's line on the board, 3 cm uphill of it; the lowest point 1 cm above
+    # the board there
+    goal_xy = (surf + uphill * 0.03)[:2]
+    goal_xy = goal_xy + lay[:2] * float((site_pos - surf)[:2] @ lay[:2])
+    dest = np.array([goal_xy[0] - off_o[0], goal_xy[1] - off_o[1], 0.0])
+    low_xy = dest[:2] + ((rel @ turn.T)[np.argmin((rel @ turn.T)[:, 2])])[:2]
+    dest[2] = board_z(surf, n, low_xy) + 0.012 - low
+    with ctx.phase("carry", obj=obj, mode="lay"):
+        eef = sc.eef_pos()
+        hang = eef[2] - sc.box(obj).lo[2]
+        z_travel = max(P.travel_height(ctx, eef, dest, hang=hang, exclude=(obj,), margin=0.03), dest[2] + 0.05)
+        P.move_R(ctx, [eef[0], eef[1], max(eef[2], z_travel)], R_t, tol=0.02, rot_tol=0.08, settle=False,
+                 max_steps=60)
+        P.move_R(ctx, [dest[0], dest[1], max(eef[2], z_travel)], R_t, tol=0.015, settle=False, max_steps=80)
+        # re-aim with the offsets measured now
+        rel = sc.points(obj) - sc.eef_pos()
+        off_o = sc.pos(obj) - sc.eef_pos()
+        dest = np.array([goal_xy[0] - off_o[0], goal_xy[1] - off_o[1], 0.0])
+        k = int(np.argmin(rel[:, 2]))
+        dest[2] = board_z(surf, n, dest[:2] + rel[k, :2]) + 0.012 - float(rel[k, 2])
+        P.move_R(ctx, [dest[0], dest[1], max(eef[2], z_travel)], R_t, tol=0.008, max_steps=30)
+    with ctx.phase("lower", obj=obj):
+        P.move_R(ctx, dest, R_t, tol=0.004, vmax=0.006, max_steps=60)
+    with ctx.phase("release", obj=obj):
+        P.hold_R(ctx, R_t, 8, P.OPEN)
+    with ctx.phase("retreat", obj=obj):
+        P.move_R(ctx, sc.eef_pos() - R_t[:, 2] * 0.04 + [0, 0, 0.06], R_t, tol=0.02, settle=False, max_steps=25)
+    return True
