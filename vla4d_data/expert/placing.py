@@ -137,9 +137,9 @@ def lay_on_slope(ctx: P.Context, obj: str, site: str, pitch: float = np.deg2rad(
     turn = R_t @ R0.T
     off_o = turn @ (sc.pos(obj) - sc.eef_pos())
     low = float((rel @ turn.T)[:, 2].min())
-    # the origin's goal: over the site's line on the board, 3 cm uphill of it; the lowest point 1 cm above
+    # the origin's goal: over the site's line on the board, 2 cm uphill of it; the lowest point 1 cm above
     # the board there
-    goal_xy = (surf + uphill * 0.03)[:2]
+    goal_xy = (surf + uphill * 0.02)[:2]
     goal_xy = goal_xy + lay[:2] * float((site_pos - surf)[:2] @ lay[:2])
     dest = np.array([goal_xy[0] - off_o[0], goal_xy[1] - off_o[1], 0.0])
     low_xy = dest[:2] + ((rel @ turn.T)[np.argmin((rel @ turn.T)[:, 2])])[:2]
