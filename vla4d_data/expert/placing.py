@@ -165,3 +165,134 @@ def lay_on_slope(ctx: P.Context, obj: str, site: str, pitch: float = np.deg2rad(
     with ctx.phase("retreat", obj=obj):
         P.move_R(ctx, sc.eef_pos() - R_t[:, 2] * 0.04 + [0, 0, 0.06], R_t, tol=0.02, settle=False, max_steps=25)
     return True
+
+
+# ------------------------------------------------------------------------------------------------------
+# Leaning a flat upright object into a slot (a book into a caddy's compartment)
+# ------------------------------------------------------------------------------------------------------
+
+
+def needs_lean(ctx: P.Context, obj: str, site: str) -> bool:
+    """Whether ``obj`` standing upright on the floor under the "in" region would leave its origin below the
+    region's lower bound (LIBERO's ``in_box``: lower bound = centre - half - 1 cm in z): e.g. a book whose
+    origin is at its bottom edge, in a caddy compartment whose region starts above the compartment's floor."""
+    sc = ctx.scene
+    info = ctx.env.site_info(site)
+    half = np.abs(np.asarray(info["xmat"]) @ np.asarray(info["size"]))
+    lb_z = float(info["pos"][2] - half[2] - 0.01)
+    floor = sc.world_geom_top(np.asarray(info["pos"])[:2], 0.004, exclude=(obj,))
+    rest = floor + float(sc.pos(obj)[2] - sc.box(obj).lo[2])
+    return bool(np.isfinite(floor) and rest < lb_z + 0.002)
+
+
+def slot_walls(ctx: P.Context, info: dict, floor: float) -> dict | None:
+    """The region's two walls across its narrow horizontal axis: {axis, sides: {+1/-1: (inner face, top)}}."""
+    sc = ctx.scene
+    m, d = sc.m, sc.d
+    pos = np.asarray(info["pos"])
+    half = np.abs(np.asarray(info["xmat"]) @ np.asarray(info["size"]))
+    k = int(np.argmin(half[:2]))
+    o = 1 - k
+    sides: dict[int, tuple[float, float]] = {}
+    for g in G.collision_geoms(m, sc.body_of(info["parent"])):
+        pts = G.geoms_points(m, d, [g])
+        lo, hi = pts.min(0), pts.max(0)
+        if hi[2] < floor + 0.02 or lo[2] > floor + 0.03:
+            continue
+        if hi[o] < pos[o] - half[o] + 0.005 or lo[o] > pos[o] + half[o] - 0.005:
+            continue
+        if lo[k] >= pos[k] + half[k] - 0.015:
+            if +1 not in sides or lo[k] < sides[+1][0]:
+                sides[+1] = (float(lo[k]), float(hi[2]))
+        elif hi[k] <= pos[k] - half[k] + 0.015:
+            if -1 not in sides or hi[k] > sides[-1][0]:
+                sides[-1] = (float(hi[k]), float(hi[2]))
+    if len(sides) < 2:
+        return None
+    return {"axis": k, "sides": sides}
+
+
+def lean_in_slot(ctx: P.Context, obj: str, site: str) -> bool:
+    """Puts a flat object (a book) into a narrow compartment leaning on the lower of its two walls (a divider):
+    its bottom edge against the other wall, tilted so its origin rises into the region (a book standing
+    straight on the floor leaves its origin, at its bottom edge, below the region). The object is tilted in
+    the hand (wrist bent back toward the robot), set down just above the floor and let go; it settles on the
+    divider's top edge. Returns False (nothing done) when the walls are not found."""
+    env, sc = ctx.env, ctx.scene
+    info = env.site_info(site)
+    pos = np.asarray(info["pos"])
+    half = np.abs(np.asarray(info["xmat"]) @ np.asarray(info["size"]))
+    floor = sc.world_geom_top(pos[:2], 0.004, exclude=(obj,))
+    walls = slot_walls(ctx, info, floor)
+    if walls is None:
+        return False
+    k = walls["axis"]
+    o = 1 - k
+    (f_p, top_p), (f_m, top_m) = walls["sides"][+1], walls["sides"][-1]
+    s_lean = +1 if top_p < top_m else -1  # the top goes over the lower wall
+    e = np.zeros(3)
+    e[k] = 1.0
+    lean = s_lean * e
+    div_face, div_top = (f_p, top_p) if s_lean > 0 else (f_m, top_m)
+    far_face = f_m if s_lean > 0 else f_p
+    gap = abs(div_face - far_face)
+    h_div = div_top - floor
+    _, ext, _, _ = P.footprint(sc.points(obj))
+    thick = float(ext[0])
+    # the largest lean with the bottom against the far wall and the face on the divider's edge
+    lo_a, hi_a = 0.0, np.deg2rad(60)
+    for _ in range(30):
+        a = 0.5 * (lo_a + hi_a)
+        if thick / np.cos(a) + h_div * np.tan(a) < gap:
+            lo_a = a
+        else:
+            hi_a = a
+    alpha = max(0.0, lo_a - np.deg2rad(0.5))
+    with ctx.phase("plan_lean", obj=obj, alpha_deg=round(float(np.degrees(alpha)), 1), side=s_lean):
+        pass
+    P.pick(ctx, obj)
+    yaw = P.yaw_for_axis(e[:2], ctx.current_yaw())  # closing across the object's thickness, along the lean
+    R_up = G.rot_z(yaw) @ G.R_DOWN
+    tilt_axis = np.cross(np.array([0.0, 0.0, -1.0]), -lean)
+    R_t = G.rot_axis(tilt_axis, alpha) @ R_up
+
+    def aim(R_now: np.ndarray, R_goal: np.ndarray) -> np.ndarray:
+        """Grip-site goal for the object (rigid in the hand) turned from R_now to R_goal."""
+        rel = (sc.points(obj) - sc.eef_pos()) @ (R_goal @ R_now.T).T
+        dest = np.zeros(3)
+        dest[k] = (far_face * s_lean + 0.002 - float((rel @ lean).min())) * s_lean
+        ctr_o = 0.5 * (rel[:, o].min() + rel[:, o].max())
+        dest[o] = pos[o] - ctr_o
+        dest[2] = floor + 0.0015 - float(rel[:, 2].min())
+        return dest
+
+    with ctx.phase("carry", obj=obj, mode="lean"):
+        eef = sc.eef_pos()
+        dest = aim(sc.hand_R(), R_t)
+        hang = eef[2] - sc.box(obj).lo[2]
+        z_travel = max(P.travel_height(ctx, eef, dest, hang=hang, exclude=(obj,), margin=0.035), dest[2] + 0.06)
+        if eef[2] < z_travel - 0.01:
+            ctx.move([eef[0], eef[1], z_travel], None, tol=0.03, settle=False, max_steps=40)
+        ctx.move([dest[0], dest[1], z_travel], yaw, tol=0.02, settle=False, max_steps=80)
+    with ctx.phase("tilt", obj=obj):
+        P.move_R(ctx, [dest[0], dest[1], z_travel], R_t, tol=0.015, rot_tol=0.05, max_steps=40)
+        dest = aim(sc.hand_R(), R_t)
+        P.move_R(ctx, [dest[0], dest[1], z_travel], R_t, tol=0.006, rot_tol=0.05, max_steps=30)
+    with ctx.phase("lower", obj=obj):
+        dest = aim(sc.hand_R(), R_t)
+        P.move_R(ctx, dest + [0, 0, 0.03], R_t, tol=0.008, settle=False, max_steps=40)
+        dest = aim(sc.hand_R(), R_t)
+        P.move_R(ctx, dest, R_t, tol=0.004, vmax=0.005, max_steps=50)
+        # the last millimetres closed-loop on the object itself (its back edge against the far wall)
+        for _ in range(12):
+            dest = aim(sc.hand_R(), R_t)
+            if np.linalg.norm(dest - sc.eef_pos()) < 0.0015:
+                break
+            ctx.step(ctx.servo.action(sc.eef_pos(), sc.hand_R(), dest, R_t, ctx.grip_cmd, vmax=0.003))
+    with ctx.phase("release", obj=obj):
+        P.hold_R(ctx, R_t, 12, P.OPEN)
+    with ctx.phase("retreat", obj=obj):
+        # back out along the object's tilted face (the hand's approach axis), not straight up: open fingers
+        # sliding up its back would drag its top back upright
+        P.move_R(ctx, sc.eef_pos() - R_t[:, 2] * 0.08, R_t, tol=0.02, settle=False, max_steps=25)
+    return True

@@ -169,6 +169,15 @@ def run_step(ctx: P.Context, st: Step) -> None:
         with ctx.phase("step", step=st.describe(), how="lay"):
             placing.lay_on_slope(ctx, st.obj, st.target)
         return
+    if (st.kind == "place" and st.mode == "in" and st.target in env.site_names()
+            and env.site_info(st.target)["parent"] and placing.needs_lean(ctx, st.obj, st.target)
+            and placing.slot_walls(ctx, env.site_info(st.target),
+                                   ctx.scene.world_geom_top(env.site_info(st.target)["pos"][:2], 0.004,
+                                                            exclude=(st.obj,))) is not None):
+        # upright on the compartment's floor its origin would stay below the region: leaned on a divider
+        with ctx.phase("step", step=st.describe(), how="lean"):
+            placing.lean_in_slot(ctx, st.obj, st.target)
+        return
     if st.kind == "place":
         with ctx.phase("step", step=st.describe()):
             P.pick(ctx, st.obj)
