@@ -296,3 +296,49 @@ def lean_in_slot(ctx: P.Context, obj: str, site: str) -> bool:
         # sliding up its back would drag its top back upright
         P.move_R(ctx, sc.eef_pos() - R_t[:, 2] * 0.08, R_t, tol=0.02, settle=False, max_steps=25)
     return True
+
+
+# ------------------------------------------------------------------------------------------------------
+# Pulling an open drawer further out from inside (fingers behind its front panel)
+# ------------------------------------------------------------------------------------------------------
+
+
+def pull_drawer_from_inside(ctx: P.Context, joint: str, q_goal: float) -> None:
+    """Pulls an already open drawer further out: the closed fingers, pointing down, go in just behind the
+    front panel and draw it toward the robot until the joint reaches ``q_goal``. Faster than re-taking the
+    handle with a horizontal hand, and what a person does with a drawer that is already open."""
+    sc = ctx.scene
+    m, d = sc.m, sc.d
+    _, pull, _ = P.drawer_geometry(ctx, joint)
+    body = int(m.jnt_bodyid[m.joint(joint).id])
+    geoms = G.collision_geoms(m, body)
+    dpts = G.geoms_points(m, d, geoms)
+    lat = np.array([-pull[1], pull[0], 0.0])
+    width = float(np.ptp(dpts @ lat))
+    panels = [G.geoms_points(m, d, [g]) for g in geoms]
+    panel = max((p for p in panels if float(np.ptp(p @ lat)) > 0.6 * width), key=lambda p: float((p @ pull).max()))
+    s_in = float((panel @ pull).min())
+    top = float(panel[:, 2].max())
+    l_mid = 0.5 * float((dpts @ lat).min() + (dpts @ lat).max())
+    s_grip = s_in - FINGER_HALF_O - 0.007
+    grip = pull * s_grip + lat * l_mid
+    grip = np.array([grip[0], grip[1], top - 0.02])
+    yaw = P.yaw_for_axis(lat[:2], ctx.current_yaw())
+    ctx.grip_cmd = P.CLOSE
+    env = ctx.env
+    with ctx.phase("reach_inside_drawer", joint=joint):
+        start = sc.eef_pos()
+        z_up = max(start[2], grip[2] + 0.08)
+        with P.fast_rotation(ctx, 0.09):
+            ctx.move([start[0], start[1], z_up], yaw, tol=0.03, rot_tol=0.5, settle=False, max_steps=30)
+            ctx.move(grip + [0, 0, 0.08], yaw, tol=0.015, settle=False, max_steps=60)
+        ctx.move(grip, yaw, tol=0.006, vmax=0.008, max_steps=40)
+    with ctx.phase("pull_from_inside", joint=joint):
+        goal = grip + pull * (abs(q_goal - env.joint_info(joint)["qpos"]) + 0.015)
+        for _ in range(40):
+            if abs(env.joint_info(joint)["qpos"]) >= abs(q_goal):
+                break
+            ctx.servo_step(goal, yaw, vmax=0.006)
+    with ctx.phase("leave_drawer", joint=joint):
+        ctx.move(sc.eef_pos() - pull * 0.01 + [0, 0, 0.07], yaw, tol=0.02, settle=False, max_steps=20)
+        ctx.grip_cmd = P.OPEN

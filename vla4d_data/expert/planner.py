@@ -65,13 +65,45 @@ def drawer_place_target(ctx: P.Context, st: Step, info: dict) -> tuple[np.ndarra
     half = np.abs(info["xmat"] @ info["size"])
     # along the pull: clear of the cabinet face by the object's radius, inside the drawer's front panel
     s_lo, s_hi = face + radius + 0.008, front - 0.016 - radius
+    # the cabinet's parts above this drawer that stick out past its face (the handles of the drawers above):
+    # the object and the hand holding it come down past them
+    parent = info["parent"]
+    if parent:
+        own = set(G.subtree_bodies(m, body))
+        floor_z = float(dpts[:, 2].min())
+        l_lo, l_hi = float((dpts @ lat).min()), float((dpts @ lat).max())
+        over = -np.inf
+        for g in G.collision_geoms(m, sc.body_of(parent)):
+            if int(m.geom_bodyid[g]) in own:
+                continue
+            gp = G.geoms_points(m, sc.d, [g])
+            if gp[:, 2].min() < floor_z + 0.03 or (gp @ lat).max() < l_lo or (gp @ lat).min() > l_hi:
+                continue
+            over = max(over, float((gp @ pull).max()))
+        if over > face + 0.002:
+            # what is held reaches past the object's radius toward the cabinet when the hand is on that side
+            back = radius
+            if sc.gripper_width() > 0.002 and np.linalg.norm(sc.eef_pos()[:2] - sc.pos(st.obj)[:2]) < 0.12:
+                back = max(radius, float((sc.pos(st.obj) - sc.eef_pos()) @ pull) + 0.035)
+            s_lo = max(s_lo, over + back + 0.008)
     s_reg = float(centre @ pull)
     s_box = (s_reg - float(np.abs(pull) @ half) + 0.01, s_reg + float(np.abs(pull) @ half) - 0.01)
+    ctx.drawer_room = s_hi - s_lo  # < 0: the object does not fit in the drawer's pulled-out part
     s = float(np.clip(0.5 * (s_lo + s_hi), max(s_lo, s_box[0]), min(s_hi, s_box[1]))) if s_lo <= s_hi else s_lo
     xy = centre[:2] + pull[:2] * (s - s_reg)
     floor = sc.world_geom_top(xy, 0.004, exclude=(st.obj,))
-    parent = info["parent"]
     return xy, float(floor), -np.inf, ((parent,) if parent else ())
+
+
+def drawer_too_short(ctx: P.Context, target: str) -> bool:
+    """Whether an object the plan puts "in" the (open) drawer ``target`` does not fit in its pulled-out part."""
+    env = ctx.env
+    for st in ctx.plan:
+        if st.kind == "place" and st.mode == "in" and st.target == target:
+            drawer_place_target(ctx, st, env.site_info(target))
+            if ctx.drawer_room < 0.0:
+                return True
+    return False
 
 
 def is_pushable(ctx: P.Context, obj: str) -> bool:
@@ -134,6 +166,11 @@ def run_step(ctx: P.Context, st: Step) -> None:
                         with ctx.phase("clear_drawer_path", obj=name, dist=round(dist, 3)):
                             P.push_straight(ctx, name, direction, dist)
                     P.open_drawer(ctx, st.obj)
+                elif abs(q) < 0.97 * max(abs(rng[0]), abs(rng[1])) and drawer_too_short(ctx, st.obj):
+                    # already open, but not far enough for what goes in: pulled out to its end
+                    with ctx.phase("open_further", room=round(float(ctx.drawer_room), 3)):
+                        full = rng[0] if abs(rng[0]) > abs(rng[1]) else rng[1]
+                        placing.pull_drawer_from_inside(ctx, joint, 0.98 * full)
                 return
         raise P.PrimitiveFailed(f"no primitive to open {st.obj}")
     if st.kind == "close":
