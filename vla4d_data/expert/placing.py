@@ -1,5 +1,6 @@
-"""Placements that a top-down carry cannot do: laying a tall object down on a sloped shelf (a wine bottle on a
-rack), selected from the target region's geometry.
+"""Placements that a top-down carry cannot do, selected from the target region's geometry: laying a tall object
+down on a sloped shelf (a wine bottle on a rack), leaning a flat object in a narrow compartment (a book in a
+caddy), pulling an already open drawer further out from inside.
 
 LIBERO's "on a site" test (``SiteObject.under``) maps the object's origin into the site frame with
 ``delta = xmat @ (p - site_pos)`` and wants ``|delta_x| < size_x``, ``|delta_y| < size_y`` and
@@ -14,7 +15,7 @@ import numpy as np
 
 from . import geometry as G
 from . import primitives as P
-from .scene import FINGER_BOX_Z, FINGER_HALF_O, FINGER_THICK, HAND_BOX
+from .scene import FINGER_HALF_O
 
 
 def tilted_site(info: dict, min_tilt_deg: float = 30.0) -> bool:
@@ -66,38 +67,6 @@ def robot_base_xy(ctx: P.Context) -> np.ndarray:
     return ctx.scene.d.xpos[ctx.scene.m.body("robot0_base").id][:2].copy()
 
 
-def hand_points_R(sc, pos: np.ndarray, R: np.ndarray, width: float = 0.08) -> np.ndarray:
-    """Scene.hand_points for any hand orientation R (columns: o, closing, approach)."""
-    o, c, z = R[:, 0], R[:, 1], -R[:, 2]
-    pts = []
-    for u in np.linspace(*HAND_BOX[0], 9):
-        for v in np.linspace(*HAND_BOX[1], 3):
-            for w in np.linspace(*HAND_BOX[2], 3):
-                pts.append(pos + u * c + v * o + w * z)
-    for side in (-1, 1):
-        for u in np.linspace(width / 2, width / 2 + FINGER_THICK, 2):
-            for v in (-FINGER_HALF_O, FINGER_HALF_O):
-                for w in np.linspace(*FINGER_BOX_Z, 4):
-                    pts.append(pos + side * u * c + v * o + w * z)
-    return np.array(pts)
-
-
-def collisions_R(sc, pos, R, boxes, margin: float = 0.004) -> int:
-    lo, hi = boxes
-    pts = hand_points_R(sc, np.asarray(pos, dtype=np.float64), R)
-    inside = np.all((pts[:, None, :] > lo[None] - margin) & (pts[:, None, :] < hi[None] + margin), axis=2)
-    return int(inside.any(axis=1).sum())
-
-
-def horizontal_grip_R(app: np.ndarray) -> np.ndarray:
-    """Hand pointing horizontally along ``app`` with the closing axis horizontal (across ``app``)."""
-    z = np.array([app[0], app[1], 0.0])
-    z /= np.linalg.norm(z)
-    y = np.array([z[1], -z[0], 0.0])  # at app = +x: closing along -y, as R_DOWN at yaw 0
-    x = np.cross(y, z)
-    return np.stack([x, y, z], axis=1)
-
-
 def board_z(surf: np.ndarray, n: np.ndarray, xy: np.ndarray) -> float:
     """Height of the (infinite) board plane through ``surf`` with normal ``n`` at ``xy``."""
     return float(surf[2] - (n[0] * (xy[0] - surf[0]) + n[1] * (xy[1] - surf[1])) / n[2])
@@ -115,7 +84,7 @@ def lay_on_slope(ctx: P.Context, obj: str, site: str, pitch: float = np.deg2rad(
     board = sloped_support(ctx, info)
     if board is None:
         return False
-    c, n, half_t, corners = board
+    c, n, half_t, _ = board
     site_pos = np.asarray(info["pos"])
     up = np.array([0.0, 0.0, 1.0])
     uphill = up - (up @ n) * n
@@ -125,8 +94,6 @@ def lay_on_slope(ctx: P.Context, obj: str, site: str, pitch: float = np.deg2rad(
         lay = -lay  # away from the robot: the bottle's bottom goes toward the robot (-lay), its top along +lay
     surf = site_pos - n * (float((site_pos - c) @ n) - half_t)  # the site dropped onto the board's surface
     P.pick(ctx, obj)
-    _, ext, _, _ = P.footprint(sc.points(obj))
-    radius = 0.5 * float(ext[1])
     # the tilted hand: its approach axis (down) turned by ``pitch`` toward -lay, about the horizontal axis
     # across the board
     R0 = sc.hand_R()
@@ -204,9 +171,8 @@ def slot_walls(ctx: P.Context, info: dict, floor: float) -> dict | None:
         if lo[k] >= pos[k] + half[k] - 0.015:
             if +1 not in sides or lo[k] < sides[+1][0]:
                 sides[+1] = (float(lo[k]), float(hi[2]))
-        elif hi[k] <= pos[k] - half[k] + 0.015:
-            if -1 not in sides or hi[k] > sides[-1][0]:
-                sides[-1] = (float(hi[k]), float(hi[2]))
+        elif hi[k] <= pos[k] - half[k] + 0.015 and (-1 not in sides or hi[k] > sides[-1][0]):
+            sides[-1] = (float(hi[k]), float(hi[2]))
     if len(sides) < 2:
         return None
     return {"axis": k, "sides": sides}
@@ -221,7 +187,6 @@ def lean_in_slot(ctx: P.Context, obj: str, site: str) -> bool:
     env, sc = ctx.env, ctx.scene
     info = env.site_info(site)
     pos = np.asarray(info["pos"])
-    half = np.abs(np.asarray(info["xmat"]) @ np.asarray(info["size"]))
     floor = sc.world_geom_top(pos[:2], 0.004, exclude=(obj,))
     walls = slot_walls(ctx, info, floor)
     if walls is None:

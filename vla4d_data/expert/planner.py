@@ -46,6 +46,15 @@ def place_target(ctx: P.Context, st: Step) -> tuple[np.ndarray, float, float, tu
 def drawer_place_target(ctx: P.Context, st: Step, info: dict) -> tuple[np.ndarray, float, float, tuple[str, ...]]:
     """Where to drop an object into an open drawer: in the part pulled out of the cabinet (the rest is under the
     cabinet's next shelf), inside the BDDL region box, on the drawer's floor."""
+    return _drawer_place(ctx, st, info)[0]
+
+
+def drawer_room(ctx: P.Context, st: Step, info: dict) -> float:
+    """Free length (m) along the pull for ``st.obj`` in the open drawer's pulled-out part (< 0: it does not fit)."""
+    return _drawer_place(ctx, st, info)[1]
+
+
+def _drawer_place(ctx: P.Context, st: Step, info: dict) -> tuple[tuple, float]:
     sc = ctx.scene
     m = sc.m
     joint = info["joints"][0]
@@ -88,22 +97,22 @@ def drawer_place_target(ctx: P.Context, st: Step, info: dict) -> tuple[np.ndarra
             s_lo = max(s_lo, over + back + 0.008)
     s_reg = float(centre @ pull)
     s_box = (s_reg - float(np.abs(pull) @ half) + 0.01, s_reg + float(np.abs(pull) @ half) - 0.01)
-    ctx.drawer_room = s_hi - s_lo  # < 0: the object does not fit in the drawer's pulled-out part
     s = float(np.clip(0.5 * (s_lo + s_hi), max(s_lo, s_box[0]), min(s_hi, s_box[1]))) if s_lo <= s_hi else s_lo
     xy = centre[:2] + pull[:2] * (s - s_reg)
     floor = sc.world_geom_top(xy, 0.004, exclude=(st.obj,))
-    return xy, float(floor), -np.inf, ((parent,) if parent else ())
+    return (xy, float(floor), -np.inf, ((parent,) if parent else ())), s_hi - s_lo
 
 
-def drawer_too_short(ctx: P.Context, target: str) -> bool:
-    """Whether an object the plan puts "in" the (open) drawer ``target`` does not fit in its pulled-out part."""
+def drawer_too_short(ctx: P.Context, target: str) -> float | None:
+    """The (negative) room when an object the plan puts "in" the open drawer ``target`` does not fit in its
+    pulled-out part, else None."""
     env = ctx.env
     for st in ctx.plan:
         if st.kind == "place" and st.mode == "in" and st.target == target:
-            drawer_place_target(ctx, st, env.site_info(target))
-            if ctx.drawer_room < 0.0:
-                return True
-    return False
+            room = drawer_room(ctx, st, env.site_info(target))
+            if room < 0.0:
+                return room
+    return None
 
 
 def is_pushable(ctx: P.Context, obj: str) -> bool:
@@ -166,9 +175,10 @@ def run_step(ctx: P.Context, st: Step) -> None:
                         with ctx.phase("clear_drawer_path", obj=name, dist=round(dist, 3)):
                             P.push_straight(ctx, name, direction, dist)
                     P.open_drawer(ctx, st.obj)
-                elif abs(q) < 0.97 * max(abs(rng[0]), abs(rng[1])) and drawer_too_short(ctx, st.obj):
+                elif (abs(q) < 0.97 * max(abs(rng[0]), abs(rng[1]))
+                      and (room := drawer_too_short(ctx, st.obj)) is not None):
                     # already open, but not far enough for what goes in: pulled out to its end
-                    with ctx.phase("open_further", room=round(float(ctx.drawer_room), 3)):
+                    with ctx.phase("open_further", room=round(float(room), 3)):
                         full = rng[0] if abs(rng[0]) > abs(rng[1]) else rng[1]
                         placing.pull_drawer_from_inside(ctx, joint, 0.98 * full)
                 return
