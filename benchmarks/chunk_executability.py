@@ -39,7 +39,7 @@ def sweep_variants() -> list[Variant]:
     """One factor at a time around the defaults: trend angle and max duration, AWE budget."""
     t = TrendConfig()
     out = [Variant(f"trend[angle={a:g}]", "trend", replace(t, angle_deg=a)) for a in (15.0, 40.0)]
-    out += [Variant(f"trend[max={d:g}s]", "trend", replace(t, max_duration_s=d)) for d in (0.5, 2.0)]
+    out += [Variant(f"trend[max={d:g}s]", "trend", replace(t, max_duration_s=d)) for d in (1.0, 2.0)]
     out += [Variant("awe[budget=0.01]", "awe", replace(AweConfig(), budget=0.01))]
     return out
 
@@ -53,7 +53,7 @@ def speed_sweep_variants() -> list[Variant]:
     ]
     out += [
         Variant(
-            "trend[speed=0.67-1.5,max=0.5s]", "trend", replace(t, speed_ratio=(0.67, 1.5), max_duration_s=0.5)
+            "trend[speed=0.67-1.5,max=1s]", "trend", replace(t, speed_ratio=(0.67, 1.5), max_duration_s=1.0)
         )
     ]
     return out
@@ -146,8 +146,8 @@ def markdown(result: dict) -> str:
 
 PROTOCOL = (
     "Per demo: recorded eef path from set_state on every recorded state; OpenVLA no-op rule drops steps; "
-    "each method chunks the K kept steps at 20 Hz; from states[0] (demo's own model, gripper level primed "
-    "to the first command) each chunk's mean spatial action + gripper command is held for its step count, "
+    "each method chunks the K kept steps at 20 Hz; from states[0] (demo's own model, restored with "
+    "reset_from_xml as recorded: the `recorded` baseline is exact) each chunk's mean spatial action + gripper command is held for its step count, "
     "open loop. Baselines: `recorded` = all T recorded actions, `kept` = the K kept actions unchunked. "
     "Path error = ||executed - recorded|| eef position before each executed step vs the matching recorded "
     "step (kept[i]; t for `recorded`), mm; `err max` is the mean over episodes of each episode's max, "

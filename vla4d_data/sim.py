@@ -362,8 +362,7 @@ class LiberoSim:
             self._env = OffScreenRenderEnv(**kwargs, use_camera_obs=False)
         else:
             self._env = ControlEnv(**kwargs, use_camera_obs=False, has_offscreen_renderer=False)
-        self._env.reset()
-        self._apply_render_flags()
+        self._hard_reset()
         self.cameras = tuple(self._resolve_camera(c) for c in self.config.cameras) if self.config.render else ()
 
     # -- state ---------------------------------------------------------------------------------------
@@ -413,9 +412,18 @@ class LiberoSim:
         """Hard reset: a new layout sampled from the task's BDDL regions (seeded). Returns the state."""
         if seed is not None:
             self._env.seed(seed)
+        self._hard_reset()
+        return self.get_state()
+
+    def _hard_reset(self) -> None:
+        # LIBERO appends the open/close and turn-on/off samplers of the BDDL's initial state to
+        # `object_property_initializers` on every model load (each hard reset) and never clears the list, so
+        # the n-th reset draws each articulated fixture's initial joint n times and the seed's random stream
+        # shifts: the same seed gave a different layout depending on how many resets came before. Emptying
+        # it first leaves the one set this reset's model load adds: a seeded reset is a function of the seed.
+        self._env.env.object_property_initializers.clear()
         self._env.reset()
         self._apply_render_flags()  # a hard reset rebuilds robosuite's render context with default flags
-        return self.get_state()
 
     def reset_from_xml(self, model_xml: str, state: np.ndarray | None = None) -> None:
         """Rebuilds the scene from a demo's MJCF (``model_file`` attr) and optionally restores ``state``.
@@ -443,6 +451,54 @@ class LiberoSim:
         if action.shape != (7,) or not np.all(np.isfinite(action)):
             raise ValueError(f"action must be 7 finite numbers, got {action!r}")
         self._env.step(action)
+
+    def forward(self) -> None:
+        """Recomputes derived quantities (body and site poses) from the current state.
+
+        After :meth:`step` they describe the state one physics substep earlier (``mj_step`` integrates
+        after computing them), so read :meth:`proprio` after this to get the current state's pose. The
+        state itself is unchanged, and so is the physics that follows (robosuite runs ``mj_forward`` before
+        every substep anyway).
+        """
+        self._sim.forward()
+
+    @property
+    def substeps_per_control(self) -> int:
+        """Physics steps robosuite takes per control step (control period / model timestep: 25)."""
+        env = self._env.env
+        return round(env.control_timestep / env.model_timestep)
+
+    def step_capture(self, action: np.ndarray, substeps: Sequence[int]) -> dict[int, np.ndarray]:
+        """One control step, like :meth:`step`, that also returns the flattened state after each listed
+        physics substep (1 .. :attr:`substeps_per_control`), keyed by substep.
+
+        robosuite's own control loop runs unchanged (the physics is bit-identical to :meth:`step`); this
+        sim's ``step`` is wrapped on the instance for the call only, to read the state after each ``mj_step``.
+        """
+        want = {int(s) for s in substeps}
+        n = self.substeps_per_control
+        if any(not 1 <= s <= n for s in want):
+            raise ValueError(f"substeps must lie in 1..{n}, got {sorted(want)}")
+        sim_ = self._sim
+        inner = sim_.step
+        captured: dict[int, np.ndarray] = {}
+        count = 0
+
+        def step_and_capture(*args, **kwargs):
+            nonlocal count
+            inner(*args, **kwargs)
+            count += 1
+            if count in want:
+                captured[count] = self.get_state()
+
+        sim_.step = step_and_capture
+        try:
+            self.step(action)
+        finally:
+            del sim_.step  # back to the class's method
+        if count != n:
+            raise SimError(f"{self.task.name}: a control step took {count} physics steps, expected {n}")
+        return captured
 
     def check_success(self) -> bool:
         """Whether the task's BDDL goal holds in the current state."""
