@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import geometry as G
+from . import placing
 from . import primitives as P
 from .goals import Step
 
@@ -45,6 +46,15 @@ def place_target(ctx: P.Context, st: Step) -> tuple[np.ndarray, float, float, tu
 def drawer_place_target(ctx: P.Context, st: Step, info: dict) -> tuple[np.ndarray, float, float, tuple[str, ...]]:
     """Where to drop an object into an open drawer: in the part pulled out of the cabinet (the rest is under the
     cabinet's next shelf), inside the BDDL region box, on the drawer's floor."""
+    return _drawer_place(ctx, st, info)[0]
+
+
+def drawer_room(ctx: P.Context, st: Step, info: dict) -> float:
+    """Free length (m) along the pull for ``st.obj`` in the open drawer's pulled-out part (< 0: it does not fit)."""
+    return _drawer_place(ctx, st, info)[1]
+
+
+def _drawer_place(ctx: P.Context, st: Step, info: dict) -> tuple[tuple, float]:
     sc = ctx.scene
     m = sc.m
     joint = info["joints"][0]
@@ -64,13 +74,45 @@ def drawer_place_target(ctx: P.Context, st: Step, info: dict) -> tuple[np.ndarra
     half = np.abs(info["xmat"] @ info["size"])
     # along the pull: clear of the cabinet face by the object's radius, inside the drawer's front panel
     s_lo, s_hi = face + radius + 0.008, front - 0.016 - radius
+    # the cabinet's parts above this drawer that stick out past its face (the handles of the drawers above):
+    # the object and the hand holding it come down past them
+    parent = info["parent"]
+    if parent:
+        own = set(G.subtree_bodies(m, body))
+        floor_z = float(dpts[:, 2].min())
+        l_lo, l_hi = float((dpts @ lat).min()), float((dpts @ lat).max())
+        over = -np.inf
+        for g in G.collision_geoms(m, sc.body_of(parent)):
+            if int(m.geom_bodyid[g]) in own:
+                continue
+            gp = G.geoms_points(m, sc.d, [g])
+            if gp[:, 2].min() < floor_z + 0.03 or (gp @ lat).max() < l_lo or (gp @ lat).min() > l_hi:
+                continue
+            over = max(over, float((gp @ pull).max()))
+        if over > face + 0.002:
+            # what is held reaches past the object's radius toward the cabinet when the hand is on that side
+            back = radius
+            if sc.gripper_width() > 0.002 and np.linalg.norm(sc.eef_pos()[:2] - sc.pos(st.obj)[:2]) < 0.12:
+                back = max(radius, float((sc.pos(st.obj) - sc.eef_pos()) @ pull) + 0.035)
+            s_lo = max(s_lo, over + back + 0.008)
     s_reg = float(centre @ pull)
     s_box = (s_reg - float(np.abs(pull) @ half) + 0.01, s_reg + float(np.abs(pull) @ half) - 0.01)
     s = float(np.clip(0.5 * (s_lo + s_hi), max(s_lo, s_box[0]), min(s_hi, s_box[1]))) if s_lo <= s_hi else s_lo
     xy = centre[:2] + pull[:2] * (s - s_reg)
     floor = sc.world_geom_top(xy, 0.004, exclude=(st.obj,))
-    parent = info["parent"]
-    return xy, float(floor), -np.inf, ((parent,) if parent else ())
+    return (xy, float(floor), -np.inf, ((parent,) if parent else ())), s_hi - s_lo
+
+
+def drawer_too_short(ctx: P.Context, target: str) -> float | None:
+    """The (negative) room when an object the plan puts "in" the open drawer ``target`` does not fit in its
+    pulled-out part, else None."""
+    env = ctx.env
+    for st in ctx.plan:
+        if st.kind == "place" and st.mode == "in" and st.target == target:
+            room = drawer_room(ctx, st, env.site_info(target))
+            if room < 0.0:
+                return room
+    return None
 
 
 def is_pushable(ctx: P.Context, obj: str) -> bool:
@@ -133,6 +175,12 @@ def run_step(ctx: P.Context, st: Step) -> None:
                         with ctx.phase("clear_drawer_path", obj=name, dist=round(dist, 3)):
                             P.push_straight(ctx, name, direction, dist)
                     P.open_drawer(ctx, st.obj)
+                elif (abs(q) < 0.97 * max(abs(rng[0]), abs(rng[1]))
+                      and (room := drawer_too_short(ctx, st.obj)) is not None):
+                    # already open, but not far enough for what goes in: pulled out to its end
+                    with ctx.phase("open_further", room=round(float(room), 3)):
+                        full = rng[0] if abs(rng[0]) > abs(rng[1]) else rng[1]
+                        placing.pull_drawer_from_inside(ctx, joint, 0.98 * full)
                 return
         raise P.PrimitiveFailed(f"no primitive to open {st.obj}")
     if st.kind == "close":
@@ -160,6 +208,22 @@ def run_step(ctx: P.Context, st: Step) -> None:
                     break
                 if not P.slide_pinched(ctx, st.obj, xy):
                     break
+        return
+    if (st.kind == "place" and st.mode == "on" and st.target in env.site_names()
+            and placing.tilted_site(env.site_info(st.target)) and placing.is_tall(ctx, st.obj)
+            and placing.sloped_support(ctx, env.site_info(st.target)) is not None):
+        # a tall object onto a sloped shelf's region (a bottle on a wine rack): laid down along the shelf
+        with ctx.phase("step", step=st.describe(), how="lay"):
+            placing.lay_on_slope(ctx, st.obj, st.target)
+        return
+    if (st.kind == "place" and st.mode == "in" and st.target in env.site_names()
+            and env.site_info(st.target)["parent"] and placing.needs_lean(ctx, st.obj, st.target)
+            and placing.slot_walls(ctx, env.site_info(st.target),
+                                   ctx.scene.world_geom_top(env.site_info(st.target)["pos"][:2], 0.004,
+                                                            exclude=(st.obj,))) is not None):
+        # upright on the compartment's floor its origin would stay below the region: leaned on a divider
+        with ctx.phase("step", step=st.describe(), how="lean"):
+            placing.lean_in_slot(ctx, st.obj, st.target)
         return
     if st.kind == "place":
         with ctx.phase("step", step=st.describe()):
