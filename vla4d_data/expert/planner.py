@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import geometry as G
-from . import placing
+from . import inserting, placing
 from . import primitives as P
 from .goals import Step
 
@@ -224,6 +224,12 @@ def run_step(ctx: P.Context, st: Step) -> None:
         # upright on the compartment's floor its origin would stay below the region: leaned on a divider
         with ctx.phase("step", step=st.describe(), how="lean"):
             placing.lean_in_slot(ctx, st.obj, st.target)
+        return
+    if (st.kind == "place" and st.mode == "in" and st.target in env.site_names()
+            and (side := inserting.plan_side_insert(ctx, st.obj, st.target)) is not None):
+        # a roofed cavity (a microwave's) too low for a hand above the object: pushed in through the open side
+        with ctx.phase("step", step=st.describe(), how="side_insert"):
+            inserting.insert_from_side(ctx, st.obj, st.target, side)
         return
     if st.kind == "place":
         with ctx.phase("step", step=st.describe()):
