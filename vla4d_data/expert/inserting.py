@@ -79,10 +79,12 @@ def cavity(ctx: P.Context, site: str) -> Cavity | None:
     if len(open_sides) != 1:
         return None
     dout = open_sides[0]
-    back = hits[[k for k, v in hits.items() if np.allclose(v[0], -dout)][0]][1]
     lat = np.array([-dout[1], dout[0], 0.0])
-    lat_p = [v[1] for v in hits.values() if np.allclose(v[0], lat)][0]
-    lat_m = [v[1] for v in hits.values() if np.allclose(v[0], -lat)][0]
+
+    def hit_along(u: np.ndarray) -> float | None:
+        return next(v[1] for v in hits.values() if np.allclose(v[0], u))
+
+    back, lat_p, lat_m = hit_along(-dout), hit_along(lat), hit_along(-lat)
     if back is None or lat_p is None or lat_m is None:
         return None
     roof = np.concatenate([pts[above], pts[below]]).reshape(-1, 3)
@@ -139,10 +141,55 @@ def hand_points_R(pos: np.ndarray, R: np.ndarray, width: float = 0.02) -> np.nda
     return np.array(pts)
 
 
-def _collisions(boxes, pts: np.ndarray, margin: float = 0.004) -> int:
-    lo, hi = boxes
-    inside = np.all((pts[:, None, :] > lo[None] - margin) & (pts[:, None, :] < hi[None] + margin), axis=2)
+def obstacle_obbs(ctx: P.Context, exclude: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(centres (N, 3), rotations (N, 3, 3), half sizes (N, 3)) of the obstacle geoms: box geoms as their oriented
+    boxes (a door swung open at an angle), the others as their world AABBs."""
+    sc = ctx.scene
+    m, d = sc.m, sc.d
+    cs, Rs, hs = [], [], []
+    for g in sc.obstacle_geoms(exclude):
+        if int(m.geom_type[g]) == 6:  # mjGEOM_BOX
+            cs.append(d.geom_xpos[g].copy())
+            Rs.append(d.geom_xmat[g].reshape(3, 3).copy())
+            hs.append(m.geom_size[g].copy())
+        else:
+            p = G.geoms_points(m, d, [g])
+            cs.append(0.5 * (p.min(0) + p.max(0)))
+            Rs.append(np.eye(3))
+            hs.append(0.5 * (p.max(0) - p.min(0)))
+    return np.array(cs), np.array(Rs), np.array(hs)
+
+
+def _collisions(obbs, pts: np.ndarray, margin: float = 0.004, mask: np.ndarray | None = None) -> int:
+    cs, Rs, hs = obbs
+    if mask is not None:
+        cs, Rs, hs = cs[mask], Rs[mask], hs[mask]
+    local = np.einsum("nji,pnj->pni", Rs, pts[:, None, :] - cs[None])  # R^T (p - c) for every pair
+    inside = np.all(np.abs(local) < hs[None] + margin, axis=2)
     return int(inside.any(axis=1).sum())
+
+
+def door_joint(ctx: P.Context, site: str) -> str | None:
+    """The vertical-axis hinge (a door) of the site's parent fixture, or None."""
+    env = ctx.env
+    info = env.site_info(site)
+    joints = list(info["joints"]) or (list(env.object_joints(info["parent"])) if info["parent"] else [])
+    for j in joints:
+        ji = env.joint_info(j)
+        if ji["type"] == "hinge" and abs(ji["axis"][2]) > 0.9:
+            return j
+    return None
+
+
+def door_mask(ctx: P.Context, site: str, exclude: tuple[str, ...]) -> np.ndarray | None:
+    """Which obstacle geoms (in ``obstacle_obbs`` order) move with the site's hinge joint (a door), or None."""
+    sc = ctx.scene
+    joint = door_joint(ctx, site)
+    if joint is None:
+        return None
+    m = sc.m
+    own = set(G.subtree_bodies(m, int(m.jnt_bodyid[m.joint(joint).id])))
+    return np.array([int(m.geom_bodyid[g]) in own for g in sc.obstacle_geoms(exclude)])
 
 
 def plan_side_insert(ctx: P.Context, obj: str, site: str) -> dict | None:
@@ -172,26 +219,39 @@ def plan_side_insert(ctx: P.Context, obj: str, site: str) -> dict | None:
     l_hi = min(cav.lat_hi - 0.008 - float(l_rel.max()), l_reg[1])
     if l_lo > l_hi:
         return None
-    R, a = tilted_R(ctx, -cav.d, cav.lat)
     g_rel = grip - o
     z_carry = cav.floor + 0.012 - bottom_rel  # origin height while carried, bottom 12 mm above the floor
-    boxes = sc.obstacle_boxes(exclude=(obj,))
+    obbs = obstacle_obbs(ctx, exclude=(obj,))
+    dmask = door_mask(ctx, site, (obj,))
     lift = np.array([grip[0], grip[1], grip[2] + max(0.03, z_carry - o[2])])
     best = []
-    for l_o in np.linspace(l_lo, l_hi, max(2, int((l_hi - l_lo) / 0.004) + 1)):
-        final_o = cav.d * s_o + cav.lat * l_o
-        final = np.array([final_o[0], final_o[1], z_carry]) + g_rel
-        stage = final + cav.d * 0.12
-        n = 0
-        for p0, p1 in ((lift, stage), (stage, final)):
-            for t in np.linspace(0, 1, 8):
-                n += _collisions(boxes, hand_points_R(p0 + t * (p1 - p0), R))
-        best.append((n, l_o, final - g_rel, stage - g_rel))
-    n_min = min(b[0] for b in best)
-    ok = [b for b in best if b[0] == n_min]
-    n, l_o, final_o, stage_o = ok[len(ok) // 2]
+    # the least tilt (the most comfortable wrist) whose hand path is free, at the lateral offset in the middle
+    # of the free ones
+    for k, tilt in enumerate(np.deg2rad([60, 65, 70])):
+        R, a = tilted_R(ctx, -cav.d, cav.lat, tilt)
+        n_grasp = sum(_collisions(obbs, hand_points_R(grip - a * back, R)) for back in (0.0, 0.04, 0.08))
+        for l_o in np.linspace(l_lo, l_hi, max(2, int((l_hi - l_lo) / 0.004) + 1)):
+            final_o = cav.d * s_o + cav.lat * l_o
+            final = np.array([final_o[0], final_o[1], z_carry]) + g_rel
+            stage = final + cav.d * 0.12
+            n, nd = n_grasp, 0
+            for p0, p1 in ((lift, stage), (stage, final)):
+                for t in np.linspace(0, 1, 8):
+                    hp = hand_points_R(p0 + t * (p1 - p0), R)
+                    n += _collisions(obbs, hp)
+                    if dmask is not None and dmask.any():
+                        nd += _collisions(obbs, hp, mask=dmask)
+            best.append((n, k, l_o, final - g_rel, stage - g_rel, R, a, nd))
+    # the door (free to swing) is judged apart: where only it is in the way it is pushed further open first
+    n_min = min(b[0] - b[7] for b in best)
+    k_min = min(b[1] for b in best if b[0] - b[7] == n_min)
+    ok = [b for b in best if b[0] - b[7] == n_min and b[1] == k_min]
+    if any(b[7] == 0 for b in ok):
+        ok = [b for b in ok if b[7] == 0]
+    n, k, l_o, final_o, stage_o, R, a, n_door = ok[len(ok) // 2]
     return {"cavity": cav, "R": R, "approach": a, "grip": grip, "lift": lift, "stage_o": stage_o, "final_o": final_o,
-            "collisions": n, "lat": round(float(l_o), 3)}
+            "collisions": n, "door_hits": n_door, "lat": round(float(l_o), 3),
+            "tilt_deg": round(float(np.degrees(np.arccos(-a[2]))))}
 
 
 def insert_from_side(ctx: P.Context, obj: str, site: str, plan: dict) -> None:
@@ -212,7 +272,7 @@ def insert_from_side(ctx: P.Context, obj: str, site: str, plan: dict) -> None:
         ph["width"] = round(sc.gripper_width(), 4)
         if sc.gripper_width() < 0.004:
             raise P.PrimitiveFailed(f"grasp of {obj} missed (gripper closed on nothing)")
-    with ctx.phase("insert", obj=obj, collisions=plan["collisions"], lat=plan["lat"]):
+    with ctx.phase("insert", obj=obj, collisions=plan["collisions"], lat=plan["lat"], tilt=plan["tilt_deg"]):
         # aim with the in-hand offset measured now (the object may have swung in the pinch)
         off = sc.eef_pos() - sc.pos(obj)
         P.move_R(ctx, plan["stage_o"] + off, R, tol=0.01, settle=False, max_steps=60)
@@ -226,3 +286,54 @@ def insert_from_side(ctx: P.Context, obj: str, site: str, plan: dict) -> None:
         p = sc.eef_pos() + cav.d * 0.06
         p[2] = max(p[2], cav.top + 0.05)
         P.move_R(ctx, p, R, tol=0.03, rot_tol=0.5, settle=False, max_steps=40)
+
+
+def push_door_open(ctx: P.Context, site: str, frac: float = 0.9, lead: float = 0.3) -> None:
+    """Swings a vertical-axis hinged door further open (to ``frac`` of its range) when it is in the way of the
+    insertion: the closed fingers, pointing down, press on its inner face (the side it closes toward) about 60 %
+    of the way out from the hinge and follow it around (close_door's sweep, the other way)."""
+    env, sc = ctx.env, ctx.scene
+    joint = door_joint(ctx, site)
+    hinge, u, length, z_lo, z_hi, sign = P.door_geometry(ctx, joint)
+    rng = env.joint_info(joint)["range"]
+    q_end = frac * (rng[0] if abs(rng[0]) > abs(rng[1]) else rng[1])
+    q0 = env.joint_info(joint)["qpos"]
+    rho = 0.6 * length
+    z = z_lo + 0.45 * (z_hi - z_lo)
+
+    def frame(q: float) -> tuple[np.ndarray, np.ndarray]:
+        uq = G.rot_z(sign * (abs(q0) - abs(q)))[:2, :2] @ u
+        vq = sign * np.array([-uq[1], uq[0]])  # the door's motion direction while closing
+        return uq, vq
+
+    def pusher(q: float, ahead: float, off: float) -> np.ndarray:
+        uq, _ = frame(q)
+        ua = G.rot_z(-sign * ahead)[:2, :2] @ uq
+        va = sign * np.array([-ua[1], ua[0]])
+        xy = hinge + rho * ua + off * va
+        return np.array([xy[0], xy[1], z])
+
+    ctx.grip_cmd = P.CLOSE
+    with ctx.phase("reach_door_inside", joint=joint, q=round(float(q0), 3)):
+        start = pusher(q0, 0.0, 0.045)
+        uq, _ = frame(q0)
+        yaw = P.yaw_for_axis(uq, ctx.current_yaw())
+        cur = sc.eef_pos()
+        above = start + [0, 0, z_hi - z + 0.05]
+        if cur[2] < above[2] - 0.02:
+            ctx.move([cur[0], cur[1], above[2]], yaw, tol=0.03, rot_tol=0.8, settle=False, max_steps=30)
+        ctx.move(above, yaw, tol=0.02, settle=False, max_steps=70)
+        ctx.move(start, yaw, tol=0.01, vmax=0.009, max_steps=40)
+    with ctx.phase("sweep_door_open", joint=joint):
+        for _ in range(70):
+            q = env.joint_info(joint)["qpos"]
+            if abs(q) >= abs(q_end):
+                break
+            uq, _ = frame(q)
+            yaw = P.yaw_for_axis(uq, ctx.current_yaw())
+            ctx.servo_step(pusher(q, lead, 0.02), yaw, vmax=0.009)
+    with ctx.phase("leave_door", joint=joint):
+        _, vq = frame(env.joint_info(joint)["qpos"])
+        p = sc.eef_pos() + np.r_[vq * 0.03, 0.0]
+        p[2] = z_hi + 0.05
+        ctx.move(p, None, tol=0.03, settle=False, max_steps=30)

@@ -229,6 +229,10 @@ def run_step(ctx: P.Context, st: Step) -> None:
             and (side := inserting.plan_side_insert(ctx, st.obj, st.target)) is not None):
         # a roofed cavity (a microwave's) too low for a hand above the object: pushed in through the open side
         with ctx.phase("step", step=st.describe(), how="side_insert"):
+            if side["door_hits"] > 0 and inserting.door_joint(ctx, st.target) is not None:
+                # the open door leaves too narrow a way in for the hand: swung further open first
+                inserting.push_door_open(ctx, st.target)
+                side = inserting.plan_side_insert(ctx, st.obj, st.target) or side
             inserting.insert_from_side(ctx, st.obj, st.target, side)
         return
     if st.kind == "place":
