@@ -100,3 +100,37 @@ def test_plan_orders_steps_and_gives_slots_on_a_shared_region():
     slots = {s.obj: s.slot for s in steps if s.kind == "place"}
     assert slots["moka_pot_1"] == (0, 2) and slots["moka_pot_2"] == (1, 2)
     assert slots["bowl_1"] == (0, 1)
+
+
+def test_microwave_cavity_is_entered_from_its_open_side():
+    """The microwave's heating region is a roofed cavity open toward -y, too low for a top-down hand holding the
+    mug: the planner picks a side insertion holding the mug's handle, with the mug ending inside the region."""
+    from vla4d_data import sim
+    from vla4d_data.expert import inserting
+    from vla4d_data.expert import primitives as P
+    from vla4d_data.expert.layout import prepare_layout
+
+    env = sim.LiberoSim(sim.get_task("libero_10", 9), sim.SimConfig(render=False))
+    try:
+        rng = np.random.default_rng([1000, 0x5EED])
+        prepare_layout(env, 1000, rng)
+        ctx = P.Context(env=env, rng=rng, max_steps=520)
+        site, mug = "microwave_1_heating_region", "white_yellow_mug_1"
+        cav = inserting.cavity(ctx, site)
+        assert cav is not None and np.allclose(cav.d, [0, -1, 0])
+        assert cav.floor < cav.ceil < cav.top
+        plan = inserting.plan_side_insert(ctx, mug, site)
+        assert plan is not None
+        info = env.site_info(site)
+        assert np.all(np.abs(plan["final_o"][:2] - info["pos"][:2]) < info["size"][:2])  # origin in the region
+        assert inserting.door_joint(ctx, site) == "microwave_1_microjoint"
+        # a drawer's region is not a side-insertion cavity
+        env2 = sim.LiberoSim(sim.get_task("libero_10", 3), sim.SimConfig(render=False))
+        try:
+            prepare_layout(env2, 1000, np.random.default_rng([1000, 0x5EED]))
+            ctx2 = P.Context(env=env2, rng=np.random.default_rng(0), max_steps=520)
+            assert inserting.cavity(ctx2, "white_cabinet_1_bottom_region") is None
+        finally:
+            env2.close()
+    finally:
+        env.close()
