@@ -59,6 +59,15 @@ def speed_sweep_variants() -> list[Variant]:
     return out
 
 
+def rest_sweep_variants() -> list[Variant]:
+    """The remaining trend thresholds: rotation angle, the still-step norms, the rotation speed check."""
+    t = TrendConfig()
+    out = [Variant(f"trend[rot_angle={a:g}]", "trend", replace(t, rot_angle_deg=a)) for a in (15.0, 60.0)]
+    out += [Variant(f"trend[eps={e:g}]", "trend", replace(t, trans_eps=e, rot_eps=e)) for e in (0.02, 0.1)]
+    out += [Variant("trend[no_rot_speed]", "trend", replace(t, check_rot_speed=False))]
+    return out
+
+
 def pick_demos(root: Path, suite: str, per_suite: int) -> list[tuple[Path, str]]:
     """Up to `per_suite` (file, demo key) pairs, round-robin over the suite's task files (task order)."""
     files = sorted((root / suite).glob("*_demo.hdf5"))
@@ -161,6 +170,7 @@ PROTOCOL = (
 def run(args: argparse.Namespace, on_suite=None) -> dict:
     variants = default_variants(args.methods) + (sweep_variants() if args.sweep else [])
     variants += speed_sweep_variants() if args.sweep_speed else []
+    variants += rest_sweep_variants() if args.sweep_rest else []
     cfg = ExecConfig(hold_steps=args.hold_steps)
     per_suite: dict[str, dict[str, list[dict]]] = {}
     episodes: list[dict] = []
@@ -183,7 +193,8 @@ def run(args: argparse.Namespace, on_suite=None) -> dict:
             demo = df[key]
             ts = time.time()
             try:
-                results = measure_demo(envs[f], demo.actions, demo.states, demo.model_xml, variants, cfg)
+                results = measure_demo(envs[f], demo.actions, demo.states, demo.model_xml, variants, cfg,
+                                       baselines=() if args.no_baselines else BASELINES)
             except (ValueError, sim.SimError) as exc:  # recorded in the report; the run exits non-zero
                 failures.append({"suite": suite, "file": f.name, "demo": key, "error": str(exc)})
                 print(f"  {suite} {task.index} {key}: FAILED {exc}")
@@ -220,7 +231,7 @@ def _result(args, cfg, variants, per_suite, failures, episodes, t0) -> dict:
         "protocol": PROTOCOL,
         "config": {
             "exec": asdict(cfg),
-            "baselines": list(BASELINES),
+            "baselines": [] if args.no_baselines else list(BASELINES),
             "variants": [
                 {"label": v.label, "method": v.method, "config": asdict(v.config)} for v in variants
             ],
@@ -251,6 +262,10 @@ def main(argv: list[str] | None = None) -> int:
         "--sweep", action="store_true", help="add trend angle/max-duration and AWE budget variants"
     )
     p.add_argument("--sweep-speed", action="store_true", help="add trend speed-band variants")
+    p.add_argument(
+        "--sweep-rest", action="store_true", help="add trend rotation-angle, still-norm and rotation-speed variants"
+    )
+    p.add_argument("--no-baselines", action="store_true", help="skip the recorded / kept baselines")
     p.add_argument("--hold-steps", type=int, default=ExecConfig().hold_steps)
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/chunk_executability.json"))
     args = p.parse_args(argv)
