@@ -29,16 +29,18 @@ class TrendConfig:
     # Max angle (degrees) between a step's translation (actions[:, :3]) and the chunk's mean translation.
     # 15 and 40 both lose 2 of the 40 episodes (95%): 25 is the only one measured at 100%.
     angle_deg: float = 25.0
-    # Same for rotation (actions[:, 3:6]); only checked when both rotations are above `rot_eps`.
+    # Same for rotation (actions[:, 3:6]); only checked when both rotations are above `rot_eps`. Insensitive
+    # on the 40 episodes (15 and 60: same success and error, 5.15 / 5.25 frames per chunk).
     rot_angle_deg: float = 30.0
     # Allowed band for step speed / chunk mean speed (translation norms, each floored at `trans_eps`).
     # Tighter bands cut the path error (0.67-1.5: 2.5 mm, 0.8-1.25: 1.3 mm) but split more: 3.8 and 2.7
     # frames per chunk, and 0.67-1.5 lost 3 of 40 episodes (92%); this band keeps 100% at 5.2 frames.
     speed_ratio: tuple[float, float] = (0.5, 2.0)
     # Apply the same band to rotation norms (floored at `rot_eps`), so a rotation that starts or stops
-    # mid-translation ends the chunk instead of being averaged over it.
+    # mid-translation ends the chunk instead of being averaged over it. Off: 98% success, 16.4 mm mean-of-max.
     check_rot_speed: bool = True
-    # Translation norm below which a step has no translation direction (and may be still).
+    # Translation norm below which a step has no translation direction (and may be still). Both norms at 0.02:
+    # 95% success; at 0.1: 100%, 4.2 mm mean error, 5.6 frames per chunk (this default: 4.0 mm, 5.2).
     trans_eps: float = 0.05
     # Rotation norm below which a step has no rotation direction (and may be still).
     rot_eps: float = 0.05
