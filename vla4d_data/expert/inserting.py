@@ -302,9 +302,7 @@ def push_door_open(ctx: P.Context, site: str, frac: float = 0.9, lead: float = 0
     z = z_lo + 0.45 * (z_hi - z_lo)
 
     def frame(q: float) -> tuple[np.ndarray, np.ndarray]:
-        uq = G.rot_z(sign * (abs(q0) - abs(q)))[:2, :2] @ u
-        vq = sign * np.array([-uq[1], uq[0]])  # the door's motion direction while closing
-        return uq, vq
+        return P.door_frame(u, sign, q0, q)
 
     def pusher(q: float, ahead: float, off: float) -> np.ndarray:
         uq, _ = frame(q)

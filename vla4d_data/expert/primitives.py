@@ -613,6 +613,14 @@ def door_geometry(ctx: Context, joint: str) -> tuple[np.ndarray, np.ndarray, flo
     return hinge, u, length, float(pts[:, 2].min()), float(pts[:, 2].max()), sign
 
 
+def door_frame(u: np.ndarray, sign: float, q0: float, q: float) -> tuple[np.ndarray, np.ndarray]:
+    """(door direction, door motion direction while closing), unit xy, of a hinged door at joint angle ``q``
+    whose direction was ``u`` at ``q0`` (``sign`` from :func:`door_geometry`)."""
+    uq = G.rot_z(sign * (abs(q0) - abs(q)))[:2, :2] @ u
+    vq = sign * np.array([-uq[1], uq[0]])
+    return uq, vq
+
+
 def close_door(ctx: Context, name: str, lead: float = 0.3, tol: float = 0.004) -> None:
     """Sweeps a vertical-axis hinged door (a microwave's) shut: the closed fingers, pointing down, press on the
     door's face about 60 % of the way out from the hinge and follow it around the hinge as it turns."""
@@ -625,9 +633,7 @@ def close_door(ctx: Context, name: str, lead: float = 0.3, tol: float = 0.004) -
     sc = ctx.scene
 
     def frame(q: float) -> tuple[np.ndarray, np.ndarray]:
-        uq = G.rot_z(sign * (abs(q0) - abs(q)))[:2, :2] @ u
-        vq = sign * np.array([-uq[1], uq[0]])  # the door's motion direction while closing
-        return uq, vq
+        return door_frame(u, sign, q0, q)
 
     def pusher(q: float, ahead: float, off: float) -> np.ndarray:
         uq, vq = frame(q)
