@@ -71,7 +71,6 @@ def chunk(
     out: Annotated[Path, typer.Option(help="Output dataset root (a new annotated copy).")],
     method: Annotated[str, typer.Option(help=f"Chunking method: {', '.join(METHODS)}.")] = DEFAULT_METHOD,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing --out folder.")] = False,
-    repo_id: Annotated[str | None, typer.Option(help="LeRobot repo_id of the output.")] = None,
     # trend
     angle_deg: Annotated[
         float | None, typer.Option(rich_help_panel="trend options", help="max translation angle (deg).")
@@ -133,11 +132,11 @@ def chunk(
 ) -> None:
     """Merge consistent-trend action steps into chunks and write a dt-labelled copy of DATASET."""
     args = dict(locals())  # the method options, before any other local exists
-    opts = {k: v for k, v in args.items() if k not in {"dataset", "out", "method", "overwrite", "repo_id"}}
+    opts = {k: v for k, v in args.items() if k not in {"dataset", "out", "method", "overwrite"}}
     from annotate.run import ChunkRunConfig, run_chunk
 
     try:
-        cfg = ChunkRunConfig(dataset, out, method, method_config(method, opts), overwrite, repo_id)
+        cfg = ChunkRunConfig(dataset, out, method, method_config(method, opts), overwrite)
         summary = run_chunk(cfg)
     except USER_ERRORS as err:
         _fail(err)
@@ -169,13 +168,12 @@ def apply(
     edits: Annotated[list[Path], typer.Argument(help="Edited episode_<N>_chunks.csv files or folders.")],
     out: Annotated[Path, typer.Option(help="Output dataset root (a new annotated copy).")],
     overwrite: Annotated[bool, typer.Option(help="Replace an existing --out folder.")] = False,
-    repo_id: Annotated[str | None, typer.Option(help="LeRobot repo_id of the output.")] = None,
 ) -> None:
     """Apply a person's chunk edits (validated) and write a relabelled copy with edited_by_hand: true."""
     from annotate.run import ApplyConfig, run_apply
 
     try:
-        summary = run_apply(ApplyConfig(dataset, tuple(edits), out, overwrite, repo_id))
+        summary = run_apply(ApplyConfig(dataset, tuple(edits), out, overwrite))
     except USER_ERRORS as err:
         _fail(err)
     console.print(f"apply: {summary.line()}", highlight=False)

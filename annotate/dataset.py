@@ -301,7 +301,6 @@ def write_annotated(
     annotation: dict,
     *,
     overwrite: bool = False,
-    repo_id: str | None = None,
 ) -> pd.DataFrame:
     """Writes a new dataset: the input plus the chunk labels, the chunk table and annotation.json.
 
@@ -315,12 +314,10 @@ def write_annotated(
         partitions: episode_index -> chunk starts, for every episode.
         annotation: Contents of annotation.json.
         overwrite: Replace an existing output folder.
-        repo_id: Unused by the files (LeRobot v3.0 stores no repo id); kept for callers' symmetry.
 
     Returns:
         The chunk table that was written.
     """
-    del repo_id
     out = check_output(out, loaded.root, overwrite)
     missing = [ep.index for ep in loaded.episodes if ep.index not in partitions]
     if missing:

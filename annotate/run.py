@@ -111,7 +111,6 @@ class ChunkRunConfig:
     method: str = DEFAULT_METHOD  # "trend" (VLA-4D), "awe" or "keyframe"
     method_config: ChunkConfig | None = None  # the method's config; None = its defaults
     overwrite: bool = False  # replace an existing `out`
-    repo_id: str | None = None  # LeRobot repo_id of the output; None = "local/<out name>"
     progress: bool = True  # show a progress bar
 
     def __post_init__(self) -> None:
@@ -147,7 +146,7 @@ def run_chunk(cfg: ChunkRunConfig) -> Summary:
     params = dataclasses.asdict(cfg.method_config)
     ann = _annotation(loaded, cfg.method, params, partitions)
     ann[keys.ANN_INPUTS] = METHOD_INPUTS[cfg.method]
-    write_annotated(loaded, cfg.out, partitions, ann, overwrite=cfg.overwrite, repo_id=cfg.repo_id)
+    write_annotated(loaded, cfg.out, partitions, ann, overwrite=cfg.overwrite)
     return _summary(loaded, cfg.out, partitions)
 
 
@@ -194,7 +193,6 @@ class ApplyConfig:
     edits: tuple[Path, ...]  # edited episode_<N>_chunks.csv files, or folders holding them
     out: Path  # output dataset root; must not exist unless `overwrite`
     overwrite: bool = False  # replace an existing `out`
-    repo_id: str | None = None  # LeRobot repo_id of the output; None = "local/<out name>"
 
     def __post_init__(self) -> None:
         if not self.edits:
@@ -224,7 +222,7 @@ def run_apply(cfg: ApplyConfig) -> Summary:
     ann[keys.ANN_EDITED] = True
     ann[keys.ANN_EDITED_EPISODES] = sorted(set(edited) | set(prev.get(keys.ANN_EDITED_EPISODES, [])))
     ann[keys.ANN_EDIT_FILES] = [str(Path(files[i]).resolve()) for i in sorted(files)]
-    write_annotated(loaded, cfg.out, partitions, ann, overwrite=cfg.overwrite, repo_id=cfg.repo_id)
+    write_annotated(loaded, cfg.out, partitions, ann, overwrite=cfg.overwrite)
     return _summary(loaded, cfg.out, partitions, edited)
 
 
