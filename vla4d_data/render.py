@@ -129,6 +129,11 @@ def replay_actions(
     return states, err, env.check_success(), sub
 
 
+def _max_error(state_error: np.ndarray) -> float:
+    """Largest per-step replay state error (0 for a one-step demo, which has no step to compare)."""
+    return float(state_error.max()) if state_error.size else 0.0
+
+
 def render_demo(env: sim.LiberoSim, demo: Demo, cfg: RenderConfig) -> RenderedEpisode:
     """Renders one demo at ``cfg.fps`` with ``cfg.replay``; ``env`` must be built for the demo's task.
 
@@ -142,10 +147,11 @@ def render_demo(env: sim.LiberoSim, demo: Demo, cfg: RenderConfig) -> RenderedEp
             demo.actions, cfg.substeps_per_frame, env.substeps_per_control, cfg.drop_noops
         )
         frame_steps, substeps, num_noops = splan.steps, splan.substeps, splan.num_noops
-        action, clipped = np.asarray(demo.actions, dtype=np.float32)[frame_steps], 0
+        action, clipped = np.asarray(demo.actions, dtype=np.float32)[frame_steps], 0  # the action in force
     else:
         plan = plan_frames(demo.actions, cfg.stride, cfg.drop_noops)
         frame_steps, num_noops = plan.steps, plan.num_noops
+        action, clipped = compose_actions(demo.actions, plan.windows)
     if len(frame_steps) == 0:
         raise DemoDropped("all_noops", f"all {demo.num_samples} steps are no-ops")
     state_error, success = None, None
@@ -156,7 +162,7 @@ def render_demo(env: sim.LiberoSim, demo: Demo, cfg: RenderConfig) -> RenderedEp
                 if r:
                     capture.setdefault(t, []).append(r)
         states, state_error, success, sub_states = replay_actions(env, demo, capture)
-        worst = float(state_error.max()) if state_error.size else 0.0
+        worst = _max_error(state_error)
         if not success:
             raise DemoDropped(
                 "replay_failed",
@@ -176,7 +182,6 @@ def render_demo(env: sim.LiberoSim, demo: Demo, cfg: RenderConfig) -> RenderedEp
         states, sub_states = np.asarray(demo.states), {}
         restore(env, demo)
     if substeps is None:
-        action, clipped = compose_actions(demo.actions, plan.windows)
         frame_states = [states[s] for s in frame_steps]
     else:
         frame_states = [states[t] if r == 0 else sub_states[(t, r)]
@@ -401,7 +406,7 @@ def run(cfg: RenderConfig, *, encoder_threads: int | None = None) -> RunReport:
                     "task": demo_file.language_instruction,
                 }
                 if ep.state_error is not None:
-                    entry["max_state_error"] = float(ep.state_error.max()) if ep.state_error.size else 0.0
+                    entry["max_state_error"] = _max_error(ep.state_error)
                     entry["flagged"] = entry["max_state_error"] > LIBERO_STATE_ERROR_WARN
                     report.replays_flagged += int(entry["flagged"])
                     if entry["flagged"]:
