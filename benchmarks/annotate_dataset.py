@@ -65,8 +65,9 @@ def build(root: Path, tasks: list[tuple[str, list[np.ndarray]]], per_task: int) 
     feats = tabular_features()
     ds = LeRobotDataset.create(repo_id="bench/annotate_full", fps=20, features=feats, root=root,
                                robot_type=C.ROBOT_TYPE, use_videos=False)
-    K = np.eye(3, dtype=np.float32).reshape(-1)
-    T = np.eye(4, dtype=np.float32).reshape(-1)
+    # the cameras' matrix columns only give the parquet files their real width: identity values
+    matrices = {k: np.eye(3 if k.endswith(".intrinsics") else 4, dtype=np.float32).reshape(-1)
+                for k in feats if k.endswith((".intrinsics", ".extrinsics"))}
     with tqdm(total=want, desc="build stand-in", unit="ep") as bar:
         for text, demos in tasks:
             for e in range(per_task):
@@ -74,12 +75,7 @@ def build(root: Path, tasks: list[tuple[str, list[np.ndarray]]], per_task: int) 
                 for t, a in enumerate(acts):
                     frame = {C.TASK: text, C.ACTION: a, C.OBS_STATE: np.zeros(C.STATE_DIM, np.float32),
                              C.OBS_JOINT_POS: np.zeros(7, np.float32),
-                             C.OBS_SIM_TIME: np.array([t / 20.0])}
-                    for k in feats:
-                        if k.endswith(".intrinsics"):
-                            frame[k] = K
-                        elif k.endswith(".extrinsics"):
-                            frame[k] = T
+                             C.OBS_SIM_TIME: np.array([t / 20.0]), **matrices}
                     ds.add_frame(frame)
                 ds.save_episode()
                 bar.update(1)
