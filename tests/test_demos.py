@@ -3,7 +3,13 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 
+import procs_util
 import pytest
 
 from vla4d_data import demos, libero_hdf5, sim, tasks_manifest
@@ -58,3 +64,27 @@ def test_generate_resume_and_worker_independence(tmp_path):
     mtime = path.stat().st_mtime_ns
     again = demos.run(demos.DemosConfig(out=tmp_path / "w1", workers=1, **base))
     assert hashes(again) == hashes(one) and path.stat().st_mtime_ns == mtime
+
+
+def test_killed_driver_leaves_no_worker_running(tmp_path):
+    """kill -9 of `vla4d demos generate` mid-run: its process-pool workers die with it (no orphans still
+    simulating and writing while a rerun starts), and nothing half-written counts as complete."""
+    cmd = [sys.executable, "-m", "vla4d_data.cli", "demos", "generate", "--out", str(tmp_path / "d"),
+           "--suite", "libero_spatial", "--task", "0", "--task", "1", "--num", "50", "--workers", "2"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        kids: set[int] = set()
+        while len(kids) < 3:  # multiprocessing's resource tracker and the two pool workers
+            assert proc.poll() is None, "the run ended early"
+            assert time.monotonic() < deadline, f"workers did not start: children {kids}"
+            time.sleep(0.2)
+            kids = procs_util.children(proc.pid)
+        time.sleep(3)  # well inside the first attempts (seconds each), long before 50 demos per task
+        kids |= procs_util.children(proc.pid)
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert procs_util.wait_dead(kids) == set()
+    for t in (0, 1):
+        assert not demos.is_complete(tmp_path / "d", sim.get_task("libero_spatial", t), 50)

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+import procs_util
 import pytest
 
 from vla4d_data import constants as C
@@ -155,10 +156,7 @@ def test_killed_build_with_two_workers_resumes_to_the_same_bytes(reference, demo
         os.kill(proc.pid, signal.SIGKILL)  # kill -9 of the driver only: its workers must die with it
         proc.wait()
     done = [json.loads(p.read_text()) for p in markers.glob(f"*/{pipeline.SHARD_MARKER}")]
-    time.sleep(2)
-    for m in done:
-        with pytest.raises(ProcessLookupError):
-            os.kill(m["pid"], 0)
+    assert procs_util.wait_dead({m["pid"] for m in done}) == set()  # PDEATHSIG: dead within moments
     # Never mistaken for complete: no output folder; validate refuses it.
     assert not out.exists() and not pipeline_merge.is_complete(out.with_name("ds.partial"))
     assert val.run(val.ValidateConfig(dataset=out))[0].message.startswith("not a LeRobot dataset")

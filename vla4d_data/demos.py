@@ -11,14 +11,16 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import os
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from queue import Empty
 
 import numpy as np
 
-from vla4d_data import libero_hdf5, sim
+from vla4d_data import libero_hdf5, procs, sim
 
 REPORT_VERSION = 1
 GENERATOR = "vla4d scripted expert"
@@ -180,8 +182,18 @@ def generate_task(task: sim.TaskSpec, cfg: DemosConfig, progress=None) -> TaskRe
     return report
 
 
-def _worker(task: sim.TaskSpec, cfg: DemosConfig, progress) -> dict:
-    return generate_task(task, cfg, progress).to_json()
+_PROGRESS = None  # a worker's queue of attempt outcomes to the driver (set by _init_worker)
+
+
+def _init_worker(parent: int, progress) -> None:
+    """Pool initializer: the worker dies with the driver, and reports each attempt on ``progress``."""
+    global _PROGRESS
+    procs.die_with_parent(parent)
+    _PROGRESS = progress
+
+
+def _worker(task: sim.TaskSpec, cfg: DemosConfig) -> dict:
+    return generate_task(task, cfg, _PROGRESS).to_json()
 
 
 def select_tasks(cfg: DemosConfig) -> list[sim.TaskSpec]:
@@ -208,30 +220,38 @@ def run(cfg: DemosConfig, on_event=None) -> dict:
     for t in skipped:
         reports[f"{t.suite}/{t.name}"] = json.loads(shard_paths(cfg.out, t)[1].read_text())
     ctx = mp.get_context("spawn")  # MuJoCo/GL state is not fork-safe
-    with ctx.Manager() as manager:
-        queue = manager.Queue()
-        with ProcessPoolExecutor(max_workers=min(workers, max(len(todo), 1)), mp_context=ctx) as pool:
-            futures = {pool.submit(_worker, t, cfg, queue): t for t in todo}
-            pending = set(futures)
-            while pending:
-                while not queue.empty():
-                    suite, name, ok = queue.get()
-                    if on_event:
-                        on_event("attempt", {"task": f"{suite}/{name}", "success": ok})
-                done = [f for f in pending if f.done()]
-                for f in done:
-                    pending.discard(f)
-                    t = futures[f]
-                    rep = f.result()  # a crashed worker propagates its exception
-                    reports[f"{t.suite}/{t.name}"] = rep
-                    if on_event:
-                        on_event("done", rep)
-                if pending:
-                    time.sleep(0.2)
-            while not queue.empty():
-                suite, name, ok = queue.get()
+    # A plain queue handed to the workers at start (no manager process that could outlive a killed driver);
+    # the workers themselves die with the driver, so a killed run leaves no orphans and its rerun redoes
+    # the unfinished tasks.
+    queue = ctx.Queue()
+
+    def drain() -> None:
+        while True:
+            try:
+                suite, name, ok = queue.get_nowait()
+            except Empty:
+                return
+            if on_event:
+                on_event("attempt", {"task": f"{suite}/{name}", "success": ok})
+
+    with ProcessPoolExecutor(max_workers=min(workers, max(len(todo), 1)), mp_context=ctx,
+                             initializer=_init_worker, initargs=(os.getpid(), queue)) as pool:
+        futures = {pool.submit(_worker, t, cfg): t for t in todo}
+        pending = set(futures)
+        while pending:
+            drain()
+            done = [f for f in pending if f.done()]
+            for f in done:
+                pending.discard(f)
+                t = futures[f]
+                rep = f.result()  # a crashed worker propagates its exception
+                reports[f"{t.suite}/{t.name}"] = rep
                 if on_event:
-                    on_event("attempt", {"task": f"{suite}/{name}", "success": ok})
+                    on_event("done", rep)
+            if pending:
+                time.sleep(0.2)
+    drain()
+    queue.close()
     summary = summarise(cfg, tasks, reports)
     cfg.out.mkdir(parents=True, exist_ok=True)
     (cfg.out / "report.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -7,12 +7,12 @@ for a failed one, in completion order; the build's output does not depend on tha
 from __future__ import annotations
 
 import os
-import signal
 import traceback
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from vla4d_data import procs
 from vla4d_data.pipeline import Shard, render_shard
 
 if TYPE_CHECKING:
@@ -35,14 +35,7 @@ def _init_worker(parent: int, log_dir: Path | None) -> None:
         os.dup2(fd, 1)
         os.dup2(fd, 2)
         os.close(fd)
-    try:
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # 1 = PR_SET_PDEATHSIG
-    except (OSError, AttributeError):  # not Linux: orphans finish their shard; the work lock still protects
-        pass
-    if os.getppid() != parent:  # the driver died before prctl took effect
-        os._exit(1)
+    procs.die_with_parent(parent)
 
 
 def run_local(cfg: BuildConfig, shards: list[Shard], on_result: OnResult) -> None:
