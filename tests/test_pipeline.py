@@ -162,6 +162,10 @@ def test_killed_build_with_two_workers_resumes_to_the_same_bytes(reference, demo
     assert val.run(val.ValidateConfig(dataset=out))[0].message.startswith("not a LeRobot dataset")
     summary = pipeline.run(_cfg(demos, out, workers=2, manifest_out=tmp_path / "m.json"))
     assert summary["shards_skipped"] >= 1 and summary["shards_rendered"] == 3 - summary["shards_skipped"]
+    # The full build's cost is still measured: summed over all shards, the killed run's included.
+    tot = summary["all_shards"]
+    assert tot["shards_timed"] == tot["shards_with_cpu_s"] == 3 and tot["frames"] == summary["frames_out"]
+    assert tot["cpu_s"] > 0 and tot["wall_s"] > 0
     assert tree(out) == tree(reference[0])
     assert (tmp_path / "m.json").read_bytes() == (reference[0].parent / "manifest.json").read_bytes()
 

@@ -278,6 +278,7 @@ def render_shard(cfg: BuildConfig, shard: Shard) -> dict[str, Any]:
     from vla4d_data import render
     from vla4d_data.lerobot_io import partial_path
 
+    cpu0 = time.process_time()  # all of this process's threads (the video encoders' included)
     root = shard_root(cfg.work, shard)
     for stale in (root, partial_path(root)):
         if stale.exists():
@@ -300,6 +301,7 @@ def render_shard(cfg: BuildConfig, shard: Shard) -> dict[str, Any]:
         "render_s": rep["render_s"],
         "write_s": rep["write_s"],
         "wall_s": rep["wall_s"],
+        "cpu_s": round(time.process_time() - cpu0, 2),
         "pid": os.getpid(),
     }
     tmp = root / (SHARD_MARKER + ".tmp")
@@ -394,8 +396,11 @@ def run(cfg: BuildConfig) -> dict[str, Any]:
             _write_summary(cfg, summary, t0)
             raise BuildError(f"{len(failed)} of {len(the_plan.shards)} shards failed (nothing merged; rerun to"
                              f" retry them): {', '.join(sorted(failed)[:5])}", summary)
+        summary["all_shards"] = shard_totals(done.values())
         if not already:
+            t_merge = time.perf_counter()
             pipeline_merge.merge(cfg, the_plan)
+            summary["merge_s"] = round(time.perf_counter() - t_merge, 2)
         summary["merged"] = not already
         report = json.loads((cfg.output / C.REPORT_FILE).read_text())
         summary |= {k: report[k] for k in ("episodes_in", "episodes_out", "frames_out", "errors")}
@@ -414,6 +419,22 @@ def run(cfg: BuildConfig) -> dict[str, Any]:
         return summary
 
 
+def shard_totals(markers) -> dict[str, Any]:
+    """Measured cost of the whole build, summed over its shards' markers, whichever run rendered them.
+
+    A build done in pieces (killed and resumed, or run a few shards per session) still gets the time of the
+    full run: the sum of its shards' own wall and CPU times (``shards_timed`` says how many carried them).
+    """
+    timed = [m for m in markers if "wall_s" in m]
+    return {
+        "shards_timed": len(timed),
+        "frames": sum(m["frames_out"] for m in timed),
+        "wall_s": round(sum(m["wall_s"] for m in timed), 2),
+        "cpu_s": round(sum(m.get("cpu_s", 0.0) for m in timed), 2),
+        "shards_with_cpu_s": sum("cpu_s" in m for m in timed),
+    }
+
+
 def _write_summary(cfg: BuildConfig, summary: dict[str, Any], t0: float) -> None:
     summary["wall_s"] = round(time.perf_counter() - t0, 2)
     path = cfg.work / "build_summary.json"
@@ -429,6 +450,12 @@ def format_summary(summary: dict[str, Any]) -> str:
         f"frames rendered this run: {summary['frames_rendered']} in {summary['render_wall_s']} s"
         + (f" ({fps} frames/s, {summary['workers']} {summary['engine']} workers)" if fps else ""),
     ]
+    tot = summary.get("all_shards")
+    if tot and tot["shards_timed"]:
+        lines.append(f"all {tot['shards_timed']} shards (this and earlier runs): {tot['frames']} frames,"
+                     f" {tot['wall_s'] / 3600:.2f} h of shard wall time, {tot['cpu_s'] / 3600:.2f} CPU-hours"
+                     + (f" ({tot['shards_with_cpu_s']} with CPU times)"
+                        if tot["shards_with_cpu_s"] != tot["shards_timed"] else ""))
     if "episodes_out" in summary:
         lines.append(f"dataset: {summary['episodes_out']}/{summary['episodes_in']} episodes,"
                      f" {summary['frames_out']} frames, {summary['dropped']} demos dropped"
