@@ -223,3 +223,23 @@ def test_manifest_check_passes_on_a_rerun_and_fails_with_a_readable_diff(referen
                          capture_output=True, text=True, check=False)
     assert cli.returncode == 1
     assert "manifest check failed" in cli.stdout and f"frames manifest {FRAMES[0] + 1}" in cli.stdout
+
+
+def test_status_counts_finished_shards_and_their_measured_cost(reference, demos, tmp_path):
+    out, _ = reference
+    st = pipeline.status(_cfg(demos, out, demos_per_task=3))
+    row = st["suites"]["libero_spatial"]
+    assert st["output_complete"] and (row["shards"], row["shards_done"]) == (3, 3)
+    assert row["frames_done"] == FRAMES[0] + FRAMES[1] and row["steps_left"] == 0
+    readable_steps = sum(n for specs in DEMOS.values() for n, _ in specs) - DEMOS[1][1][0]  # minus the NaN demo
+    assert row["steps_done"] == readable_steps
+    assert row["cpu_s_done"] > 0 and row["cpu_s_left_estimate"] == 0 and st["cpu_s_per_step"] > 0
+    assert st["short"] == {str(pipeline.demo_file_path(demos, sim.get_task("libero_spatial", 1))): 2}
+    text = pipeline.format_status(st)
+    assert "3/3" in text and "fewer demos than requested" in text and "output: complete" in text
+    # Another work folder has nothing done; a task without a demo file is counted, not an error.
+    fresh = pipeline.status(_cfg(demos, tmp_path / "ds", tasks=("0", "1", "5")))
+    row = fresh["suites"]["libero_spatial"]
+    assert (row["shards_done"], row["tasks_without_demos"], row["cpu_s_left_estimate"]) == (0, 1, None)
+    assert (row["steps_left"], row["steps_done"]) == (readable_steps, 0)
+    assert not fresh["output_complete"] and len(fresh["missing"]) == 1

@@ -336,6 +336,8 @@ def build(
         help="Write the per-task manifest here [default: manifests/dataset.json, none with --check-manifest]")] = None,
     check_manifest: Annotated[Path | None, typer.Option(help="Fail with a diff if the result differs from it")] = None,
     scope: Annotated[str | None, typer.Option(help="What this run covers, stored in the manifest")] = None,
+    status: Annotated[bool, typer.Option(
+        "--status", help="Render nothing: show shards done per suite, their measured cost and the cost left")] = False,
 ) -> None:
     """Render LIBERO demos in resumable shards (local processes or Ray) and merge them into one LeRobot dataset.
 
@@ -356,6 +358,9 @@ def build(
                                                reflection),
                              encoder_threads=encoder_threads, overwrite=overwrite, manifest_out=manifest_out,
                              check_manifest=check_manifest, scope=scope)
+        if status:
+            console.print(pl.format_status(pl.status(cfg)), markup=False, highlight=False)
+            return
         summary = pl.run(cfg)
     except (ValueError, NotImplementedError, FileNotFoundError, lerobot_io.OutputExistsError, sim.SimError) as err:
         _fail(err)

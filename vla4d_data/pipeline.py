@@ -164,6 +164,7 @@ class Shard:
     demo_keys: tuple[str, ...]
     source_hashes: tuple[str, ...]  # libero_hdf5.demo_content_hash per demo ("unreadable: ..." if bad)
     fingerprint: str  # sha256 of everything that decides the shard's bytes
+    source_steps: int = 0  # recorded control steps of its demos (what rendering costs scale with)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -175,6 +176,8 @@ class Shard:
 class Plan:
     shards: list[Shard]
     unreadable: list[dict[str, Any]] = field(default_factory=list)  # files that cannot be opened (dropped)
+    missing: list[str] = field(default_factory=list)  # selected tasks without a demo file (plan(allow_missing))
+    short: dict[str, int] = field(default_factory=dict)  # files holding fewer demos than demos_per_task
 
     @property
     def fingerprint(self) -> str:
@@ -203,8 +206,12 @@ def demo_file_path(root: Path, task: sim.TaskSpec) -> Path:
     return root / task.suite / f"{task.name}_demo.hdf5"
 
 
-def plan(cfg: BuildConfig) -> Plan:
+def plan(cfg: BuildConfig, allow_missing: bool = False) -> Plan:
     """Lists the shards of a build (reads every selected demo once to hash it).
+
+    Args:
+        cfg: the build.
+        allow_missing: list tasks without a demo file in ``Plan.missing`` instead of raising (for a status).
 
     Raises:
         FileNotFoundError: the input folder is missing, or a selected task has no demo file.
@@ -215,13 +222,15 @@ def plan(cfg: BuildConfig) -> Plan:
         raise FileNotFoundError(f"input folder {cfg.input} does not exist (run `make demos`, or pass --input)")
     tasks = selected_tasks(cfg)
     missing = [str(demo_file_path(cfg.input, t)) for t in tasks if not demo_file_path(cfg.input, t).is_file()]
-    if missing:
+    if missing and allow_missing:
+        tasks = [t for t in tasks if demo_file_path(cfg.input, t).is_file()]
+    elif missing:
         raise FileNotFoundError(
             f"{len(missing)} of {len(tasks)} selected tasks have no demo file (run `make demos`, or choose"
             f" --suite/--task): " + ", ".join(missing[:5]) + (" ..." if len(missing) > 5 else "")
         )
     options, versions = cfg.render_options(), package_versions()
-    out = Plan(shards=[])
+    out = Plan(shards=[], missing=missing if allow_missing else [])
     for t in tasks:
         path = demo_file_path(cfg.input, t)
         try:
@@ -231,12 +240,17 @@ def plan(cfg: BuildConfig) -> Plan:
             continue
         with demo_file:
             keys = list(demo_file.demo_keys)[: cfg.demos_per_task]
-            hashes = []
+            if cfg.demos_per_task is not None and len(keys) < cfg.demos_per_task:
+                out.short[str(path)] = len(keys)
+            hashes, steps = [], []
             for k in keys:
                 try:
-                    hashes.append(demo_content_hash(demo_file.load_demo(k)))
+                    demo = demo_file.load_demo(k)
+                    hashes.append(demo_content_hash(demo))
+                    steps.append(demo.num_samples)
                 except DemoFormatError as exc:
                     hashes.append(f"unreadable: {exc.reason}")  # the shard's render reports the drop
+                    steps.append(0)
         for start in range(0, len(keys), cfg.shard_size):
             stop = min(start + cfg.shard_size, len(keys))
             sid = f"{t.suite}-{t.index:02d}-{start:04d}-{stop - 1:04d}"
@@ -244,8 +258,78 @@ def plan(cfg: BuildConfig) -> Plan:
                     "hashes": hashes[start:stop], "options": options, "versions": versions}
             out.shards.append(Shard(id=sid, suite=t.suite, task_index=t.index, task=t.name, language=t.language,
                                     file=str(path), demo_keys=tuple(keys[start:stop]),
-                                    source_hashes=tuple(hashes[start:stop]), fingerprint=_sha256(spec)))
+                                    source_hashes=tuple(hashes[start:stop]), fingerprint=_sha256(spec),
+                                    source_steps=sum(steps[start:stop])))
+    if out.short:
+        logger.warning("%d demo files hold fewer than %d demos (each renders what it has): %s", len(out.short),
+                       cfg.demos_per_task, ", ".join(f"{Path(p).name} ({n})" for p, n in list(out.short.items())[:5]))
     return out
+
+
+def status(cfg: BuildConfig) -> dict[str, Any]:
+    """Where a build stands, without rendering: shards done per suite, their measured cost, the cost left.
+
+    The cost left is the recorded control steps of the unfinished shards times the CPU seconds per step
+    measured on the finished ones (this machine, these options); None until a shard with a CPU time exists.
+    """
+    the_plan = plan(cfg, allow_missing=True)
+    rows: dict[str, dict[str, Any]] = {}
+    for s in sim.SUITES:
+        if s not in cfg.suites:
+            continue
+        rows[s] = {"tasks": len(selected_tasks(dataclasses.replace(cfg, suites=(s,)))),
+                   "tasks_without_demos": sum(p.split("/")[-2] == s for p in the_plan.missing),
+                   "files_short": sum(Path(p).parent.name == s for p in the_plan.short),
+                   "shards": 0, "shards_done": 0, "frames_done": 0, "steps_done": 0, "steps_left": 0,
+                   "cpu_s_done": 0.0, "wall_s_done": 0.0}
+    timed_cpu = timed_steps = 0.0
+    for sh in the_plan.shards:
+        row = rows[sh.suite]
+        row["shards"] += 1
+        marker = read_marker(shard_root(cfg.work, sh)) if shard_is_complete(cfg.work, sh) else None
+        if marker is None:
+            row["steps_left"] += sh.source_steps
+            continue
+        row["shards_done"] += 1
+        row["steps_done"] += sh.source_steps
+        row["frames_done"] += marker["frames_out"]
+        row["wall_s_done"] += marker["wall_s"]
+        if "cpu_s" in marker:
+            row["cpu_s_done"] += marker["cpu_s"]
+            timed_cpu += marker["cpu_s"]
+            timed_steps += sh.source_steps
+    per_step = timed_cpu / timed_steps if timed_steps else None
+    for row in rows.values():
+        row["cpu_s_left_estimate"] = round(row["steps_left"] * per_step, 1) if per_step is not None else None
+        row["cpu_s_done"], row["wall_s_done"] = round(row["cpu_s_done"], 2), round(row["wall_s_done"], 2)
+    total = {k: sum(r[k] for r in rows.values()) for k in next(iter(rows.values())) if k != "cpu_s_left_estimate"}
+    total["cpu_s_left_estimate"] = round(total["steps_left"] * per_step, 1) if per_step is not None else None
+    from vla4d_data import pipeline_merge
+
+    complete = not the_plan.missing and pipeline_merge.is_built(cfg.output, the_plan)
+    return {"work": str(cfg.work), "output_complete": complete,
+            "cpu_s_per_step": per_step, "suites": rows, "total": total,
+            "missing": the_plan.missing, "short": the_plan.short}
+
+
+def format_status(st: dict[str, Any]) -> str:
+    """A table of :func:`status` for the console."""
+    def hours(x: float | None) -> str:
+        return "-" if x is None else f"{x / 3600:.2f}"
+
+    head = f"{'suite':16s} {'tasks':>5s} {'no demos':>8s} {'shards':>11s} {'frames':>8s} {'CPU-h done':>10s}" \
+           f" {'CPU-h left':>10s}"
+    lines = [f"build work folder {st['work']}", head]
+    for name, r in [*st["suites"].items(), ("total", st["total"])]:
+        lines.append(f"{name:16s} {r['tasks']:5d} {r['tasks_without_demos']:8d} {r['shards_done']:5d}/{r['shards']:<5d}"
+                     f" {r['frames_done']:8d} {hours(r['cpu_s_done']):>10s} {hours(r['cpu_s_left_estimate']):>10s}")
+    if st["cpu_s_per_step"] is not None:
+        lines.append(f"measured: {st['cpu_s_per_step'] * 1000:.0f} ms CPU per recorded step (finished shards);"
+                     " 'left' = unfinished shards' steps x that")
+    if st["short"]:
+        lines.append(f"{len(st['short'])} demo files hold fewer demos than requested (make demos is unfinished?)")
+    lines.append("output: " + ("complete" if st["output_complete"] else "not merged yet"))
+    return "\n".join(lines)
 
 
 # --------------------------------------------------------------------------------------------------
