@@ -27,7 +27,12 @@ observations), total wall and CPU, each pass from scratch; ``--task-fast`` adds 
 
 LIBERO is reached only through ``vla4d_data.sim`` (``sim._libero()`` for the naive path's env class).
 
-Run: .venv/bin/python benchmarks/render.py [--bench frames reflection threads task] [--frames 20]
+``cull``: where a frame's time goes, per camera (CPU ms of update + render + readback) with the reflection on
+and off, and whether view-frustum culling (hiding geoms outside the camera's view before ``mjr_render``) pays:
+culled ignoring mirrors, and culled keeping every geom whose mirror image may be seen (needed for
+bit-identical pictures with reflections on).
+
+Run: .venv/bin/python benchmarks/render.py [--bench frames reflection threads task cull] [--frames 20]
      [--sizes 128 256] [--repeats 3] [--json benchmarks/results/render.json]
 
 Measured on the 2-core shared dev machine (Mesa llvmpipe via EGL, load average 3-10, so wall numbers are
@@ -434,6 +439,94 @@ def task_bench(path: Path, demos: int, steps: int, size: int, repeats: int, work
     return res
 
 
+# --------------------------------------------------------------------------------------------------
+# 4. Per-camera cost and frustum culling (tried; not adopted)
+# --------------------------------------------------------------------------------------------------
+
+
+def _cull(m, d, scn, cid: int, aspect: float, mirrors: bool) -> int:
+    """Hides (type mjGEOM_NONE) every model geom whose bounding sphere (+5% + 1 cm) is outside the camera's
+    view frustum and, with ``mirrors``, whose mirror image in each reflective plane/box top (what MuJoCo draws
+    for mjRND_REFLECTION) is outside it too. Returns how many were hidden."""
+    import mujoco
+
+    pos, rot = d.cam_xpos[cid], d.cam_xmat[cid].reshape(3, 3)
+    th = np.tan(np.deg2rad(m.cam_fovy[cid]) / 2)
+    tw = th * aspect
+    planes = []
+    for i in range(scn.ngeom) if mirrors else ():
+        g = scn.geoms[i]
+        if g.reflectance > 0 and g.type in (mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_BOX):
+            n = np.array(g.mat).reshape(3, 3)[:, 2]
+            planes.append((n, np.array(g.pos) + (n * g.size[2] if g.type == mujoco.mjtGeom.mjGEOM_BOX else 0)))
+
+    def inside(c: np.ndarray, r: float) -> bool:
+        p = rot.T @ (c - pos)
+        z = -p[2]
+        return z >= -r and (abs(p[0]) - tw * z) / np.hypot(1, tw) <= r and (abs(p[1]) - th * z) / np.hypot(1, th) <= r
+
+    hidden = 0
+    for i in range(scn.ngeom):
+        g = scn.geoms[i]
+        if g.objtype != mujoco.mjtObj.mjOBJ_GEOM or g.modelrbound <= 0:  # decor, planes (unbounded)
+            continue
+        c, r = np.array(g.pos), g.modelrbound * 1.05 + 0.01
+        if inside(c, r) or any(inside(c - 2 * np.dot(c - p0, n) * n, r) for n, p0 in planes):
+            continue
+        g.type = mujoco.mjtGeom.mjGEOM_NONE
+        hidden += 1
+    return hidden
+
+
+def cull_bench(demo, size: int, repeats: int) -> dict[str, Any]:
+    """CPU ms per camera render (update + render + RGB/depth readback) with the reflection on and off: all
+    geoms, frustum-culled ignoring mirrors, frustum-culled with mirror images kept; and whether each culled
+    picture is bit-identical to the full one."""
+    import mujoco
+
+    with sim.LiberoSim(sim.get_task(*TASK), sim.SimConfig(cameras=CAMERAS, height=size, width=size)) as env:
+        env.reset_from_xml(demo.model_xml, demo.states[0])
+        env.render()  # builds robosuite's offscreen context (LIBERO's flags, 4x MSAA)
+        ctx = env._sim._render_context_offscreen
+        m, d, scn, con = env.model, env.data, ctx.scn, ctx.con
+        rect = mujoco.MjrRect(0, 0, size, size)
+        modes = ("all", "culled", "culled_mirror_aware")
+        rows = []
+        for refl in (True, False):
+            scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = int(refl)
+            for cam in CAMERAS:
+                cid = m.camera(cam).id
+                ctx.cam.type, ctx.cam.fixedcamid = mujoco.mjtCamera.mjCAMERA_FIXED, cid
+                cpu = {k: [] for k in modes}
+                exact = {k: True for k in modes[1:]}
+                hidden = {k: [] for k in modes[1:]}
+                for rep in range(repeats + 1):  # pass 0 warms up
+                    for st in demo.states:
+                        env.set_state(st)
+                        pics = {}
+                        for mode in modes:
+                            rgb, depth = np.empty((size, size, 3), np.uint8), np.empty((size, size), np.float32)
+                            c0 = time.process_time()
+                            mujoco.mjv_updateScene(m, d, ctx.vopt, ctx.pert, ctx.cam, mujoco.mjtCatBit.mjCAT_ALL,
+                                                   scn)
+                            if mode != "all":
+                                hidden[mode].append(_cull(m, d, scn, cid, 1.0, mirrors=mode != "culled"))
+                            mujoco.mjr_render(rect, scn, con)
+                            mujoco.mjr_readPixels(rgb, depth, rect, con)
+                            if rep:
+                                cpu[mode].append(time.process_time() - c0)
+                            pics[mode] = (rgb, depth)
+                        for mode in modes[1:]:
+                            exact[mode] &= all(np.array_equal(a, b) for a, b in zip(pics["all"], pics[mode]))
+                ms = {k: round(1e3 * statistics.median(v), 1) for k, v in cpu.items()}
+                rows.append({"reflection": refl, "camera": cam, "cpu_ms_median": ms,
+                             "speedup": {k: round(ms["all"] / ms[k], 3) for k in modes[1:]},
+                             "bit_identical": exact, "geoms": scn.ngeom,
+                             "hidden_median": {k: statistics.median(v) for k, v in hidden.items()}})
+        scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 1
+    return {"size": size, "frames": len(demo.states), "repeats": repeats, "rows": rows}
+
+
 def save(path: Path | None, key: str, value: Any, command: str) -> None:
     """Merges one section into the results JSON (sections are measured by separate commands)."""
     if path is None:
@@ -485,7 +578,7 @@ def frames_main(args, work: Path) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--bench", nargs="+", default=["frames"], choices=["frames", "reflection", "threads", "task"],
+    ap.add_argument("--bench", nargs="+", default=["frames"], choices=["frames", "reflection", "threads", "task", "cull"],
                     help="sections to run (default: frames, the original table)")
     ap.add_argument("--frames", type=int, default=20, help="control steps of the scripted demo (frames, reflection)")
     ap.add_argument("--sizes", type=int, nargs="+", default=[128, 256])
@@ -551,6 +644,23 @@ def main() -> None:
                           f" ({res[k]['frames'] / res[k]['cpu_s']:.2f} frames/CPU s)")
             print({k: v for k, v in res.items() if k.startswith("naive_over")})
             save(args.json, "task", res, command)
+        if "cull" in args.bench:
+            path = work / "cull_demo.hdf5"
+            scripted_demo(path, args.frames)
+            with open_demo_file(path) as f:
+                demo = f["demo_0"]
+            res = {"load_average": [load()], "sizes": [cull_bench(demo, size, args.repeats) for size in args.sizes]}
+            res["load_average"].append(load())
+            print(f"\nper camera render, CPU ms (median), {args.frames}-step demo: all geoms / frustum-culled /"
+                  " culled keeping mirror images; speed-up; bit-identical to all geoms")
+            for sz in res["sizes"]:
+                for r in sz["rows"]:
+                    ms, sp, ex = r["cpu_ms_median"], r["speedup"], r["bit_identical"]
+                    print(f"{sz['size']:>4} px refl={int(r['reflection'])} {r['camera']:>18}: {ms['all']:6.1f}"
+                          f" / {ms['culled']:6.1f} ({sp['culled']:.2f}x, exact {ex['culled']}) /"
+                          f" {ms['culled_mirror_aware']:6.1f} ({sp['culled_mirror_aware']:.2f}x,"
+                          f" exact {ex['culled_mirror_aware']}); hidden {r['hidden_median']} of {r['geoms']}")
+            save(args.json, "cull", res, command)
 
 
 if __name__ == "__main__":
