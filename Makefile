@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.vla4d-setup-stamp
 REQS   := requirements/lock.txt requirements/sim.txt pyproject.toml scripts/setup.sh
 PYTEST_ARGS ?=
 
-.PHONY: setup sysdeps test test-fast snapshot demos render render-quick quick tasks-manifest lint clean
+.PHONY: setup sysdeps test test-fast snapshot demos render render-status render-quick quick tasks-manifest lint clean
 
 setup: sysdeps $(STAMP)
 
@@ -53,6 +53,11 @@ ifeq ($(RENDER_INPUT),$(DEMOS))
 endif
 	$(VENV)/bin/vla4d build --input $(RENDER_INPUT) --output $(RENDER_OUT) --demos-per-task 50 --shard-size 10 \
 		--workers $(WORKERS) --manifest-out manifests/dataset.json $(RENDER_ARGS)
+
+# Where `make render` stands (nothing rendered): shards done per suite, their measured CPU cost, the cost left.
+render-status: setup
+	$(VENV)/bin/vla4d build --input $(RENDER_INPUT) --output $(RENDER_OUT) --demos-per-task 50 --shard-size 10 \
+		--status $(RENDER_ARGS)
 
 # A few minutes: 2 scripted-expert demos of libero_spatial task 0, rendered in 2 shards into $(QUICK_OUT).
 # `make render-quick RENDER_ARGS="--check-manifest manifests/dataset.json"` compares with the checked-in manifest.

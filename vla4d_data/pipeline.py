@@ -325,7 +325,7 @@ def format_status(st: dict[str, Any]) -> str:
                      f" {r['frames_done']:8d} {hours(r['cpu_s_done']):>10s} {hours(r['cpu_s_left_estimate']):>10s}")
     if st["cpu_s_per_step"] is not None:
         lines.append(f"measured: {st['cpu_s_per_step'] * 1000:.0f} ms CPU per recorded step (finished shards);"
-                     " 'left' = unfinished shards' steps x that")
+                     " 'left' = unfinished shards' steps x that (tasks without demo files not counted)")
     if st["short"]:
         lines.append(f"{len(st['short'])} demo files hold fewer demos than requested (make demos is unfinished?)")
     lines.append("output: " + ("complete" if st["output_complete"] else "not merged yet"))
