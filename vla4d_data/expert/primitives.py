@@ -294,6 +294,33 @@ def segment_clear(ctx: Context, a: np.ndarray, b: np.ndarray, hang: float, exclu
     return True
 
 
+def via_point(ctx: Context, a: np.ndarray, b: np.ndarray, hang: float, exclude: tuple[str, ...], z_max: float,
+              margin: float = 0.03) -> np.ndarray | None:
+    """A waypoint w such that both straight legs a -> w -> b are clear (:func:`segment_clear`), the shortest
+    such two-leg path (around the side of an obstacle, or over it only as high as needed), or None. Candidates
+    lie between a and b along the way, beside the line by up to 8 cm, from the lower end's height up to
+    ``z_max``."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    dxy = b[:2] - a[:2]
+    n = float(np.linalg.norm(dxy))
+    if n < 1e-6:
+        return None
+    u = dxy / n
+    v = np.array([-u[1], u[0]])
+    z_lo = min(a[2], b[2])
+    best = None
+    for z in np.arange(z_lo, z_max + 1e-9, 0.03):
+        for f in (0.25, 0.5, 0.75):
+            for lat in (0.0, 0.04, -0.04, 0.08, -0.08):
+                w = np.r_[a[:2] + u * f * n + v * lat, z]
+                cost = float(np.linalg.norm(w - a) + np.linalg.norm(b - w))
+                if best is not None and cost >= best[0]:
+                    continue
+                if segment_clear(ctx, a, w, hang, exclude, margin) and segment_clear(ctx, w, b, hang, exclude, margin):
+                    best = (cost, w)
+    return None if best is None else best[1]
+
+
 def descend_to(ctx: Context, target, yaw: float, block_z: float, tol: float = 0.004, vmax: float = 0.007,
                max_steps: int = 60) -> bool:
     """``ctx.move`` down to the grasp pose, except that it gives up (returns False) when the hand stops sinking
@@ -348,9 +375,16 @@ def _try_grasp(ctx: Context, obj: str, g: Grasp) -> tuple[bool, str]:
     with ctx.phase("reach", obj=obj), fast_rotation(ctx, 0.09 if tilted else ctx.servo.limits.rot_vmax):
         if not segment_clear(ctx, start, above, hang=0.03, exclude=(obj,)):
             z_travel = max(above[2], travel_height(ctx, start, above, hang=0.03, exclude=(obj,)))
-            if start[2] < z_travel - 0.02:
-                ctx.move([start[0], start[1], z_travel], g.yaw, tol=0.03, rot_tol=np.pi, settle=False, max_steps=40)
-            ctx.move([above[0], above[1], max(above[2], z_travel)], g.yaw, tol=0.03, rot_tol=0.3, settle=False)
+            # from a horizontal hand (a drawer's handle just let go): around / over what is in the way only as
+            # far as needed, turning on the way (instead of up to the safe height, across, down)
+            via = via_point(ctx, start, above, 0.03, (obj,), z_travel) if tilted else None
+            if via is not None:
+                ctx.move(via, g.yaw, tol=0.03, rot_tol=np.pi, settle=False, max_steps=50)
+            else:
+                if start[2] < z_travel - 0.02:
+                    ctx.move([start[0], start[1], z_travel], g.yaw, tol=0.03, rot_tol=np.pi, settle=False,
+                             max_steps=40)
+                ctx.move([above[0], above[1], max(above[2], z_travel)], g.yaw, tol=0.03, rot_tol=0.3, settle=False)
         ctx.move(above, g.yaw, tol=0.006, max_steps=60)
     with ctx.phase("descend", obj=obj) as ph:
         # blocked: the grip site stays above the object's top (the finger pads barely reach it)
@@ -545,10 +579,11 @@ def open_drawer(ctx: Context, name: str, travel: float = 0.17) -> None:
             q = ctx.env.joint_info(joint)["qpos"]
             if abs(q) >= abs(q_open):
                 break
-            ctx.step(ctx.servo.action(sc.eef_pos(), sc.hand_R(), goal, R, ctx.grip_cmd, vmax=0.009 * ctx.speed_scale))
+            ctx.step(ctx.servo.action(sc.eef_pos(), sc.hand_R(), goal, R, ctx.grip_cmd, vmax=0.011 * ctx.speed_scale))
     with ctx.phase("release_handle", joint=joint):
         hold_R(ctx, R, 4, OPEN)
-        move_R(ctx, sc.eef_pos() + pull * 0.05 + [0, 0, 0.03], R, tol=0.03, settle=False, max_steps=20)
+        # back along the pull, clear of the handle (where the next reach may start from)
+        move_R(ctx, sc.eef_pos() + pull * 0.085 + [0, 0, 0.02], R, tol=0.015, settle=False, max_steps=20)
 
 
 def tilted_down_R(push: np.ndarray, tilt: float, ref_yaw: float) -> np.ndarray:
@@ -720,7 +755,7 @@ def push_straight(ctx: Context, obj: str, d: np.ndarray, dist: float) -> None:
         for _ in range(40):
             if float((sc.pos(obj)[:2] - p0[:2]) @ d) >= dist - 0.003:
                 break
-            ctx.servo_step(goal, yaw, vmax=0.008)
+            ctx.servo_step(goal, yaw, vmax=0.010)
     with ctx.phase("push_retreat", obj=obj):
         ctx.move(sc.eef_pos() - np.r_[d * 0.015, 0] + [0, 0, 0.05], yaw, tol=0.03, settle=False, max_steps=12)
 
