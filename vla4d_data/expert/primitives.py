@@ -377,7 +377,9 @@ def _try_grasp(ctx: Context, obj: str, g: Grasp) -> tuple[bool, str]:
             z_travel = max(above[2], travel_height(ctx, start, above, hang=0.03, exclude=(obj,)))
             # from a horizontal hand (a drawer's handle just let go): around / over what is in the way only as
             # far as needed, turning on the way (instead of up to the safe height, across, down)
-            via = via_point(ctx, start, above, 0.03, (obj,), z_travel) if tilted else None
+            # (the fingers more than ~30 deg off pointing down: not a mere yaw turn)
+            horizontal = float(sc.hand_R()[2, 2]) > -np.cos(0.5)
+            via = via_point(ctx, start, above, 0.03, (obj,), z_travel) if horizontal else None
             if via is not None:
                 ctx.move(via, g.yaw, tol=0.03, rot_tol=np.pi, settle=False, max_steps=50)
             else:
