@@ -19,6 +19,7 @@ from vla4d_data.libero_hdf5 import (
     Demo,
     DemoFormatError,
     DemoWriter,
+    canonical_model_xml,
     content_hash,
     demo_content_hash,
     open_demo_file,
@@ -463,6 +464,20 @@ def test_content_hashes(demo_path: Path, tmp_path: Path) -> None:
     assert demo_content_hash(first) != demo_content_hash(with_obs)
     # The key is a position in one file, not part of the demo's content.
     assert demo_content_hash(dataclasses.replace(first, key="demo_7")) == demo_content_hash(first)
+
+    # Asset paths are where the demo was recorded or installed, not content: another machine's paths (here
+    # the official files' kind: the authors' robosuite and libero/libero/assets) hash the same; another mesh
+    # does not.
+    xml = ('<mujoco><asset><mesh file="/home/a/robosuite/robosuite/models/assets/robots/panda/link0.stl"/>'
+           '<texture file="/home/a/LIBERO/libero/libero/assets/scenes/floor.png"/></asset></mujoco>')
+    moved = xml.replace("/home/a/robosuite", "/srv/venv/lib/python3.12/site-packages").replace(
+        "/home/a/LIBERO/libero/libero/assets", "/srv/venv/lib/python3.12/site-packages/libero_assets/assets")
+    assert canonical_model_xml(xml) == canonical_model_xml(moved) and 'file="assets/scenes/floor.png"' in \
+        canonical_model_xml(xml)
+    here, there = dataclasses.replace(first, model_xml=xml), dataclasses.replace(first, model_xml=moved)
+    assert demo_content_hash(here) == demo_content_hash(there)
+    assert demo_content_hash(here) != demo_content_hash(dataclasses.replace(first, model_xml=xml.replace(
+        "link0.stl", "link1.stl")))
 
     before = content_hash(demo_path)
     assert content_hash(demo_path, include_obs=False) != before

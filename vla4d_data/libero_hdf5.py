@@ -49,6 +49,7 @@ __all__ = [
     "DemoFile",
     "DemoFormatError",
     "DemoWriter",
+    "canonical_model_xml",
     "content_hash",
     "demo_content_hash",
     "open_demo_file",
@@ -87,7 +88,7 @@ _H5_READ_ERRORS = (OSError, RuntimeError, KeyError, ValueError, TypeError)
 # encoding does not drift when a newer HDF5 changes its defaults (byte determinism).
 _LIBVER = ("v110", "v110")
 
-_HASH_VERSION = "vla4d.libero_hdf5.v1"
+_HASH_VERSION = "vla4d.libero_hdf5.v2"  # v2: model XML asset paths made machine-independent
 
 OnError = Literal["raise", "skip"]
 
@@ -970,6 +971,31 @@ def _hash_array(digest: _Digest, name: str, array: np.ndarray | None) -> None:
     _hash_field(digest, name, canonical.tobytes())
 
 
+_FILE_ATTR = re.compile(r'file="([^"]*)"')
+_ROBOSUITE_ASSETS = "/robosuite/models/assets/"
+
+
+def canonical_model_xml(model_xml: str) -> str:
+    """The MJCF with its asset paths made machine-independent, for hashing.
+
+    A recorded ``model_file`` holds absolute mesh/texture paths of the machine that recorded it (official
+    LIBERO files: the authors' robosuite and ``libero/libero/assets`` folders; ours: this install's
+    site-packages). Each ``file="..."`` becomes the part below robosuite's ``models/assets`` folder
+    (``robosuite/models/assets/...``) or below the last ``assets`` folder (LIBERO's tree: ``assets/...``),
+    so the same demo hashes the same wherever it was recorded or installed. Nothing else changes.
+    """
+
+    def fix(m: re.Match) -> str:
+        path = m.group(1)
+        i = path.rfind(_ROBOSUITE_ASSETS)
+        if i >= 0:
+            return f'file="robosuite/models/assets/{path[i + len(_ROBOSUITE_ASSETS):]}"'
+        i = path.rfind("/assets/")
+        return f'file="assets/{path[i + len("/assets/"):]}"' if i >= 0 else m.group(0)
+
+    return _FILE_ATTR.sub(fix, model_xml)
+
+
 def _update_demo_hash(digest: _Digest, demo: Demo) -> None:
     _hash_array(digest, "actions", demo.actions)
     _hash_array(digest, "states", demo.states)
@@ -977,13 +1003,14 @@ def _update_demo_hash(digest: _Digest, demo: Demo) -> None:
     _hash_array(digest, "rewards", demo.rewards)
     _hash_array(digest, "dones", demo.dones)
     _hash_array(digest, "robot_states", demo.robot_states)
-    _hash_field(digest, "model_xml", demo.model_xml.encode("utf-8"))
+    _hash_field(digest, "model_xml", canonical_model_xml(demo.model_xml).encode("utf-8"))
     for name in sorted(demo.obs):
         _hash_array(digest, f"obs/{name}", demo.obs[name])
 
 
 def demo_content_hash(demo: Demo) -> str:
-    """SHA-256 over a demo's arrays (bytes, dtype, shape) and model XML.
+    """SHA-256 over a demo's arrays (bytes, dtype, shape) and model XML (asset paths canonical, see
+    :func:`canonical_model_xml`: the hash does not depend on where the file was made or is read).
 
     The key is not included, so a demo renumbered into another file hashes the
     same. Observations count only if they were loaded into ``demo.obs``.
