@@ -223,7 +223,7 @@ def plan(cfg: BuildConfig, allow_missing: bool = False) -> Plan:
     tasks = selected_tasks(cfg)
     missing = [str(demo_file_path(cfg.input, t)) for t in tasks if not demo_file_path(cfg.input, t).is_file()]
     if missing and allow_missing:
-        tasks = [t for t in tasks if demo_file_path(cfg.input, t).is_file()]
+        tasks = [t for t in tasks if str(demo_file_path(cfg.input, t)) not in missing]
     elif missing:
         raise FileNotFoundError(
             f"{len(missing)} of {len(tasks)} selected tasks have no demo file (run `make demos`, or choose"
@@ -272,13 +272,14 @@ def status(cfg: BuildConfig) -> dict[str, Any]:
     The cost left is the recorded control steps of the unfinished shards times the CPU seconds per step
     measured on the finished ones (this machine, these options); None until a shard with a CPU time exists.
     """
+    from vla4d_data import pipeline_merge
+
     the_plan = plan(cfg, allow_missing=True)
+    tasks = selected_tasks(cfg)
     rows: dict[str, dict[str, Any]] = {}
-    for s in sim.SUITES:
-        if s not in cfg.suites:
-            continue
-        rows[s] = {"tasks": len(selected_tasks(dataclasses.replace(cfg, suites=(s,)))),
-                   "tasks_without_demos": sum(p.split("/")[-2] == s for p in the_plan.missing),
+    for s in [x for x in sim.SUITES if x in cfg.suites]:
+        rows[s] = {"tasks": sum(t.suite == s for t in tasks),
+                   "tasks_without_demos": sum(Path(p).parent.name == s for p in the_plan.missing),
                    "files_short": sum(Path(p).parent.name == s for p in the_plan.short),
                    "shards": 0, "shards_done": 0, "frames_done": 0, "steps_done": 0, "steps_left": 0,
                    "cpu_s_done": 0.0, "wall_s_done": 0.0}
@@ -286,7 +287,7 @@ def status(cfg: BuildConfig) -> dict[str, Any]:
     for sh in the_plan.shards:
         row = rows[sh.suite]
         row["shards"] += 1
-        marker = read_marker(shard_root(cfg.work, sh)) if shard_is_complete(cfg.work, sh) else None
+        marker = complete_marker(cfg.work, sh)
         if marker is None:
             row["steps_left"] += sh.source_steps
             continue
@@ -304,8 +305,6 @@ def status(cfg: BuildConfig) -> dict[str, Any]:
         row["cpu_s_done"], row["wall_s_done"] = round(row["cpu_s_done"], 2), round(row["wall_s_done"], 2)
     total = {k: sum(r[k] for r in rows.values()) for k in next(iter(rows.values())) if k != "cpu_s_left_estimate"}
     total["cpu_s_left_estimate"] = round(total["steps_left"] * per_step, 1) if per_step is not None else None
-    from vla4d_data import pipeline_merge
-
     complete = not the_plan.missing and pipeline_merge.is_built(cfg.output, the_plan)
     return {"work": str(cfg.work), "output_complete": complete,
             "cpu_s_per_step": per_step, "suites": rows, "total": total,
@@ -348,9 +347,14 @@ def read_marker(root: Path) -> dict[str, Any] | None:
         return None
 
 
-def shard_is_complete(work: Path, shard: Shard) -> bool:
+def complete_marker(work: Path, shard: Shard) -> dict[str, Any] | None:
+    """The shard's completion marker if it was rendered from exactly these inputs and options, else None."""
     marker = read_marker(shard_root(work, shard))
-    return marker is not None and marker.get("fingerprint") == shard.fingerprint
+    return marker if marker is not None and marker.get("fingerprint") == shard.fingerprint else None
+
+
+def shard_is_complete(work: Path, shard: Shard) -> bool:
+    return complete_marker(work, shard) is not None
 
 
 def render_shard(cfg: BuildConfig, shard: Shard) -> dict[str, Any]:
@@ -441,8 +445,11 @@ def run(cfg: BuildConfig) -> dict[str, Any]:
         failed: dict[str, str] = {}
         todo = []
         for s in the_plan.shards:
-            if already or shard_is_complete(cfg.work, s):
-                done[s.id] = read_marker(shard_root(cfg.work, s)) or {"id": s.id, "skipped_with_output": True}
+            marker = complete_marker(cfg.work, s)
+            if marker is None and already:
+                marker = read_marker(shard_root(cfg.work, s)) or {"id": s.id, "skipped_with_output": True}
+            if marker is not None:
+                done[s.id] = marker
             else:
                 todo.append(s)
         skipped = len(done)
