@@ -60,7 +60,7 @@ render-status: setup
 		--status $(RENDER_ARGS)
 
 # A few minutes: 2 scripted-expert demos of libero_spatial task 0, rendered in 2 shards into $(QUICK_OUT).
-# `make render-quick RENDER_ARGS="--check-manifest manifests/dataset.json"` compares with the checked-in manifest.
+# `make render-quick RENDER_ARGS="--check-manifest manifests/quick.json"` compares with the checked-in manifest.
 QUICK_DEMOS ?= data/demos_quick
 QUICK_OUT   ?= data/vla4d_libero_quick
 render-quick: setup

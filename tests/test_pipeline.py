@@ -25,7 +25,7 @@ import procs_util
 import pytest
 
 from vla4d_data import constants as C
-from vla4d_data import pipeline, pipeline_merge, sim
+from vla4d_data import pipeline, pipeline_manifest, pipeline_merge, sim
 from vla4d_data import validate as val
 from vla4d_data.pipeline_manifest import ManifestMismatch
 from vla4d_data.scripted import write_demo_file
@@ -223,6 +223,36 @@ def test_manifest_check_passes_on_a_rerun_and_fails_with_a_readable_diff(referen
                          capture_output=True, text=True, check=False)
     assert cli.returncode == 1
     assert "manifest check failed" in cli.stdout and f"frames manifest {FRAMES[0] + 1}" in cli.stdout
+
+
+def test_a_subset_is_checked_against_the_tasks_it_covers(reference, demos, tmp_path):
+    """One task of a two-task manifest: rendered from the reference's shards (merge only), compared on that task."""
+    out, _ = reference
+    manifest = out.parent / "manifest.json"
+    language = {i: sim.get_task("libero_spatial", i).language for i in (0, 1)}
+    one = _cfg(demos, tmp_path / "ds", tasks=("0",), work_dir=out.parent / "ds.work", manifest_out=None,
+               check_manifest=manifest)
+    summary = pipeline.run(one)
+    assert summary["shards_skipped"] == 2 and summary["shards_rendered"] == 0
+    assert summary["manifest_check"] == "passed"
+    assert (summary["manifest_tasks_checked"], summary["manifest_tasks_outside_run"]) == (1, 1)
+    want = json.loads(manifest.read_text())
+    entries = {language[0]: want["tasks"][language[0]]}
+    assert pipeline_manifest.diff(one, entries, want) == []
+    # A task the run selects must be regenerated (here: task 1 selected, its entry missing).
+    both = _cfg(demos, tmp_path / "ds", work_dir=out.parent / "ds.work", manifest_out=None)
+    assert pipeline_manifest.diff(both, entries, want) == [
+        f"libero_spatial/1 '{language[1]}': in the manifest, not in the regeneration"]
+    # The CLI's default manifest goes beside the output, not over the checked-in manifests/dataset.json.
+    cli = subprocess.run([sys.executable, "-m", "vla4d_data.cli", "build", "--input", str(demos),
+                          "--output", str(tmp_path / "cli"), "--work-dir", str(out.parent / "ds.work"),
+                          "--suite", "libero_spatial", "--task", "0", "--shard-size", "2",
+                          "--repo-id", "test/pipeline", "--camera", "agentview"],
+                         capture_output=True, text=True, check=False, cwd=tmp_path)
+    assert cli.returncode == 0, cli.stdout + cli.stderr
+    written = json.loads((tmp_path / "cli.manifest.json").read_text())
+    assert written["tasks"][language[0]]["content_hash"] == want["tasks"][language[0]]["content_hash"]
+    assert not (tmp_path / "manifests").exists()
 
 
 def test_status_counts_finished_shards_and_their_measured_cost(reference, demos, tmp_path):

@@ -333,7 +333,7 @@ def build(
     encoder_threads: Annotated[int, typer.Option(help="Threads per video encoder (pinned: byte-identical output)")] = 1,
     overwrite: Annotated[bool, typer.Option(help="Replace a different dataset vla4d built at --output")] = False,
     manifest_out: Annotated[Path | None, typer.Option(
-        help="Write the per-task manifest here [default: manifests/dataset.json, none with --check-manifest]")] = None,
+        help="Write the per-task manifest here [default: <output>.manifest.json, none with --check-manifest]")] = None,
     check_manifest: Annotated[Path | None, typer.Option(help="Fail with a diff if the result differs from it")] = None,
     scope: Annotated[str | None, typer.Option(help="What this run covers, stored in the manifest")] = None,
     status: Annotated[bool, typer.Option(
@@ -349,7 +349,9 @@ def build(
     from vla4d_data.pipeline_manifest import ManifestMismatch
 
     if manifest_out is None and check_manifest is None:
-        manifest_out = Path("manifests/dataset.json")
+        # Beside the output, never the checked-in manifests/dataset.json (only `make render` writes that one): a
+        # subset build must not replace the full run's manifest.
+        manifest_out = output.with_name(output.name + ".manifest.json")
     try:
         cfg = pl.BuildConfig(input=input, output=output, work_dir=work_dir, suites=tuple(suite) if suite else sim.SUITES,
                              tasks=tuple(task or ()), demos_per_task=demos_per_task, shard_size=shard_size,
@@ -375,8 +377,15 @@ def build(
         raise typer.Exit(code=1) from None
     console.print(pl.format_summary(summary), markup=False, highlight=False)
     console.print(f"[green]{output}[/green]: complete" + (f"; manifest {summary['manifest']}" if "manifest" in summary
-                                                         else "") + (", manifest check passed" if check_manifest
-                                                                     else ""), highlight=False)
+                                                         else "") + _manifest_check_line(summary), highlight=False)
+
+
+def _manifest_check_line(summary: dict) -> str:
+    if summary.get("manifest_check") != "passed":
+        return ""
+    outside = summary.get("manifest_tasks_outside_run", 0)
+    return (f", manifest check passed ({summary['manifest_tasks_checked']} task(s) compared"
+            + (f"; {outside} task(s) of the manifest not in this run's selection)" if outside else ")"))
 
 
 def main() -> None:  # pragma: no cover

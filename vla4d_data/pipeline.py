@@ -504,6 +504,8 @@ def run(cfg: BuildConfig) -> dict[str, Any]:
         if expected is not None:
             pipeline_manifest.check(cfg, entries, expected, cfg.check_manifest)
             summary["manifest_check"] = "passed"
+            summary["manifest_tasks_checked"] = len(entries)
+            summary["manifest_tasks_outside_run"] = len(pipeline_manifest.outside_selection(cfg, expected))
         if report["errors"]:
             raise BuildError(f"{report['errors']} demos failed with errors (see {cfg.output / C.REPORT_FILE})",
                              summary)

@@ -156,8 +156,22 @@ def write(cfg: BuildConfig, entries: dict[str, dict[str, Any]], path: Path) -> P
     return path
 
 
+def outside_selection(cfg: BuildConfig, expected: dict[str, Any]) -> list[str]:
+    """The manifest's tasks that this run does not select (``--suite`` / ``--task``): a subset regeneration is
+    checked against the tasks it covers, not failed for the ones it was not asked to render."""
+    from vla4d_data.pipeline import selected_tasks
+
+    selected = {(t.suite, t.index) for t in selected_tasks(cfg)}
+    return [task for task, w in expected.get("tasks", {}).items() if (w.get("suite"), w.get("task_index"))
+            not in selected]
+
+
 def diff(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[str, Any]) -> list[str]:
-    """Readable differences between a regeneration and a manifest (empty: they agree)."""
+    """Readable differences between a regeneration and a manifest (empty: they agree).
+
+    Only the manifest's tasks that the run selects are compared (see :func:`outside_selection`); a selected
+    task missing from the regeneration, or a regenerated one missing from the manifest, is a difference.
+    """
     from vla4d_data.pipeline import package_versions
 
     lines = []
@@ -165,7 +179,8 @@ def diff(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[st
     for k in sorted(set(want_cfg) | set(have_cfg)):
         if want_cfg.get(k) != have_cfg.get(k):
             lines.append(f"config.{k}: manifest {want_cfg.get(k)!r}, regenerated {have_cfg.get(k)!r}")
-    want = expected.get("tasks", {})
+    skipped = set(outside_selection(cfg, expected))
+    want = {t: w for t, w in expected.get("tasks", {}).items() if t not in skipped}
     for task in [*want, *(t for t in entries if t not in want)]:
         w, h = want.get(task), entries.get(task)
         label = f"{(w or h)['suite']}/{(w or h)['task_index']} '{task}'"
