@@ -45,7 +45,7 @@ demos: setup
 # Extra options (--fps, --camera, --replay, --engine ray --address auto, ...): RENDER_ARGS="...".
 RENDER_INPUT ?= $(DEMOS)
 RENDER_OUT   ?= data/vla4d_libero
-WORKERS      ?= 2
+WORKERS      ?= 0# rendering processes; 0 = one per CPU (vla4d build's default), each with 1 llvmpipe thread
 RENDER_ARGS  ?=
 render: setup
 ifeq ($(RENDER_INPUT),$(DEMOS))

@@ -25,7 +25,7 @@ import procs_util
 import pytest
 
 from vla4d_data import constants as C
-from vla4d_data import pipeline, pipeline_manifest, pipeline_merge, sim
+from vla4d_data import pipeline, pipeline_manifest, pipeline_merge, procs, sim
 from vla4d_data import validate as val
 from vla4d_data.pipeline_manifest import ManifestMismatch
 from vla4d_data.scripted import write_demo_file
@@ -102,6 +102,9 @@ def test_plan_ids_and_order_are_fixed(demos):
         pipeline.plan(_cfg(demos, demos.parent / "x", tasks=("0", "5")))
     with pytest.raises(ValueError, match="shard_size"):
         _cfg(demos, demos.parent / "x", shard_size=0)
+    assert _cfg(demos, demos.parent / "x", workers=0).workers == procs.cpu_count() >= 1  # 0: one per CPU
+    with pytest.raises(ValueError, match="gl_threads"):
+        _cfg(demos, demos.parent / "x", gl_threads=0)
 
 
 def test_uninterrupted_build_opens_validates_and_reports_drops(reference):
@@ -125,6 +128,10 @@ def test_uninterrupted_build_opens_validates_and_reports_drops(reference):
     run = json.loads((out / C.RUN_FILE).read_text())
     assert [s["id"] for s in run["shards"]] == SHARD_IDS and run["shards"][2]["episodes"] == [3, 4]
     assert "workers" not in run["config"] and "wall_s" not in report  # nothing run-dependent in the dataset
+    assert "gl_threads" not in run["config"]
+    # One llvmpipe thread per rendering process by default (its workers set LP_NUM_THREADS before any GL).
+    markers = [json.loads(p.read_text()) for p in (out.parent / "ds.work" / "shards").glob(f"*/{pipeline.SHARD_MARKER}")]
+    assert len(markers) == 3 and {m["gl_threads"] for m in markers} == {"1"}
     info = subprocess.run([str(Path(sys.executable).parent / "lerobot-edit-dataset"), "--repo_id", "test/pipeline",
                            "--root", str(out), "--operation.type", "info"], capture_output=True, text=True,
                           check=False)

@@ -317,7 +317,9 @@ def build(
     task: Annotated[list[str] | None, typer.Option(help="Task indices or names (repeatable); default all")] = None,
     demos_per_task: Annotated[int | None, typer.Option(help="First N demos of each file; default all")] = None,
     shard_size: Annotated[int, typer.Option(help="Demos per shard")] = 10,
-    workers: Annotated[int, typer.Option(help="Rendering processes (~2 GB and one core each)")] = 1,
+    workers: Annotated[int, typer.Option(help="Rendering processes (~2 GB and one core each); 0 = one per CPU")] = 0,
+    gl_threads: Annotated[int, typer.Option(
+        help="llvmpipe rasteriser threads per process (LP_NUM_THREADS; 0 = llvmpipe's default, one per CPU)")] = 1,
     engine: Annotated[str, typer.Option(help="'local' (processes) or 'ray'")] = "local",
     address: Annotated[str | None, typer.Option(help="Ray cluster address (default: a local instance)")] = None,
     repo_id: Annotated[str, typer.Option(help="LeRobot repo id recorded in the dataset")] = "vla4d/libero",
@@ -355,7 +357,8 @@ def build(
     try:
         cfg = pl.BuildConfig(input=input, output=output, work_dir=work_dir, suites=tuple(suite) if suite else sim.SUITES,
                              tasks=tuple(task or ()), demos_per_task=demos_per_task, shard_size=shard_size,
-                             workers=workers, engine=engine, address=address, repo_id=repo_id,
+                             workers=workers, gl_threads=gl_threads or None, engine=engine, address=address,
+                             repo_id=repo_id,
                              **_render_options(camera, height, width, fps, replay, drop_noops, max_state_error, depth,
                                                reflection),
                              encoder_threads=encoder_threads, overwrite=overwrite, manifest_out=manifest_out,

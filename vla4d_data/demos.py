@@ -215,7 +215,7 @@ def run(cfg: DemosConfig, on_event=None) -> dict:
     if on_event:
         on_event("start", {"tasks": len(tasks), "todo": len(todo), "skipped": len(skipped),
                            "attempts_upper": len(todo) * cfg.num})
-    workers = cfg.workers or mp.cpu_count()
+    workers = cfg.workers or procs.cpu_count()
     reports: dict[str, dict] = {}
     for t in skipped:
         reports[f"{t.suite}/{t.name}"] = json.loads(shard_paths(cfg.out, t)[1].read_text())

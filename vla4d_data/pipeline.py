@@ -38,7 +38,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from vla4d_data import constants as C
-from vla4d_data import sim
+from vla4d_data import procs, sim
 from vla4d_data.render_config import CONTROL_FREQ_HZ, RenderConfig, ReplayMode
 
 logger = logging.getLogger(__name__)
@@ -71,7 +71,11 @@ class BuildConfig:
     tasks: tuple[str, ...] = ()  # task indices or names within each suite; empty = all 10
     demos_per_task: int | None = None  # the first N demos of each file (natural order); None = all
     shard_size: int = 10  # demos per shard
-    workers: int = 1  # rendering processes (about 2 GB of memory and one core each)
+    workers: int = 0  # rendering processes (about 2 GB of memory and one core each); 0 = one per CPU
+    # Mesa llvmpipe rasteriser threads per rendering process (LP_NUM_THREADS; None: llvmpipe's default, one per
+    # CPU). 1 with one process per core: the scenes are vertex-bound (single-threaded in llvmpipe), extra
+    # rasteriser threads only contend (benchmarks/results/render.md, section 2). No effect on a GPU (EGL).
+    gl_threads: int | None = 1
     engine: Engine = "local"  # "local": worker processes; "ray": Ray tasks
     address: str | None = None  # Ray cluster address (e.g. "auto"); None = a local instance of `workers` CPUs
     repo_id: str = "vla4d/libero"  # LeRobot repo id recorded in the dataset
@@ -105,8 +109,12 @@ class BuildConfig:
             raise ValueError(f"unknown or no suites {unknown}; valid suites: {', '.join(sim.SUITES)}")
         if self.shard_size < 1:
             raise ValueError(f"shard_size must be >= 1 (demos per shard), got {self.shard_size}")
-        if self.workers < 1:
-            raise ValueError(f"workers must be >= 1, got {self.workers}")
+        if self.workers < 0:
+            raise ValueError(f"workers must be >= 1, or 0 for one per CPU; got {self.workers}")
+        if self.workers == 0:
+            object.__setattr__(self, "workers", procs.cpu_count())
+        if self.gl_threads is not None and self.gl_threads < 1:
+            raise ValueError(f"gl_threads must be >= 1 or None (llvmpipe's default), got {self.gl_threads}")
         if self.demos_per_task is not None and self.demos_per_task < 1:
             raise ValueError(f"demos_per_task must be >= 1 or None (all), got {self.demos_per_task}")
         if self.engine not in ("local", "ray"):
@@ -366,6 +374,7 @@ def render_shard(cfg: BuildConfig, shard: Shard) -> dict[str, Any]:
     from vla4d_data import render
     from vla4d_data.lerobot_io import partial_path
 
+    procs.set_gl_threads(cfg.gl_threads)  # before this worker's first GL context
     cpu0 = time.process_time()  # all of this process's threads (the video encoders' included)
     root = shard_root(cfg.work, shard)
     for stale in (root, partial_path(root)):
@@ -390,6 +399,7 @@ def render_shard(cfg: BuildConfig, shard: Shard) -> dict[str, Any]:
         "write_s": rep["write_s"],
         "wall_s": rep["wall_s"],
         "cpu_s": round(time.process_time() - cpu0, 2),
+        "gl_threads": os.environ.get("LP_NUM_THREADS"),  # what the times above were measured with
         "pid": os.getpid(),
     }
     tmp = root / (SHARD_MARKER + ".tmp")

@@ -30,8 +30,8 @@ COMPLETE_FILE = f"{C.VLA4D_META_DIR}/COMPLETE"  # written last into the merged d
 BUILD_KIND = "vla4d build"
 # Config fields that do not change the output's bytes: left out of run.json, so that e.g. the number of
 # workers does not show in the dataset.
-_RUNTIME_FIELDS = ("work_dir", "workers", "engine", "address", "overwrite", "manifest_out", "check_manifest",
-                   "scope", "progress")
+_RUNTIME_FIELDS = ("work_dir", "workers", "gl_threads", "engine", "address", "overwrite", "manifest_out",
+                   "check_manifest", "scope", "progress")
 
 
 class IncompleteDatasetError(RuntimeError):
