@@ -280,3 +280,42 @@ def test_status_counts_finished_shards_and_their_measured_cost(reference, demos,
     assert (row["shards_done"], row["tasks_without_demos"], row["cpu_s_left_estimate"]) == (0, 1, None)
     assert (row["steps_left"], row["steps_done"]) == (readable_steps, 0)
     assert not fresh["output_complete"] and len(fresh["missing"]) == 1
+
+
+def test_two_level_merge_holds_the_same_data_and_videos(reference, tmp_path):
+    """Merging in groups (what the full build does with its 200 shards) gives the one-level merge's parquet data and
+    mp4 files byte for byte (stream copies), and a dataset LeRobot reads the same."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    out, _ = reference
+    roots = [out.parent / "ds.work" / "shards" / sid for sid in SHARD_IDS]
+    two = tmp_path / "two"
+    pipeline_merge.aggregate("test/pipeline", roots, two, tmp_path / "scratch", group=2)
+    assert not (tmp_path / "scratch").exists()
+
+    def files(root: Path) -> dict[str, str]:
+        return {k: v for k, v in tree(root).items() if k.startswith(("data/", "videos/"))}
+
+    assert files(two) == files(out) and len(files(out)) >= 2
+    a, b = LeRobotDataset("test/pipeline", root=out), LeRobotDataset("test/pipeline", root=two)
+    assert len(a) == len(b) == FRAMES[0] + FRAMES[1]
+    for i in (0, FRAMES[0] - 1, len(a) - 1):  # the first and last frames of the groups' episodes
+        x, y = a[i], b[i]
+        assert x[C.TASK] == y[C.TASK] and int(x["episode_index"]) == int(y["episode_index"])
+        assert all((x[k] == y[k]).all() for k in x if k.startswith("observation.images"))
+
+
+def test_merge_group_size_follows_the_shards_video_size(tmp_path):
+    """sqrt(200 MB / MB per source stream): 3 MB streams (the full build's 10-demo shards) -> groups of 8."""
+    def shard(name: str, mb: float) -> Path:
+        for key in ("observation.images.agentview", "observation.depth.agentview"):
+            f = tmp_path / name / "videos" / key / "chunk-000" / "file-000.mp4"
+            f.parent.mkdir(parents=True)
+            with open(f, "wb") as fh:
+                fh.truncate(int(mb * 1024**2))  # sparse: the size is what counts
+        return tmp_path / name
+
+    roots = [shard(f"s{i}", 3.0) for i in range(4)]
+    assert pipeline_merge.group_size(roots * 50) == 8
+    assert pipeline_merge.group_size(roots) == 4  # never more than the sources
+    assert pipeline_merge.group_size([shard("big", 150.0)] * 10) == 2  # big sources: pairs

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -92,8 +93,6 @@ def merge(cfg: BuildConfig, plan: Plan) -> None:
     Raises:
         RuntimeError: no shard holds an episode.
     """
-    from lerobot.datasets.aggregate import aggregate_datasets
-
     from vla4d_data.pipeline import read_marker, shard_root
 
     build = lerobot_io.partial_path(cfg.output)
@@ -110,8 +109,7 @@ def merge(cfg: BuildConfig, plan: Plan) -> None:
         if read_marker(r) is None:
             raise RuntimeError(f"shard {s.id} is not complete; cannot merge")
     build.parent.mkdir(parents=True, exist_ok=True)
-    aggregate_datasets(repo_ids=[cfg.repo_id] * len(filled), aggr_repo_id=cfg.repo_id,
-                       roots=[r for _, r in filled], aggr_root=build)
+    aggregate(cfg.repo_id, [r for _, r in filled], build, cfg.work / "merge")
     _sort_stats(build)
     report, shards_out = _merge_sidecars_and_reports(cfg, plan, roots, reports, build)
     run_record = {
@@ -133,6 +131,55 @@ def merge(cfg: BuildConfig, plan: Plan) -> None:
         logger.warning("replacing %s (--overwrite)", cfg.output)
         shutil.rmtree(cfg.output)
     build.rename(cfg.output)
+
+
+def group_size(roots: list[Path]) -> int:
+    """How many sources :func:`aggregate` merges into each intermediate dataset.
+
+    LeRobot's ``aggregate_datasets`` appends each source's mp4 to the current destination file by rewriting that
+    file (a stream copy of everything in it) until it reaches the file size limit (200 MB), so merging n sources
+    of s MB per video stream rewrites ~100 MB per append: quadratic in n while files fill. In two levels (groups
+    of g, then the groups) the rewriting is ~(g / 2 + 100 / (g s)) x the data instead of ~100 / s x, smallest at
+    g = sqrt(200 / s). Measured: ``benchmarks/merge.py``.
+    """
+    from lerobot.datasets.utils import DEFAULT_VIDEO_FILE_SIZE_IN_MB
+
+    n = len(roots)
+    streams = [p for r in roots for p in (r / "videos").iterdir() if p.is_dir()]
+    video_mb = sum(f.stat().st_size for d in streams for f in d.rglob("*.mp4")) / 1024**2
+    per_stream = max(video_mb / max(len(streams), 1), 1e-3)  # mean MB of one source's stream
+    return max(2, min(n, round(math.sqrt(DEFAULT_VIDEO_FILE_SIZE_IN_MB / per_stream))))
+
+
+def aggregate(repo_id: str, roots: list[Path], out: Path, scratch: Path, group: int | None = None) -> None:
+    """LeRobot's ``aggregate_datasets`` of ``roots`` (in order) into ``out``, in two levels when that is cheaper.
+
+    Consecutive groups of :func:`group_size` sources are aggregated into ``scratch/group-*`` first, then the
+    groups into ``out`` (removed afterwards). Episodes keep their order and their encoded packets (stream
+    copies), so the dataset reads the same as a one-level merge; the grouping depends only on the sources, so
+    the bytes are the same on every run. ``group`` overrides :func:`group_size`.
+    """
+    from lerobot.datasets.aggregate import aggregate_datasets
+
+    def agg(sources: list[Path], dst: Path) -> None:
+        aggregate_datasets(repo_ids=[repo_id] * len(sources), aggr_repo_id=repo_id, roots=sources, aggr_root=dst)
+
+    g = group or (group_size(roots) if len(roots) > 2 else len(roots))
+    if g >= len(roots):
+        agg(roots, out)
+        return
+    if scratch.exists():
+        shutil.rmtree(scratch)  # left by an interrupted merge
+    middle = []
+    for k in range(0, len(roots), g):
+        group = roots[k:k + g]
+        if len(group) == 1:
+            middle.append(group[0])
+            continue
+        middle.append(scratch / f"group-{k // g:04d}")
+        agg(group, middle[-1])
+    agg(middle, out)
+    shutil.rmtree(scratch, ignore_errors=True)
 
 
 def _sort_stats(root: Path) -> None:
