@@ -1,0 +1,204 @@
+"""The compact VLA-4D: its pieces against the paper's formulas, and a real run on a tiny rendered dataset
+(record -> render -> annotate chunk -> train -> reload -> closed-loop episode in LIBERO)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from vla4d_model.config import ModelConfig
+from vla4d_model.data import Normalizer, Vocab
+from vla4d_model.features import POINT_HIGH, patch_points, resize_image
+from vla4d_model.model import VLA4D, FourierFeatures, Fusion, action_loss
+
+# -- fast: the pieces ------------------------------------------------------------------------------
+
+
+def test_fourier_features_follow_the_formula():
+    torch.manual_seed(0)
+    ff = FourierFeatures(3, 8, sigma=2.0)
+    x = torch.randn(5, 3)
+    proj = x @ ff.Wr.T
+    want = torch.cat([torch.cos(proj), torch.sin(proj)], -1) / math.sqrt(8)
+    assert torch.allclose(ff(x), want)
+    # cos^2 + sin^2 = 1 per frequency: |psi(x)|^2 = (d / 2) / d for every x
+    assert torch.allclose((ff(x) ** 2).sum(-1), torch.full((5,), 0.5))
+    assert ff.Wr.requires_grad  # learnable frequencies
+
+
+def test_attention_fusion_is_residual_softmax_attention_from_4d_features():
+    torch.manual_seed(0)
+    cfg = ModelConfig(width=16, heads=2)
+    fus = Fusion(cfg)
+    f_v, f_4d = torch.randn(2, 7, 16), torch.randn(2, 7, 16)
+    q, k, v = fus.q(f_v), fus.k(f_4d), fus.v(f_4d)
+    want = f_v + torch.softmax(q @ k.transpose(1, 2) / 4.0, dim=-1) @ v
+    assert torch.allclose(fus(f_v, f_4d), want, atol=1e-6)
+    for mode in ("concat", "weight", "none"):
+        out = Fusion(ModelConfig(width=16, heads=2, fusion=mode))(f_v, f_4d)
+        assert out.shape == f_v.shape
+    assert torch.equal(Fusion(ModelConfig(width=16, heads=2, fusion="none"))(f_v, f_4d), f_v)
+    assert torch.equal(Fusion(ModelConfig(width=16, heads=2, fusion="weight"))(f_v, f_4d), f_v)  # alpha starts at 0
+
+
+def test_ablation_switches_change_the_network():
+    def names(cfg):
+        return {n for n, _ in VLA4D(cfg, 10).named_parameters()}
+
+    full = names(ModelConfig())
+    assert "space_time.spatial.Wr" in full and "space_time.temporal.Wr" in full and "fusion.q.weight" in full
+    assert not any(n.startswith("space_time") for n in names(ModelConfig(fusion="none")))
+    assert "space_time.spatial.Wr" not in names(ModelConfig(spatial=False))
+    assert "space_time.temporal.Wr" not in names(ModelConfig(temporal=False))
+    assert not any(n.startswith("proprio") for n in names(ModelConfig(proprio=False)))
+    with pytest.raises(ValueError, match="fusion"):
+        ModelConfig(fusion="sum")
+    with pytest.raises(ValueError, match="spatial or temporal"):
+        ModelConfig(spatial=False, temporal=False)
+    with pytest.raises(ValueError, match="multiple of patch"):
+        ModelConfig(image_size=60)
+    assert "dt" not in action_loss(torch.zeros(2, 8), torch.ones(2, 8), use_dt=False)
+    assert float(action_loss(torch.zeros(2, 8), torch.ones(2, 8))["total"]) == pytest.approx(4.0)
+
+
+def test_forward_shapes_with_history_and_padding_words():
+    torch.manual_seed(0)
+    cfg = ModelConfig(history=3, width=32, heads=2, layers=1)
+    m = VLA4D(cfg, 12)
+    b, f, v, g = 2, 3, 2, cfg.grid**2
+    out = m(torch.randint(0, 255, (b, f, v, 3, 64, 64), dtype=torch.uint8), torch.randn(b, f, v, g, 3),
+            torch.rand(b, f), torch.randn(b, 9), torch.tensor([[2, 3, 0, 0], [4, 5, 6, 0]]))
+    assert out.shape == (2, 8) and torch.isfinite(out).all()
+
+
+def test_patch_points_of_a_camera_looking_down_at_a_table():
+    """A camera 1 m above a table top at z = 0.8 looking straight down: every patch's point lies on the table."""
+    h = w = 128
+    f = 0.5 * h / math.tan(math.radians(45) / 2)
+    K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]])
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # OpenCV axes: z forward = world down
+    T[:3, 3] = [0.1, 0.0, 1.8]
+    depth = np.full((h, w), 1.0, np.float32)
+    pts = patch_points(depth, K, T, grid=4)
+    assert pts.shape == (16, 3) and np.allclose(pts[:, 2], 0.8, atol=1e-6)
+    assert pts[0, 0] < pts[3, 0] and pts[0, 1] > pts[12, 1]  # row-major: x grows along a row, y down the rows
+    far = patch_points(np.full((h, w), 500.0, np.float32), K, T, grid=4)  # the sky box: clipped to the box
+    assert (far <= POINT_HIGH + 1e-6).all() and (far >= -POINT_HIGH - 1.0).all()
+    with pytest.raises(ValueError, match="grid"):
+        patch_points(np.ones((100, 100)), K, T, grid=8)
+    img = resize_image(np.zeros((128, 128, 3), np.uint8), 64)
+    assert img.shape == (3, 64, 64) and img.dtype == np.uint8
+
+
+def test_normalizer_and_vocab_round_trip():
+    rng = np.random.default_rng(0)
+    cmd = np.c_[rng.normal(0, 0.3, (50, 6)), np.where(rng.random(50) > 0.5, 1.0, -1.0)]
+    dt = rng.uniform(0.05, 1.0, 50)
+    norm = Normalizer.fit(cmd, dt)
+    back_cmd, back_dt = norm.decode(norm.encode(cmd, dt))
+    assert np.allclose(back_cmd[:, :6], np.clip(cmd[:, :6], -1, 1), atol=1e-5) and np.array_equal(back_cmd[:, 6], cmd[:, 6])
+    assert np.allclose(back_dt, dt, atol=1e-6)
+    assert Normalizer.from_dict(json.loads(json.dumps(norm.to_dict()))) == norm
+    vocab = Vocab.build(["pick up the black bowl", "put the bowl on the plate"])
+    ids = vocab.encode("Pick up the red bowl", 6)
+    assert ids.tolist()[:4] == [vocab.words.index("pick") + 2, vocab.words.index("up") + 2,
+                                vocab.words.index("the") + 2, 1] and ids[-1] == 0  # unknown word 1, padding 0
+
+
+# -- slow: the real thing on a tiny rendered dataset -------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def chunked(tmp_path_factory):
+    """Two short recorded demos of libero_spatial task 0, rendered (2 views, RGB + depth) and chunked."""
+    from annotate.run import ChunkRunConfig, run_chunk
+    from vla4d_data import render, sim
+    from vla4d_data.scripted import write_demo_file
+
+    root = tmp_path_factory.mktemp("model")
+    task = sim.get_task("libero_spatial", 0)
+    recorded = []
+    with sim.LiberoSim(task, sim.SimConfig(render=False)) as env:
+        env.reset(seed=0)
+        xml = env.model_xml()
+        env.reset_from_xml(xml, env.get_state())
+        start = env.get_state()
+        for seed, n in ((1, 14), (2, 12)):
+            env.set_state(start)
+            t = np.arange(n)[:, None]
+            acts = np.zeros((n, 7))
+            acts[:, :3] = 0.4 * np.sin(t / 4 + seed + np.array([0.0, 1.0, 2.0]))
+            acts[:, 6] = np.where(t[:, 0] < n // 2, -1.0, 1.0)
+            states = []
+            for a in acts:
+                states.append(env.get_state())
+                env.step(a)
+            recorded.append((acts, np.array(states), xml))
+    demo = root / "demos" / "libero_spatial" / f"{task.name}_demo.hdf5"
+    demo.parent.mkdir(parents=True)
+    write_demo_file(demo, task, recorded)
+    rendered = root / "rendered"
+    render.run(render.RenderConfig(inputs=(demo,), output=rendered, progress=False))
+    out = root / "chunked"
+    run_chunk(ChunkRunConfig(dataset=rendered, out=out, progress=False))
+    return out
+
+
+SMALL = {"width": 32, "heads": 2, "layers": 1, "fourier_dim": 16}
+
+
+@pytest.mark.slow
+def test_train_learns_saves_and_reloads_deterministically(chunked, tmp_path):
+    from vla4d_model.data import DatasetError, build_cache
+    from vla4d_model.policy import Policy
+    from vla4d_model.train import TrainConfig, train
+
+    cfg = TrainConfig(dataset=chunked, out=tmp_path / "a", model=ModelConfig(**SMALL), cache=tmp_path / "cache",
+                      steps=200, batch_size=8, lr=3e-3, warmup=5, val_episodes=1, val_every=100, progress=False)
+    summary = train(cfg)
+    assert summary["episodes"] == {"train": 1, "val": 1} and summary["train_frames"] + summary["val_frames"] == 26
+    assert summary["final_loss"] < 0.6 * summary["first_loss"]  # it fits the training episode
+    assert (tmp_path / "a" / "loss.png").stat().st_size > 1000 and summary["final_val"] is not None
+    # The same dataset, config and seed: the same weights, byte for byte (the cache is reused).
+    train(TrainConfig(**{**cfg.__dict__, "out": tmp_path / "b"}))
+    assert (tmp_path / "a" / "model.safetensors").read_bytes() == (tmp_path / "b" / "model.safetensors").read_bytes()
+    record = json.loads((tmp_path / "a" / "policy.json").read_text())
+    assert record["provenance"]["observation_size"] == [128, 128] and record["config"]["fusion"] == "attention"
+    # A reloaded policy predicts what the trained one does.
+    pol = Policy.load(tmp_path / "a")
+    from vla4d_model.data import Samples
+
+    data = Samples(tmp_path / "cache", pol.cfg, pol.vocab, pol.norm)
+    b = torch.utils.data.default_collate([data[i] for i in range(4)])
+    with torch.no_grad():
+        p1 = pol.model(b["images"], b["points"], b["times"], b["state"], b["words"])
+        p2 = Policy.load(tmp_path / "b").model(b["images"], b["points"], b["times"], b["state"], b["words"])
+    assert torch.equal(p1, p2)
+    # An unchunked dataset is refused with the file and the missing keys.
+    with pytest.raises(DatasetError, match=r"info\.json: missing feature\(s\) chunk\.start.*annotate chunk"):
+        build_cache(chunked.parent / "rendered", tmp_path / "c2", ModelConfig(**SMALL), progress=False)
+
+
+@pytest.mark.slow
+def test_closed_loop_episode_in_libero(chunked, tmp_path):
+    """A trained checkpoint acts in the real environment: LIBERO's protocol runs and reports SR and CT."""
+    from vla4d_model.evaluate import EvalConfig, evaluate
+    from vla4d_model.train import TrainConfig, train
+
+    train(TrainConfig(dataset=chunked, out=tmp_path / "pol", model=ModelConfig(**SMALL), cache=tmp_path / "cache",
+                      steps=5, batch_size=4, progress=False))
+    result = evaluate(EvalConfig(checkpoint=tmp_path / "pol", suite="libero_spatial", tasks=(0,), episodes=1,
+                                 max_steps=8, out=tmp_path / "eval", progress=False))
+    (ep,) = result["episodes"]
+    assert (ep["task"], ep["init_state"]) == (0, 0) and 1 <= ep["queries"] <= ep["steps"] <= 8
+    if not ep["success"]:
+        assert ep["steps"] == 8 and ep["completion_time_s"] is None
+    s = result["summary"]["overall"]
+    assert s["episodes"] == 1 and s["success_rate"] in (0.0, 100.0)
+    assert "| all | 1 |" in (tmp_path / "eval" / "results.md").read_text()
+    assert json.loads((tmp_path / "eval" / "results.json").read_text())["summary"] == result["summary"]

@@ -1,0 +1,87 @@
+"""``vla4d-model``: train the compact VLA-4D on a chunked dataset, and evaluate it in closed loop in LIBERO."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+
+app = typer.Typer(help="vla4d-model: the compact VLA-4D (train on a chunked vla4d dataset, evaluate in LIBERO).",
+                  no_args_is_help=True)
+console = Console()
+
+
+@app.command()
+def train(
+    dataset: Annotated[Path, typer.Argument(help="Chunked vla4d dataset (annotate chunk output)")],
+    out: Annotated[Path, typer.Option(help="Checkpoint folder")] = Path("out/vla4d_policy"),
+    steps: Annotated[int, typer.Option(help="Optimiser steps")] = 2000,
+    batch_size: Annotated[int, typer.Option(help="Samples per step")] = 32,
+    lr: Annotated[float, typer.Option(help="Peak learning rate (AdamW, cosine)")] = 3e-4,
+    seed: Annotated[int, typer.Option(help="Seed of initialisation and sampling")] = 0,
+    val_episodes: Annotated[int, typer.Option(help="Hold out the last N episodes for validation")] = 0,
+    image_size: Annotated[int, typer.Option(help="Encoder input size (px)")] = 64,
+    width: Annotated[int, typer.Option(help="Token width")] = 128,
+    layers: Annotated[int, typer.Option(help="Transformer layers")] = 4,
+    history: Annotated[int, typer.Option(help="Frames per sample (1 = image, >1 = video)")] = 1,
+    fusion: Annotated[str, typer.Option(help="attention | concat | weight | none (no 4D cues)")] = "attention",
+    spatial: Annotated[bool, typer.Option(help="Spatial embedding psi(p3D)")] = True,
+    temporal: Annotated[bool, typer.Option(help="Temporal embedding psi(t)")] = True,
+    proprio: Annotated[bool, typer.Option(help="Proprioception token")] = True,
+    use_dt: Annotated[bool, typer.Option(help="Predict the action duration dt")] = True,
+    dt_label: Annotated[str, typer.Option(help="time_left (in the frame's chunk) or dt (the chunk's)")] = "time_left",
+    cache: Annotated[Path | None, typer.Option(help="Feature cache (default <dataset>.cache-<size>px)")] = None,
+    threads: Annotated[int | None, typer.Option(help="torch CPU threads")] = None,
+) -> None:
+    """Train on a chunked dataset; writes model.safetensors, policy.json, train_log.json and loss.png."""
+    from vla4d_model.config import ModelConfig
+    from vla4d_model.data import DatasetError
+    from vla4d_model.train import TrainConfig
+    from vla4d_model.train import train as run
+
+    try:
+        model = ModelConfig(image_size=image_size, width=width, layers=layers, history=history, fusion=fusion,
+                            spatial=spatial, temporal=temporal, proprio=proprio, use_dt=use_dt, dt_label=dt_label)
+        summary = run(TrainConfig(dataset=dataset, out=out, model=model, cache=cache, steps=steps,
+                                  batch_size=batch_size, lr=lr, seed=seed, val_episodes=val_episodes, threads=threads))
+    except (ValueError, DatasetError, FileNotFoundError) as err:
+        console.print(f"[red]error:[/red] {err}", highlight=False)
+        raise typer.Exit(code=2) from None
+    console.print(json.dumps(summary, indent=1), markup=False, highlight=False)
+    console.print(f"[green]{out}[/green]: policy saved (loss {summary['first_loss']} -> {summary['final_loss']};"
+                  f" curve in {out / 'loss.png'})", highlight=False)
+
+
+@app.command("eval")
+def evaluate(
+    checkpoint: Annotated[Path, typer.Argument(help="Policy checkpoint folder (vla4d-model train --out)")],
+    suite: Annotated[str, typer.Option(help="LIBERO suite")] = "libero_spatial",
+    task: Annotated[list[int] | None, typer.Option(help="Task indices (repeatable); default all 10")] = None,
+    episodes: Annotated[int, typer.Option(help="Episodes per task (benchmark init states 0..N-1)")] = 10,
+    max_steps: Annotated[int | None, typer.Option(help="Override the suite's step limit")] = None,
+    max_hold: Annotated[int, typer.Option(help="Most control steps one action is held")] = 20,
+    out: Annotated[Path | None, typer.Option(help="Write results.json and results.md here")] = None,
+) -> None:
+    """Closed-loop evaluation in LIBERO: success rate and completion time per task."""
+    from vla4d_data import sim
+    from vla4d_model.evaluate import EvalConfig, format_markdown
+    from vla4d_model.evaluate import evaluate as run
+
+    try:
+        result = run(EvalConfig(checkpoint=checkpoint, suite=suite, tasks=tuple(task or ()), episodes=episodes,
+                                max_steps=max_steps, max_hold=max_hold, out=out))
+    except (ValueError, FileNotFoundError, IndexError, sim.SimError) as err:
+        console.print(f"[red]error:[/red] {err}", highlight=False)
+        raise typer.Exit(code=2) from None
+    console.print(format_markdown(result), markup=False, highlight=False)
+
+
+def main() -> None:  # pragma: no cover
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

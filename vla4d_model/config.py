@@ -1,0 +1,84 @@
+"""The compact VLA-4D's configuration: sizes, inputs and the paper's ablation switches, in one frozen dataclass.
+
+Every switch the paper ablates is a field (``../shared/docs/METHODS.md``): the spatial and temporal embeddings
+(``spatial``, ``temporal``), the fusion (``fusion``: ``attention`` as in the paper, ``concat``, ``weight``, or
+``none``: no 4D cues), actions with or without the duration ``dt`` (``use_dt``), and the inputs (``history`` > 1:
+video instead of a single image; ``proprio``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Literal
+
+Fusion = Literal["attention", "concat", "weight", "none"]
+DtLabel = Literal["time_left", "dt"]
+FUSIONS: tuple[str, ...] = ("attention", "concat", "weight", "none")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Architecture and inputs of :class:`vla4d_model.model.VLA4D`."""
+
+    cameras: tuple[str, ...] = ("agentview", "wrist")  # views, by the dataset's camera aliases
+    image_size: int = 64  # images are resized to image_size x image_size for the visual encoder
+    patch: int = 16  # patch side in resized pixels: (image_size / patch)^2 visual tokens per view and frame
+    width: int = 128  # token width
+    layers: int = 4  # transformer layers
+    heads: int = 4  # attention heads of the transformer
+    fourier_dim: int = 64  # d: psi(x) has d features (d/2 frequencies, cos and sin)
+    spatial_sigma: float = 6.0  # std of the initial spatial frequencies, rad per metre
+    temporal_sigma: float = 1.0  # std of the initial temporal frequencies, rad per second
+    history: int = 1  # frames per sample: 1 = the current image, > 1 = a short video ending at it
+    history_stride: int = 5  # frames between two history frames (at 20 fps: 0.25 s)
+    spatial: bool = True  # psi(p3D): the 3D point of each visual token (from depth and the camera)
+    temporal: bool = True  # psi(t): the time of each visual token's frame
+    fusion: Fusion = "attention"  # how 4D cues enter the visual tokens
+    proprio: bool = True  # a proprioception token (eef pose, gripper)
+    use_dt: bool = True  # predict the action's duration dt (else every action lasts one control step)
+    dt_label: DtLabel = "time_left"  # the dt target of a frame: the time left in its chunk, or the chunk's dt
+    max_words: int = 24  # instruction tokens (words) kept
+    dropout: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "cameras", tuple(self.cameras))
+        if not self.cameras:
+            raise ValueError("ModelConfig needs at least one camera")
+        if self.image_size % self.patch:
+            raise ValueError(f"image_size {self.image_size} is not a multiple of patch {self.patch}")
+        if self.patch % 4:
+            raise ValueError(f"patch must be a multiple of 4 (the stem downsamples 4x), got {self.patch}")
+        if self.fourier_dim % 2 or self.fourier_dim < 2:
+            raise ValueError(f"fourier_dim must be even and >= 2, got {self.fourier_dim}")
+        if self.width % self.heads:
+            raise ValueError(f"width {self.width} is not a multiple of heads {self.heads}")
+        if self.fusion not in FUSIONS:
+            raise ValueError(f"fusion must be one of {', '.join(FUSIONS)}, got {self.fusion!r}")
+        if self.fusion != "none" and not (self.spatial or self.temporal):
+            raise ValueError("fusion of 4D cues needs spatial or temporal on (or fusion='none')")
+        if self.dt_label not in ("time_left", "dt"):
+            raise ValueError(f"dt_label must be 'time_left' or 'dt', got {self.dt_label!r}")
+        if self.history < 1 or self.history_stride < 1:
+            raise ValueError(f"history and history_stride must be >= 1, got {self.history}, {self.history_stride}")
+
+    @property
+    def grid(self) -> int:
+        """Patches per image side."""
+        return self.image_size // self.patch
+
+    @property
+    def uses_4d(self) -> bool:
+        return self.fusion != "none"
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["cameras"] = list(self.cameras)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"unknown ModelConfig fields {unknown}")
+        return cls(**{k: tuple(v) if k == "cameras" else v for k, v in d.items()})

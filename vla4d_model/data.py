@@ -1,0 +1,260 @@
+"""Training samples from a chunked vla4d dataset (``annotate chunk`` output), through LeRobot's reader.
+
+Decoding four videos per frame is far slower than a training step on a CPU, so the frames are decoded once,
+in order, by ``lerobot.datasets.LeRobotDataset`` (depth in metres) and kept in a feature cache: per frame the
+resized images, the per-patch world points (:mod:`vla4d_model.features`), proprioception, time and the action
+targets. The cache is a folder of ``.npy`` arrays (memory-mapped at training time) written as ``<cache>.partial``
+and renamed when complete; its ``meta.json`` records the dataset's fingerprint and the preprocessing, and a
+cache that does not match the dataset or the model's inputs is rebuilt rather than used.
+
+Targets per frame (VLA-4D's A = [dx, dtheta, grip, dt]): the spatial part and gripper are its chunk's command
+(``annotate.labels.chunk_actions``: the mean recorded delta over the chunk, the chunk's gripper command),
+which held for the chunk's duration reproduces the chunk's motion; dt is the time left in the chunk
+(``chunk.time_left``, the default) or the chunk's whole duration (``chunk.dt``, ``ModelConfig.dt_label``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from annotate import keys as K
+from annotate.labels import chunk_actions
+from vla4d_data import constants as C
+from vla4d_model.config import ModelConfig
+from vla4d_model.features import view_inputs
+
+CACHE_VERSION = 1
+ARRAYS = ("images", "points", "state", "timestamp", "episode", "task", "command", "time_left", "chunk_dt")
+
+
+class DatasetError(ValueError):
+    """The dataset cannot be used for training (missing keys, no chunk labels, ...); names the file and key."""
+
+
+def dataset_fingerprint(root: Path) -> str:
+    """sha256 over the dataset's info.json and its data parquet files (frames, actions, chunk labels)."""
+    d = hashlib.sha256()
+    for p in [root / "meta" / "info.json", *sorted((root / "data").rglob("*.parquet"))]:
+        d.update(str(p.relative_to(root)).encode())
+        d.update(p.read_bytes())
+    return d.hexdigest()
+
+
+def _cache_key(root: Path, cfg: ModelConfig) -> dict[str, Any]:
+    return {"version": CACHE_VERSION, "dataset": dataset_fingerprint(root), "cameras": list(cfg.cameras),
+            "image_size": cfg.image_size, "grid": cfg.grid}
+
+
+def _check_features(root: Path, info: dict, cfg: ModelConfig) -> None:
+    feats = info.get("features", {})
+    need = [C.OBS_STATE, C.ACTION, K.CHUNK_START, K.CHUNK_DT, K.CHUNK_TIME_LEFT]
+    for cam in cfg.cameras:
+        need += [C.image_key(cam), C.depth_key(cam), C.intrinsics_key(cam), C.extrinsics_key(cam)]
+    missing = [k for k in need if k not in feats]
+    if missing:
+        hint = (" (no chunk labels: run `annotate chunk` on it first)" if any(k.startswith("chunk.") for k in missing)
+                else "")
+        raise DatasetError(f"{root / 'meta' / 'info.json'}: missing feature(s) {', '.join(missing)}{hint}")
+
+
+def build_cache(root: str | Path, cache: str | Path, cfg: ModelConfig, workers: int = 0,
+                progress: bool = True) -> Path:
+    """Decodes every frame of the dataset at ``root`` once into the feature cache at ``cache`` (see module doc).
+
+    Returns the cache folder; a complete cache of the same dataset and preprocessing is reused as it is.
+
+    Raises:
+        DatasetError: the dataset lacks a key the model needs (file and key named).
+    """
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from tqdm import tqdm
+
+    root, cache = Path(root), Path(cache)
+    info_path = root / "meta" / "info.json"
+    if not info_path.is_file():
+        raise DatasetError(f"{info_path}: not found (is {root} a LeRobot dataset?)")
+    info = json.loads(info_path.read_text())
+    _check_features(root, info, cfg)
+    key = _cache_key(root, cfg)
+    if (cache / "meta.json").is_file() and json.loads((cache / "meta.json").read_text()).get("key") == key:
+        return cache
+    partial = cache.with_name(cache.name + ".partial")
+    if partial.exists():
+        shutil.rmtree(partial)
+    partial.mkdir(parents=True)
+    ds = LeRobotDataset("vla4d/train", root=root, depth_output_unit="m", return_uint8=True)
+    n, v, s, g2 = len(ds), len(cfg.cameras), cfg.image_size, cfg.grid**2
+    arr = {
+        "images": np.lib.format.open_memmap(partial / "images.npy", "w+", np.uint8, (n, v, 3, s, s)),
+        "points": np.lib.format.open_memmap(partial / "points.npy", "w+", np.float32, (n, v, g2, 3)),
+    }
+    small = {"state": np.zeros((n, C.STATE_DIM), np.float32), "timestamp": np.zeros(n, np.float32),
+             "episode": np.zeros(n, np.int64), "task": np.zeros(n, np.int64), "action": np.zeros((n, 7), np.float32),
+             "start": np.zeros(n, bool), "time_left": np.zeros(n, np.float32), "chunk_dt": np.zeros(n, np.float32)}
+    tasks: dict[int, str] = {}
+    loader = torch.utils.data.DataLoader(ds, batch_size=None, shuffle=False, num_workers=workers)
+    for i, item in enumerate(tqdm(loader, total=n, desc=f"cache {root.name}", disable=not progress)):
+        for c, cam in enumerate(cfg.cameras):
+            rgb = item[C.image_key(cam)]
+            rgb = rgb if rgb.dtype == torch.uint8 else (rgb * 255).round().clamp(0, 255).to(torch.uint8)
+            depth = item[C.depth_key(cam)].float()[0].numpy()
+            img, pts = view_inputs(rgb.permute(1, 2, 0).numpy(), depth, item[C.intrinsics_key(cam)].numpy(),
+                                   item[C.extrinsics_key(cam)].numpy(), s, cfg.grid)
+            arr["images"][i, c], arr["points"][i, c] = img, pts
+        small["state"][i] = item[C.OBS_STATE].numpy()
+        small["timestamp"][i] = float(item[C.TIMESTAMP])
+        small["episode"][i] = int(item["episode_index"])
+        small["task"][i] = int(item["task_index"])
+        small["action"][i] = item[C.ACTION].numpy()
+        small["start"][i] = bool(item[K.CHUNK_START])
+        small["time_left"][i] = float(item[K.CHUNK_TIME_LEFT])
+        small["chunk_dt"][i] = float(item[K.CHUNK_DT])
+        tasks[int(item["task_index"])] = item[C.TASK]
+    command = np.zeros((n, 7), np.float32)
+    fps = float(info["fps"])
+    for ep in np.unique(small["episode"]):
+        rows = np.flatnonzero(small["episode"] == ep)
+        starts = np.flatnonzero(small["start"][rows])
+        try:
+            per_chunk = chunk_actions(small["action"][rows], starts, fps)
+        except ValueError as err:
+            raise DatasetError(f"{root}: episode {int(ep)}, key {K.CHUNK_START}: {err}") from err
+        chunk_of = np.searchsorted(starts, np.arange(rows.size), side="right") - 1
+        command[rows] = per_chunk[chunk_of, :7]
+    for name in ("state", "timestamp", "episode", "task", "time_left", "chunk_dt"):
+        np.save(partial / f"{name}.npy", small[name])
+    np.save(partial / "command.npy", command)
+    for a in arr.values():
+        a.flush()
+    meta = {"key": key, "dataset": str(root), "frames": n, "fps": fps, "episodes": int(np.unique(small["episode"]).size),
+            "tasks": [tasks[k] for k in sorted(tasks)], "task_indices": sorted(tasks)}
+    (partial / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")  # last: marks the cache complete
+    if cache.exists():
+        shutil.rmtree(cache)
+    partial.rename(cache)
+    return cache
+
+
+# -- language ----------------------------------------------------------------------------------------
+
+def words_of(text: str) -> list[str]:
+    return re.findall(r"[a-z0-9]+", text.lower())
+
+
+@dataclass(frozen=True)
+class Vocab:
+    """Word ids of the training instructions (0 = padding, 1 = unknown word)."""
+
+    words: tuple[str, ...]
+
+    @classmethod
+    def build(cls, texts: list[str]) -> Vocab:
+        return cls(tuple(sorted({w for t in texts for w in words_of(t)})))
+
+    def __len__(self) -> int:
+        return len(self.words) + 2
+
+    def encode(self, text: str, length: int) -> np.ndarray:
+        index = {w: i + 2 for i, w in enumerate(self.words)}
+        ids = [index.get(w, 1) for w in words_of(text)][:length]
+        return np.array(ids + [0] * (length - len(ids)), dtype=np.int64)
+
+
+# -- targets -----------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Normalizer:
+    """Maps targets [cmd(6), grip, dt] to the model's scale and back: spatial per-dim mean/std, dt / dt_scale."""
+
+    mean: tuple[float, ...]
+    std: tuple[float, ...]
+    dt_scale: float
+
+    @classmethod
+    def fit(cls, command: np.ndarray, dt: np.ndarray) -> Normalizer:
+        spatial = command[:, :6].astype(np.float64)
+        return cls(tuple(spatial.mean(0).round(8).tolist()), tuple(np.maximum(spatial.std(0), 1e-3).round(8).tolist()),
+                   float(np.round(max(float(dt.mean()), 1e-3), 8)))
+
+    def encode(self, command: np.ndarray, dt: np.ndarray) -> np.ndarray:
+        out = np.zeros((command.shape[0], 8), np.float32)
+        out[:, :6] = (command[:, :6] - np.array(self.mean)) / np.array(self.std)
+        out[:, 6] = command[:, 6]
+        out[:, 7] = dt / self.dt_scale
+        return out
+
+    def decode(self, pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(B, 8) model outputs -> (commands (B, 7) in the action convention, dt (B,) seconds)."""
+        cmd = np.zeros((pred.shape[0], 7), np.float64)
+        cmd[:, :6] = pred[:, :6] * np.array(self.std) + np.array(self.mean)
+        cmd[:, 6] = np.where(pred[:, 6] >= 0, 1.0, -1.0)
+        return np.clip(cmd, -1.0, 1.0), np.asarray(pred[:, 7], np.float64) * self.dt_scale
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"mean": list(self.mean), "std": list(self.std), "dt_scale": self.dt_scale}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Normalizer:
+        return cls(tuple(d["mean"]), tuple(d["std"]), float(d["dt_scale"]))
+
+
+class Samples(torch.utils.data.Dataset):
+    """Training samples from a feature cache: one per frame (or per frame of ``episodes``).
+
+    Item: ``images`` (F, V, 3, S, S) uint8, ``points`` (F, V, G, 3), ``times`` (F,), ``state`` (9,),
+    ``words`` (L,), ``target`` (8,) normalised. History frames before the episode's first are its first frame.
+    """
+
+    def __init__(self, cache: str | Path, cfg: ModelConfig, vocab: Vocab, norm: Normalizer,
+                 episodes: list[int] | None = None) -> None:
+        cache = Path(cache)
+        self.cfg, self.vocab, self.norm = cfg, vocab, norm
+        self.meta = json.loads((cache / "meta.json").read_text())
+        self.a = {name: np.load(cache / f"{name}.npy", mmap_mode="r") for name in ARRAYS}
+        ep = np.asarray(self.a["episode"])
+        self.rows = np.arange(ep.size) if episodes is None else np.flatnonzero(np.isin(ep, episodes))
+        first = np.zeros(ep.size, np.int64)  # first row of each row's episode
+        change = np.flatnonzero(np.diff(ep)) + 1
+        bounds = np.concatenate([[0], change])
+        first[:] = bounds[np.searchsorted(bounds, np.arange(ep.size), side="right") - 1]
+        self.first = first
+        dt = np.asarray(self.a["time_left" if cfg.dt_label == "time_left" else "chunk_dt"])
+        self.targets = norm.encode(np.asarray(self.a["command"]), dt)
+        tasks = dict(zip(self.meta["task_indices"], self.meta["tasks"], strict=True))
+        self.words = {t: vocab.encode(text, cfg.max_words) for t, text in tasks.items()}
+
+    def __len__(self) -> int:
+        return self.rows.size
+
+    def history_rows(self, row: int) -> np.ndarray:
+        f, stride = self.cfg.history, self.cfg.history_stride
+        return np.maximum(row - stride * np.arange(f - 1, -1, -1), self.first[row])
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        row = int(self.rows[i])
+        h = self.history_rows(row)
+        return {
+            "images": torch.from_numpy(np.ascontiguousarray(self.a["images"][h])),
+            "points": torch.from_numpy(np.ascontiguousarray(self.a["points"][h])),
+            "times": torch.from_numpy(np.array(self.a["timestamp"][h])),
+            "state": torch.from_numpy(np.array(self.a["state"][row])),
+            "words": torch.from_numpy(self.words[int(self.a["task"][row])]),
+            "target": torch.from_numpy(self.targets[row]),
+        }
+
+
+def training_stats(cache: str | Path, cfg: ModelConfig) -> tuple[Vocab, Normalizer]:
+    """The vocabulary and target normaliser of a cache (fitted on all of its frames)."""
+    cache = Path(cache)
+    meta = json.loads((cache / "meta.json").read_text())
+    dt = np.load(cache / ("time_left.npy" if cfg.dt_label == "time_left" else "chunk_dt.npy"))
+    return Vocab.build(meta["tasks"]), Normalizer.fit(np.load(cache / "command.npy"), dt)

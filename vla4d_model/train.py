@@ -1,0 +1,181 @@
+"""Training the compact VLA-4D on a chunked vla4d dataset (stage 2 of the paper: the action loss on LIBERO).
+
+``train(TrainConfig(...))`` builds (or reuses) the feature cache, fits the vocabulary and target normaliser,
+and runs AdamW with a cosine schedule on the L1 action loss, with a progress bar, a loss curve
+(``loss.png``), a JSON log and a final summary. The same dataset, config and seed give the same weights
+(seeded initialisation and sampling, deterministic CPU kernels, single-process data loading).
+Episodes can be held out for validation (``val_episodes``), evaluated every ``val_every`` steps.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from vla4d_model.config import ModelConfig
+from vla4d_model.data import Samples, build_cache, dataset_fingerprint, training_stats
+from vla4d_model.model import action_loss, count_parameters
+from vla4d_model.policy import Policy
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    dataset: Path  # a chunked vla4d dataset (annotate chunk output)
+    out: Path  # checkpoint folder (model.safetensors, policy.json, train_log.json, loss.png)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    cache: Path | None = None  # feature cache; default <dataset>.cache-<image_size>px
+    steps: int = 2000
+    batch_size: int = 32
+    lr: float = 3e-4
+    weight_decay: float = 1e-4
+    warmup: int = 100
+    seed: int = 0
+    val_episodes: int = 0  # the last N episodes are held out for validation
+    val_every: int = 200
+    threads: int | None = None  # torch CPU threads (None: torch's default)
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "dataset", Path(self.dataset))
+        object.__setattr__(self, "out", Path(self.out))
+        if self.cache is not None:
+            object.__setattr__(self, "cache", Path(self.cache))
+        if self.steps < 1 or self.batch_size < 1:
+            raise ValueError(f"steps and batch_size must be >= 1, got {self.steps}, {self.batch_size}")
+
+    @property
+    def cache_dir(self) -> Path:
+        if self.cache is not None:
+            return self.cache
+        return self.dataset.with_name(f"{self.dataset.name}.cache-{self.model.image_size}px")
+
+
+def _lr_at(step: int, cfg: TrainConfig) -> float:
+    if step < cfg.warmup:
+        return cfg.lr * (step + 1) / cfg.warmup
+    frac = (step - cfg.warmup) / max(cfg.steps - cfg.warmup, 1)
+    return cfg.lr * 0.5 * (1 + np.cos(np.pi * min(frac, 1.0)))
+
+
+def _evaluate(policy: Policy, data: Samples, batch_size: int) -> dict[str, float]:
+    loader = torch.utils.data.DataLoader(data, batch_size=batch_size, shuffle=False)
+    sums: dict[str, float] = {}
+    n = 0
+    policy.model.eval()
+    with torch.no_grad():
+        for b in loader:
+            pred = policy.model(b["images"], b["points"], b["times"], b["state"], b["words"])
+            for k, v in action_loss(pred, b["target"], policy.cfg.use_dt).items():
+                sums[k] = sums.get(k, 0.0) + float(v) * len(b["target"])
+            n += len(b["target"])
+    policy.model.train()
+    return {k: round(v / n, 5) for k, v in sums.items()}
+
+
+def plot_losses(log: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
+    steps = [r["step"] for r in log["train"]]
+    ax.plot(steps, [r["total"] for r in log["train"]], label="train (L1, sum of parts)")
+    if log["val"]:
+        ax.plot([r["step"] for r in log["val"]], [r["total"] for r in log["val"]], "o-", label="held-out episodes")
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title(f"VLA-4D on {log['dataset_name']}")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def train(cfg: TrainConfig) -> dict[str, Any]:
+    """Trains a policy and saves it in ``cfg.out``; returns the summary (also in ``train_log.json``)."""
+    from tqdm import tqdm
+
+    from vla4d_data.pipeline import package_versions
+
+    t0 = time.perf_counter()
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)
+    torch.use_deterministic_algorithms(True)
+    cache = build_cache(cfg.dataset, cfg.cache_dir, cfg.model, progress=cfg.progress)
+    vocab, norm = training_stats(cache, cfg.model)
+    episodes = sorted(set(np.load(cache / "episode.npy").tolist()))
+    if cfg.val_episodes >= len(episodes):
+        raise ValueError(f"val_episodes={cfg.val_episodes} leaves no training episode (the dataset has "
+                         f"{len(episodes)})")
+    train_eps = episodes[: len(episodes) - cfg.val_episodes]
+    val_eps = episodes[len(episodes) - cfg.val_episodes:]
+    data = Samples(cache, cfg.model, vocab, norm, train_eps)
+    val = Samples(cache, cfg.model, vocab, norm, val_eps) if val_eps else None
+    torch.manual_seed(cfg.seed)  # here: building the cache (or not, when reused) draws from torch's global RNG
+    policy = Policy(cfg.model, vocab, norm)
+    model = policy.model
+    model.train()
+    decay = [p for n, p in model.named_parameters() if p.ndim >= 2 and "pos" not in n]
+    other = [p for n, p in model.named_parameters() if not (p.ndim >= 2 and "pos" not in n)]
+    opt = torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay}, {"params": other,
+                             "weight_decay": 0.0}], lr=cfg.lr)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    sampler = torch.utils.data.RandomSampler(data, replacement=True, num_samples=cfg.steps * cfg.batch_size,
+                                             generator=gen)
+    loader = torch.utils.data.DataLoader(data, batch_size=cfg.batch_size, sampler=sampler, drop_last=True)
+    log: dict[str, Any] = {"dataset_name": cfg.dataset.name, "train": [], "val": []}
+    window: list[dict[str, float]] = []
+    bar = tqdm(total=cfg.steps, desc="train", disable=not cfg.progress)
+    for step, b in enumerate(loader):
+        for g in opt.param_groups:
+            g["lr"] = _lr_at(step, cfg)
+        pred = model(b["images"], b["points"], b["times"], b["state"], b["words"])
+        losses = action_loss(pred, b["target"], cfg.model.use_dt)
+        opt.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        window.append({k: float(v.detach()) for k, v in losses.items()})
+        if (step + 1) % 10 == 0 or step + 1 == cfg.steps:
+            mean = {k: round(float(np.mean([w[k] for w in window])), 5) for k in window[0]}
+            log["train"].append({"step": step + 1, **mean})
+            window = []
+            bar.set_postfix(loss=f"{mean['total']:.4f}")
+        if val is not None and ((step + 1) % cfg.val_every == 0 or step + 1 == cfg.steps):
+            log["val"].append({"step": step + 1, **_evaluate(policy, val, cfg.batch_size)})
+        bar.update(1)
+    bar.close()
+    wall = time.perf_counter() - t0
+    meta = json.loads((cache / "meta.json").read_text())
+    summary = {
+        "steps": cfg.steps, "batch_size": cfg.batch_size, "parameters": count_parameters(model),
+        "train_frames": len(data), "val_frames": len(val) if val is not None else 0,
+        "episodes": {"train": len(train_eps), "val": len(val_eps)}, "tasks": len(meta["tasks"]),
+        "first_loss": log["train"][0]["total"], "final_loss": log["train"][-1]["total"],
+        "final_val": log["val"][-1] if log["val"] else None, "wall_s": round(wall, 1),
+        "samples_per_s": round(cfg.steps * cfg.batch_size / wall, 1),
+    }
+    info = json.loads((cfg.dataset / "meta" / "info.json").read_text())
+    from vla4d_data import constants as C
+
+    policy.provenance = {
+        "dataset": str(cfg.dataset), "dataset_fingerprint": dataset_fingerprint(cfg.dataset),
+        # the resolution the cameras were rendered at: closed-loop evaluation renders at the same
+        "observation_size": list(info["features"][C.image_key(cfg.model.cameras[0])]["shape"][:2]),
+        "train_config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items() if k != "model"},
+        "versions": {**package_versions(), "torch": torch.__version__},
+        "summary": {k: v for k, v in summary.items() if k not in ("wall_s", "samples_per_s")},
+    }
+    policy.save(cfg.out)
+    (cfg.out / "train_log.json").write_text(json.dumps({"summary": summary, **log}, indent=1) + "\n")
+    plot_losses(log, cfg.out / "loss.png")
+    return summary
