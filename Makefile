@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.vla4d-setup-stamp
 REQS   := requirements/lock.txt requirements/sim.txt pyproject.toml scripts/setup.sh
 PYTEST_ARGS ?=
 
-.PHONY: setup sysdeps test test-fast snapshot demos render render-status render-quick quick tasks-manifest lint clean
+.PHONY: setup sysdeps test test-fast snapshot demos render render-status render-quick quick train eval tasks-manifest lint clean
 
 setup: sysdeps $(STAMP)
 
@@ -76,6 +76,18 @@ quick: render-quick
 	$(VENV)/bin/vla4d validate $(QUICK_OUT)_chunked
 	$(VENV)/bin/vla4d preview $(QUICK_OUT)_chunked --episode 0 --out $(QUICK_OUT)_preview
 	@echo "done: dataset $(QUICK_OUT), chunked $(QUICK_OUT)_chunked, preview $(QUICK_OUT)_preview/episode_0.{mp4,png}"
+
+# The compact VLA-4D (vla4d_model): train on a chunked dataset, then evaluate in closed loop in LIBERO.
+# Defaults: the quick dataset of `make quick` and a short run (minutes on a CPU; it shows the loop, it does not
+# solve the task). Real runs: make train TRAIN_DATA=data/vla4d_libero_chunked TRAIN_ARGS="--steps 20000".
+TRAIN_DATA ?= $(QUICK_OUT)_chunked
+POLICY     ?= out/vla4d_policy
+TRAIN_ARGS ?= --steps 200 --batch-size 16
+EVAL_ARGS  ?= --suite libero_spatial --task 0 --episodes 2
+train: setup
+	$(VENV)/bin/vla4d-model train $(TRAIN_DATA) --out $(POLICY) $(TRAIN_ARGS)
+eval: setup
+	$(VENV)/bin/vla4d-model eval $(POLICY) --out $(POLICY)/eval $(EVAL_ARGS)
 
 # Regenerate manifests/tasks.json from the installed LIBERO (checked in; a test compares them).
 tasks-manifest: setup
