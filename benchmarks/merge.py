@@ -3,7 +3,8 @@
 LeRobot's ``aggregate_datasets`` appends each source's mp4 to the destination file by rewriting that file, so a
 one-level merge of many shards is quadratic while the 200 MB files fill; the build merges in two levels (groups
 of ``group_size`` shards, then the groups). This script merges the same N sources both ways in one run and
-prints CPU and wall times and their ratio, and checks that the two outputs hold the same data and video files.
+prints CPU and wall times and their ratio, and checks that the two outputs hold the same episodes (rows and video
+packets, ``pipeline_manifest.episode_hashes``) and whether their files are also byte-identical.
 
 The sources are finished shards of a build's work folder, repeated in order up to N (the full build has 200
 shards of 10 demos). Example (shards of the full build's libero_spatial tasks, copied away from a running build):
@@ -23,7 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from vla4d_data import pipeline_merge
+from vla4d_data import pipeline_manifest, pipeline_merge
 
 
 def _digests(root: Path, parts: tuple[str, ...]) -> dict[str, str]:
@@ -54,7 +55,9 @@ def main() -> None:
             result[name] = {"wall_s": round(time.perf_counter() - t, 1), "cpu_s": round(time.process_time() - c, 1)}
             print(name, result[name], flush=True)
         same = _digests(tmp / "one_level", ("data", "videos")) == _digests(tmp / "two_level", ("data", "videos"))
-        result["data_and_videos_identical"] = same
+        result["data_and_video_files_identical"] = same  # False where LeRobot's 200 MB file splits fall elsewhere
+        result["episodes_identical"] = (pipeline_manifest.episode_hashes(tmp / "one_level")
+                                        == pipeline_manifest.episode_hashes(tmp / "two_level"))
         result["cpu_ratio"] = round(result["one_level"]["cpu_s"] / result["two_level"]["cpu_s"], 2)
         result["wall_ratio"] = round(result["one_level"]["wall_s"] / result["two_level"]["wall_s"], 2)
         result["load_average"] = round(os.getloadavg()[0], 1)

@@ -282,9 +282,10 @@ def test_status_counts_finished_shards_and_their_measured_cost(reference, demos,
     assert not fresh["output_complete"] and len(fresh["missing"]) == 1
 
 
-def test_two_level_merge_holds_the_same_data_and_videos(reference, tmp_path):
-    """Merging in groups (what the full build does with its 200 shards) gives the one-level merge's parquet data and
-    mp4 files byte for byte (stream copies), and a dataset LeRobot reads the same."""
+def test_two_level_merge_holds_the_same_episodes(reference, tmp_path):
+    """Merging in groups (what the full build does with its 200 shards) gives the one-level merge's episodes: rows
+    and video packets (stream copies), byte for byte in the same files while no file fills up, and the same
+    per-episode content when LeRobot's file size limit splits the videos at other places."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     out, _ = reference
@@ -303,6 +304,16 @@ def test_two_level_merge_holds_the_same_data_and_videos(reference, tmp_path):
         x, y = a[i], b[i]
         assert x[C.TASK] == y[C.TASK] and int(x["episode_index"]) == int(y["episode_index"])
         assert all((x[k] == y[k]).all() for k in x if k.startswith("observation.images"))
+    # A tiny file size limit: LeRobot splits the videos into many files; the episodes are the same in both merges.
+    tiny = 1e-4
+    pipeline_merge.aggregate("test/pipeline", roots, tmp_path / "one_s", tmp_path / "s1", group=3,
+                             video_files_size_in_mb=tiny)
+    pipeline_merge.aggregate("test/pipeline", roots, tmp_path / "two_s", tmp_path / "s2", group=2,
+                             video_files_size_in_mb=tiny)
+    assert len(list((tmp_path / "two_s" / "videos").rglob("*.mp4"))) > len(list((out / "videos").rglob("*.mp4")))
+    want = pipeline_manifest.episode_hashes(out)
+    assert pipeline_manifest.episode_hashes(tmp_path / "one_s") == want
+    assert pipeline_manifest.episode_hashes(tmp_path / "two_s") == want and len(want) == 4
 
 
 def test_merge_group_size_follows_the_shards_video_size(tmp_path):

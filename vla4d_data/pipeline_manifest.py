@@ -81,8 +81,12 @@ def _video_digests(root: Path, episodes, key: str, fps: float) -> dict[int, str]
     return out
 
 
-def task_entries(root: Path, plan: Plan) -> dict[str, dict[str, Any]]:
-    """Per task (keyed by its LeRobot task string, in plan order): counts and content hashes."""
+def episode_hashes(root: Path) -> dict[int, str]:
+    """Per episode index: SHA-256 over its parquet rows (but the global columns) and its videos' packets.
+
+    It does not depend on how LeRobot split the episodes into files, so two datasets that hold the same
+    episodes in the same order have the same hashes (what the manifest's content hashes are made of).
+    """
     import pandas as pd
     import pyarrow.parquet as pq
 
@@ -91,7 +95,6 @@ def task_entries(root: Path, plan: Plan) -> dict[str, dict[str, Any]]:
     episodes = episodes.sort_values("episode_index").reset_index(drop=True)
     video_keys = sorted(k for k, f in info["features"].items() if f["dtype"] == "video")
     videos = {k: _video_digests(root, episodes, k, info["fps"]) for k in video_keys}
-    report = json.loads((root / C.REPORT_FILE).read_text())
     ep_hash: dict[int, str] = {}
     for path in sorted((root / "data").glob("*/*.parquet")):
         df = pq.read_table(path).to_pandas()
@@ -105,6 +108,13 @@ def task_entries(root: Path, plan: Plan) -> dict[str, dict[str, Any]]:
             for k in video_keys:
                 _update(d, "video:" + k, videos[k][int(ep)].encode())
             ep_hash[int(ep)] = d.hexdigest()
+    return ep_hash
+
+
+def task_entries(root: Path, plan: Plan) -> dict[str, dict[str, Any]]:
+    """Per task (keyed by its LeRobot task string, in plan order): counts and content hashes."""
+    ep_hash = episode_hashes(root)
+    report = json.loads((root / C.REPORT_FILE).read_text())
     entries: dict[str, dict[str, Any]] = {}
     for s in plan.shards:
         e = entries.setdefault(s.language, {"suite": s.suite, "task_index": s.task_index, "task": s.task,

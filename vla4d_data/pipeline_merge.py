@@ -133,38 +133,44 @@ def merge(cfg: BuildConfig, plan: Plan) -> None:
     build.rename(cfg.output)
 
 
-def group_size(roots: list[Path]) -> int:
+def group_size(roots: list[Path], video_files_size_in_mb: float | None = None) -> int:
     """How many sources :func:`aggregate` merges into each intermediate dataset.
 
     LeRobot's ``aggregate_datasets`` appends each source's mp4 to the current destination file by rewriting that
-    file (a stream copy of everything in it) until it reaches the file size limit (200 MB), so merging n sources
-    of s MB per video stream rewrites ~100 MB per append: quadratic in n while files fill. In two levels (groups
-    of g, then the groups) the rewriting is ~(g / 2 + 100 / (g s)) x the data instead of ~100 / s x, smallest at
-    g = sqrt(200 / s). Measured: ``benchmarks/merge.py``.
+    file (a stream copy of everything in it) until it reaches the file size limit L (200 MB), so merging n sources
+    of s MB per video stream rewrites ~L / 2 per append: quadratic in n while files fill. In two levels (groups
+    of g, then the groups) the rewriting is ~(g / 2 + L / (2 g s)) x the data instead of ~L / (2 s) x, smallest
+    at g = sqrt(L / s). Measured: ``benchmarks/merge.py`` (200 shards: 3.7x less CPU).
     """
     from lerobot.datasets.utils import DEFAULT_VIDEO_FILE_SIZE_IN_MB
 
+    limit = video_files_size_in_mb or DEFAULT_VIDEO_FILE_SIZE_IN_MB
     n = len(roots)
     streams = [p for r in roots for p in (r / "videos").iterdir() if p.is_dir()]
     video_mb = sum(f.stat().st_size for d in streams for f in d.rglob("*.mp4")) / 1024**2
     per_stream = max(video_mb / max(len(streams), 1), 1e-3)  # mean MB of one source's stream
-    return max(2, min(n, round(math.sqrt(DEFAULT_VIDEO_FILE_SIZE_IN_MB / per_stream))))
+    return max(2, min(n, round(math.sqrt(limit / per_stream))))
 
 
-def aggregate(repo_id: str, roots: list[Path], out: Path, scratch: Path, group: int | None = None) -> None:
+def aggregate(repo_id: str, roots: list[Path], out: Path, scratch: Path, group: int | None = None,
+              video_files_size_in_mb: float | None = None) -> None:
     """LeRobot's ``aggregate_datasets`` of ``roots`` (in order) into ``out``, in two levels when that is cheaper.
 
     Consecutive groups of :func:`group_size` sources are aggregated into ``scratch/group-*`` first, then the
-    groups into ``out`` (removed afterwards). Episodes keep their order and their encoded packets (stream
-    copies), so the dataset reads the same as a one-level merge; the grouping depends only on the sources, so
-    the bytes are the same on every run. ``group`` overrides :func:`group_size`.
+    groups into ``out`` (removed afterwards). Episodes keep their order, rows and encoded packets (stream
+    copies), so the dataset holds the same episodes as a one-level merge (equal
+    :func:`vla4d_data.pipeline_manifest.episode_hashes`); where LeRobot starts a new file at its size limit
+    can differ (it appends whole sources), so the files are the same only while no file fills up. The grouping
+    depends only on the sources, so the bytes are the same on every run. ``group`` overrides
+    :func:`group_size`; ``video_files_size_in_mb`` LeRobot's file size limit (default 200 MB).
     """
     from lerobot.datasets.aggregate import aggregate_datasets
 
     def agg(sources: list[Path], dst: Path) -> None:
-        aggregate_datasets(repo_ids=[repo_id] * len(sources), aggr_repo_id=repo_id, roots=sources, aggr_root=dst)
+        aggregate_datasets(repo_ids=[repo_id] * len(sources), aggr_repo_id=repo_id, roots=sources, aggr_root=dst,
+                           video_files_size_in_mb=video_files_size_in_mb)
 
-    g = group or (group_size(roots) if len(roots) > 2 else len(roots))
+    g = group or (group_size(roots, video_files_size_in_mb) if len(roots) > 2 else len(roots))
     if g >= len(roots):
         agg(roots, out)
         return
