@@ -159,7 +159,8 @@ def test_train_learns_saves_and_reloads_deterministically(chunked, tmp_path):
     from vla4d_model.train import TrainConfig, train
 
     cfg = TrainConfig(dataset=chunked, out=tmp_path / "a", model=ModelConfig(**SMALL), cache=tmp_path / "cache",
-                      steps=200, batch_size=8, lr=3e-3, warmup=5, val_episodes=1, val_every=100, progress=False)
+                      steps=200, batch_size=8, lr=3e-3, warmup=5, val_episodes=1, val_every=100, threads=1,
+                      progress=False)
     summary = train(cfg)
     assert summary["episodes"] == {"train": 1, "val": 1} and summary["train_frames"] + summary["val_frames"] == 26
     assert summary["final_loss"] < 0.6 * summary["first_loss"]  # it fits the training episode
@@ -191,7 +192,7 @@ def test_closed_loop_episode_in_libero(chunked, tmp_path):
     from vla4d_model.train import TrainConfig, train
 
     train(TrainConfig(dataset=chunked, out=tmp_path / "pol", model=ModelConfig(**SMALL), cache=tmp_path / "cache",
-                      steps=5, batch_size=4, progress=False))
+                      steps=5, batch_size=4, threads=1, progress=False))
     result = evaluate(EvalConfig(checkpoint=tmp_path / "pol", suite="libero_spatial", tasks=(0,), episodes=1,
                                  max_steps=8, out=tmp_path / "eval", progress=False))
     (ep,) = result["episodes"]
