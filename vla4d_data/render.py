@@ -202,7 +202,7 @@ def render_demo(env: sim.LiberoSim, demo: Demo, cfg: RenderConfig) -> RenderedEp
             Ks[cam].append(f.K)
             Ts[cam].append(f.T_world_cam)
         p = env.proprio()
-        state[j] = np.concatenate([p.eef_pos, p.eef_quat, p.gripper_qpos])
+        state[j] = p.state()
         joints[j] = p.joint_pos
         sim_time[j] = env.data.time
     views = {

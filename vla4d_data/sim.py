@@ -316,6 +316,10 @@ class Proprio:
     joint_pos: np.ndarray  # (7,) radians
     joint_vel: np.ndarray  # (7,) radians / s
 
+    def state(self) -> np.ndarray:
+        """The dataset's ``observation.state`` vector (9,): eef position, eef quaternion, gripper qpos."""
+        return np.concatenate([self.eef_pos, self.eef_quat, self.gripper_qpos])
+
 
 @dataclass(frozen=True)
 class SimConfig:

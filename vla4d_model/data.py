@@ -222,11 +222,8 @@ class Samples(torch.utils.data.Dataset):
         self.a = {name: np.load(cache / f"{name}.npy", mmap_mode="r") for name in ARRAYS}
         ep = np.asarray(self.a["episode"])
         self.rows = np.arange(ep.size) if episodes is None else np.flatnonzero(np.isin(ep, episodes))
-        first = np.zeros(ep.size, np.int64)  # first row of each row's episode
-        change = np.flatnonzero(np.diff(ep)) + 1
-        bounds = np.concatenate([[0], change])
-        first[:] = bounds[np.searchsorted(bounds, np.arange(ep.size), side="right") - 1]
-        self.first = first
+        bounds = np.concatenate([[0], np.flatnonzero(np.diff(ep)) + 1])  # first row of each episode
+        self.first = bounds[np.searchsorted(bounds, np.arange(ep.size), side="right") - 1]  # per row
         dt = np.asarray(self.a["time_left" if cfg.dt_label == "time_left" else "chunk_dt"])
         self.targets = norm.encode(np.asarray(self.a["command"]), dt)
         tasks = dict(zip(self.meta["task_indices"], self.meta["tasks"], strict=True))

@@ -52,11 +52,6 @@ class Episode:
     wall_s: float
 
 
-def _state(env: sim.LiberoSim) -> np.ndarray:
-    p = env.proprio()
-    return np.concatenate([p.eef_pos, p.eef_quat, p.gripper_qpos]).astype(np.float32)
-
-
 def run_episode(env: sim.LiberoSim, policy: Policy, task: sim.TaskSpec, init: int, limit: int,
                 max_hold: int) -> Episode:
     t0 = time.perf_counter()
@@ -74,7 +69,7 @@ def run_episode(env: sim.LiberoSim, policy: Policy, task: sim.TaskSpec, init: in
         if observed_at != steps:
             policy.observe(env.render(), steps / FPS)
             observed_at = steps
-        cmd, dt = policy.act(_state(env), task.language)
+        cmd, dt = policy.act(env.proprio().state().astype(np.float32), task.language)
         queries += 1
         hold = int(np.clip(round(dt * FPS), 1, max_hold)) if policy.cfg.use_dt else 1
         for _ in range(min(hold, limit - steps)):
