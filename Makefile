@@ -83,7 +83,7 @@ quick: render-quick
 TRAIN_DATA ?= $(QUICK_OUT)_chunked
 POLICY     ?= out/vla4d_policy
 TRAIN_ARGS ?= --steps 200 --batch-size 16
-EVAL_ARGS  ?= --suite libero_spatial --task 0 --episodes 2
+EVAL_ARGS  ?= --suite libero_spatial --task 0 --episodes 2 --video 1
 train: setup
 	$(VENV)/bin/vla4d-model train $(TRAIN_DATA) --out $(POLICY) $(TRAIN_ARGS)
 eval: setup

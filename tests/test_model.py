@@ -187,19 +187,44 @@ def test_train_learns_saves_and_reloads_deterministically(chunked, tmp_path):
 
 @pytest.mark.slow
 def test_closed_loop_episode_in_libero(chunked, tmp_path):
-    """A trained checkpoint acts in the real environment: LIBERO's protocol runs and reports SR and CT."""
-    from vla4d_model.evaluate import EvalConfig, evaluate
+    """A trained checkpoint acts in the real environment: LIBERO's protocol runs and reports SR and CT; a killed
+    evaluation resumes from its episode log to the same results; an out folder of another run is refused."""
+    import av
+
+    from vla4d_model.evaluate import EPISODES_FILE, EvalConfig, evaluate
     from vla4d_model.train import TrainConfig, train
 
     train(TrainConfig(dataset=chunked, out=tmp_path / "pol", model=ModelConfig(**SMALL), cache=tmp_path / "cache",
                       steps=5, batch_size=4, threads=1, progress=False))
-    result = evaluate(EvalConfig(checkpoint=tmp_path / "pol", suite="libero_spatial", tasks=(0,), episodes=1,
-                                 max_steps=8, out=tmp_path / "eval", progress=False))
-    (ep,) = result["episodes"]
-    assert (ep["task"], ep["init_state"]) == (0, 0) and 1 <= ep["queries"] <= ep["steps"] <= 8
+    cfg = EvalConfig(checkpoint=tmp_path / "pol", suite="libero_spatial", tasks=(0,), episodes=2, max_steps=8,
+                     out=tmp_path / "eval", video=1, progress=False)
+    result = evaluate(cfg)
+    ep, ep1 = result["episodes"]
+    assert (ep["task"], ep["init_state"], ep1["init_state"]) == (0, 0, 1) and 1 <= ep["queries"] <= ep["steps"] <= 8
     if not ep["success"]:
         assert ep["steps"] == 8 and ep["completion_time_s"] is None
     s = result["summary"]["overall"]
-    assert s["episodes"] == 1 and s["success_rate"] in (0.0, 100.0)
-    assert "| all | 1 |" in (tmp_path / "eval" / "results.md").read_text()
-    assert json.loads((tmp_path / "eval" / "results.json").read_text())["summary"] == result["summary"]
+    assert s["episodes"] == 2 and s["success_rate"] in (0.0, 50.0, 100.0)
+    if s["success_rate"] == 0.0:
+        assert s["success_rate_ci95"] == [0.0, 84.2]  # Clopper-Pearson, 0 of 2
+    out = tmp_path / "eval"
+    assert "| all | 2 |" in (out / "results.md").read_text() and (out / "results.png").stat().st_size > 1000
+    assert json.loads((out / "results.json").read_text())["summary"] == result["summary"]
+    # One video (the first episode): a frame per control step plus the start, agentview | wrist side by side.
+    (mp4,) = sorted((out / "videos").iterdir())
+    assert mp4.name == f"task0_init0_{'success' if ep['success'] else 'failure'}.mp4"
+    with av.open(str(mp4)) as c:
+        frames = list(c.decode(video=0))
+    assert len(frames) == ep["steps"] + 1 and (frames[0].width, frames[0].height) == (256, 144)
+    # Killed while writing the second episode: the torn line is dropped and only that episode runs again.
+    log = out / EPISODES_FILE
+    first = log.read_text().splitlines()[0]
+    log.write_text(first + "\n" + '{"task": 0, "init_st')
+    again = evaluate(cfg)
+    assert again["episodes"][0] == ep  # not rerun: even its wall time is the logged one
+    assert {k: v for k, v in again["episodes"][1].items() if k != "wall_s"} == \
+        {k: v for k, v in ep1.items() if k != "wall_s"}  # rerun, deterministic
+    assert again["summary"] == result["summary"] and len(log.read_text().splitlines()) == 2
+    # The same folder with another hold limit would mix two evaluations: refused, naming the file and key.
+    with pytest.raises(ValueError, match=r"eval_run\.json: max_hold differ"):
+        evaluate(EvalConfig(**{**cfg.__dict__, "max_hold": 3}))

@@ -87,25 +87,31 @@ def _frame(ep: dict, t: int, ranges: dict[str, tuple[float, float]]) -> np.ndarr
     return np.concatenate(rows, axis=0)
 
 
-def write_video(ep: dict, path: Path, fps: int) -> Path:
+def write_mp4(frames, path: Path, fps: float) -> Path:
+    """Encodes RGB frames (an iterable of (H, W, 3) uint8) as H.264 MP4; odd sizes are padded to even."""
     import av
 
-    ranges = _depth_ranges(ep)
-    n = len(ep["state"])
-    first = _frame(ep, 0, ranges)
-    h, w = first.shape[0] + first.shape[0] % 2, first.shape[1] + first.shape[1] % 2  # yuv420p needs even sizes
     with av.open(str(path), mode="w") as container:
-        stream = container.add_stream("libx264", rate=fps)
-        stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
-        stream.options = {"crf": "18"}
-        for t in range(n):
-            img = _frame(ep, t, ranges)
+        stream = None
+        for img in frames:
+            if stream is None:
+                h, w = img.shape[0] + img.shape[0] % 2, img.shape[1] + img.shape[1] % 2  # yuv420p: even sizes
+                stream = container.add_stream("libx264", rate=round(fps))
+                stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
+                stream.options = {"crf": "18"}
             img = np.pad(img, ((0, h - img.shape[0]), (0, w - img.shape[1]), (0, 0)))
             for packet in stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")):
                 container.mux(packet)
+        if stream is None:
+            raise ValueError(f"{path}: no frames to write")
         for packet in stream.encode():
             container.mux(packet)
     return path
+
+
+def write_video(ep: dict, path: Path, fps: int) -> Path:
+    ranges = _depth_ranges(ep)
+    return write_mp4((_frame(ep, t, ranges) for t in range(len(ep["state"]))), path, fps)
 
 
 def write_sheet(ep: dict, path: Path, k: int) -> Path:

@@ -63,7 +63,9 @@ def evaluate(
     episodes: Annotated[int, typer.Option(help="Episodes per task (benchmark init states 0..N-1)")] = 10,
     max_steps: Annotated[int | None, typer.Option(help="Override the suite's step limit")] = None,
     max_hold: Annotated[int, typer.Option(help="Most control steps one action is held")] = 20,
-    out: Annotated[Path | None, typer.Option(help="Write results.json and results.md here")] = None,
+    out: Annotated[Path | None, typer.Option(help="Write results.{json,md,png} and the resume log episodes.jsonl "
+                                                  "here (a rerun into it resumes)")] = None,
+    video: Annotated[int, typer.Option(help="Per task, write the first N episodes as MP4 to OUT/videos")] = 0,
 ) -> None:
     """Closed-loop evaluation in LIBERO: success rate and completion time per task."""
     from vla4d_data import sim
@@ -72,7 +74,7 @@ def evaluate(
 
     try:
         result = run(EvalConfig(checkpoint=checkpoint, suite=suite, tasks=tuple(task or ()), episodes=episodes,
-                                max_steps=max_steps, max_hold=max_hold, out=out))
+                                max_steps=max_steps, max_hold=max_hold, out=out, video=video))
     except (ValueError, FileNotFoundError, IndexError, sim.SimError) as err:
         console.print(f"[red]error:[/red] {err}", highlight=False)
         raise typer.Exit(code=2) from None

@@ -8,12 +8,19 @@ holds after any step. Completion time (CT) is the simulated time from the policy
 The policy is asked for an action, holds its command for the predicted duration dt (rounded to control
 steps, at least one, at most ``max_hold`` steps; one step when the model has no dt), checking success after
 every step, then observes again. Rendering happens only when the policy observes (every step for a model
-with frame history), at the training dataset's resolution.
+with frame history, and for episodes recorded as video), at the training dataset's resolution.
+
+With ``out``, every finished episode is appended to ``episodes.jsonl`` at once, so a long evaluation that is
+killed resumes where it stopped (episodes are deterministic: a resumed run reports what an uninterrupted one
+does). ``eval_run.json`` records what the episodes were run with (the checkpoint's hash, suite, step limit,
+hold limit); an ``out`` folder that holds another run's episodes is refused rather than mixed in.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -37,8 +44,17 @@ class EvalConfig:
     episodes: int = 10  # per task: benchmark init states 0..episodes-1 (LIBERO has 50 per task)
     max_steps: int | None = None  # override the suite's step limit (e.g. for a quick check)
     max_hold: int = 20  # most control steps one action is held
-    out: Path | None = None  # write results.json and results.md here
+    out: Path | None = None  # write results.json/.md/.png and episodes.jsonl (the resume log) here
+    video: int = 0  # per task, write the first N episodes as MP4 (agentview | wrist, every control step) to out
     progress: bool = True
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        if self.video < 0:
+            raise ValueError(f"video must be >= 0, got {self.video}")
+        if self.video and self.out is None:
+            raise ValueError("video needs an out folder to write the MP4s to")
 
 
 @dataclass
@@ -52,8 +68,19 @@ class Episode:
     wall_s: float
 
 
+def _video_frame(frames: dict[str, sim.CameraFrame], caption: str) -> np.ndarray:
+    import cv2
+
+    img = np.concatenate([f.rgb for f in frames.values()], axis=1)
+    bar = np.zeros((16, img.shape[1], 3), np.uint8)
+    cv2.putText(bar, caption, (3, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1, cv2.LINE_AA)
+    return np.concatenate([img, bar], axis=0)
+
+
 def run_episode(env: sim.LiberoSim, policy: Policy, task: sim.TaskSpec, init: int, limit: int,
-                max_hold: int) -> Episode:
+                max_hold: int, video: list[np.ndarray] | None = None) -> Episode:
+    """One closed-loop episode from benchmark init state ``init``. With ``video`` (a list), a frame is appended
+    per control step; recording reuses those renders for the policy and does not change what it observes."""
     t0 = time.perf_counter()
     env.reset()
     env.set_init_state(init)
@@ -65,30 +92,55 @@ def run_episode(env: sim.LiberoSim, policy: Policy, task: sim.TaskSpec, init: in
     steps = queries = 0
     success = False
     observed_at = -1
+    now: dict[str, sim.CameraFrame] | None = None  # the renders of the current state, if made
+
+    def look(caption: str) -> dict[str, sim.CameraFrame]:
+        frames = env.render()
+        if video is not None:
+            video.append(_video_frame(frames, f"task {task.index} init {init}  t={steps / FPS:.2f} s  {caption}"))
+        return frames
+
+    if video is not None:
+        now = look("start")
     while steps < limit and not success:
         if observed_at != steps:
-            policy.observe(env.render(), steps / FPS)
+            policy.observe(now if now is not None else env.render(), steps / FPS)
             observed_at = steps
         cmd, dt = policy.act(env.proprio().state().astype(np.float32), task.language)
         queries += 1
         hold = int(np.clip(round(dt * FPS), 1, max_hold)) if policy.cfg.use_dt else 1
-        for _ in range(min(hold, limit - steps)):
+        for k in range(min(hold, limit - steps)):
             env.step(cmd)
             steps += 1
-            if env.check_success():
-                success = True
+            now = None
+            success = env.check_success()
+            if video is not None:
+                now = look(f"hold {k + 1}/{hold}" + ("  SUCCESS" if success else ""))
+            if success:
                 break
             if every_step and steps < limit:
-                policy.observe(env.render(), steps / FPS)
+                policy.observe(now if now is not None else env.render(), steps / FPS)
                 observed_at = steps
     return Episode(task.index, init, success, steps, round(steps / FPS, 3) if success else None, queries,
                    round(time.perf_counter() - t0, 2))
 
 
+def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
+    """Exact binomial confidence interval (percent) for k successes in n episodes."""
+    from scipy.stats import beta
+
+    a = 1.0 - level
+    lo = 0.0 if k == 0 else float(beta.ppf(a / 2, k, n - k + 1))
+    hi = 1.0 if k == n else float(beta.ppf(1 - a / 2, k + 1, n - k))
+    return round(100 * lo, 1), round(100 * hi, 1)
+
+
 def summarize(episodes: list[Episode]) -> dict[str, Any]:
     def block(eps: list[Episode]) -> dict[str, Any]:
         ct = [e.completion_time_s for e in eps if e.success]
-        return {"episodes": len(eps), "success_rate": round(100.0 * sum(e.success for e in eps) / len(eps), 2),
+        k = sum(e.success for e in eps)
+        return {"episodes": len(eps), "success_rate": round(100.0 * k / len(eps), 2),
+                "success_rate_ci95": list(clopper_pearson(k, len(eps))),
                 "completion_time_s": round(float(np.mean(ct)), 3) if ct else None,
                 "queries_per_episode": round(float(np.mean([e.queries for e in eps])), 2)}
 
@@ -99,6 +151,53 @@ def summarize(episodes: list[Episode]) -> dict[str, Any]:
     return {"overall": overall, "tasks": per_task}
 
 
+EPISODES_FILE = "episodes.jsonl"
+RUN_FILE = "eval_run.json"
+
+
+def run_key(cfg: EvalConfig) -> dict[str, Any]:
+    """What an episode's outcome depends on, besides its task and init state (the resume log's identity)."""
+    h = hashlib.sha256()
+    for name in ("policy.json", "model.safetensors"):
+        h.update((cfg.checkpoint / name).read_bytes())
+    return {"checkpoint_sha256": h.hexdigest(), "suite": cfg.suite, "max_steps": cfg.max_steps,
+            "max_hold": cfg.max_hold, "settle_steps": SETTLE_STEPS}
+
+
+def load_done(out: Path, key: dict[str, Any]) -> dict[tuple[int, int], Episode]:
+    """Episodes already run into ``out`` with the same run key; refuses a folder that holds another run's."""
+    run_file, log = out / RUN_FILE, out / EPISODES_FILE
+    if run_file.exists():
+        old = json.loads(run_file.read_text())
+        diff = sorted(k for k in key.keys() | old.keys() if key.get(k) != old.get(k))
+        if diff:
+            raise ValueError(f"{out}: holds the episodes of another evaluation ({run_file}: {', '.join(diff)} "
+                             f"differ); give another --out or delete that folder")
+    elif log.exists():
+        raise ValueError(f"{log}: episodes without {RUN_FILE}; give another --out or delete that folder")
+    done: dict[tuple[int, int], Episode] = {}
+    if log.exists():
+        lines = log.read_text().splitlines(keepends=True)
+        good = []
+        for line in lines:
+            try:
+                ep = Episode(**json.loads(line))
+            except (json.JSONDecodeError, TypeError):
+                break  # a line torn by a kill mid-write: it and anything after it are rerun
+            good.append(line if line.endswith("\n") else line + "\n")
+            done[(ep.task, ep.init_state)] = ep
+        if len(good) != len(lines):
+            log.write_text("".join(good))
+    return done
+
+
+def _append(log: Path, ep: Episode) -> None:
+    with log.open("a") as fh:
+        fh.write(json.dumps(asdict(ep)) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
 def evaluate(cfg: EvalConfig) -> dict[str, Any]:
     """Runs the closed-loop evaluation; returns (and with ``out`` writes) the per-episode results and summary."""
     from tqdm import tqdm
@@ -106,33 +205,87 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
     policy = Policy.load(cfg.checkpoint)
     size = policy.provenance.get("observation_size", [128, 128])
     tasks = [sim.get_task(cfg.suite, t) for t in (cfg.tasks or range(10))]
+    done: dict[tuple[int, int], Episode] = {}
+    if cfg.out is not None:
+        key = run_key(cfg)
+        done = load_done(cfg.out, key)
+        cfg.out.mkdir(parents=True, exist_ok=True)
+        (cfg.out / RUN_FILE).write_text(json.dumps(key, indent=1, sort_keys=True) + "\n")
     episodes: list[Episode] = []
     bar = tqdm(total=len(tasks) * cfg.episodes, desc=f"eval {cfg.suite}", disable=not cfg.progress)
+    resumed = 0
     for task in tasks:
+        todo = [i for i in range(cfg.episodes) if (task.index, i) not in done]
         limit = cfg.max_steps or task.step_limit
-        with sim.LiberoSim(task, sim.SimConfig(cameras=policy.cfg.cameras, height=size[0], width=size[1])) as env:
+        env = (sim.LiberoSim(task, sim.SimConfig(cameras=policy.cfg.cameras, height=size[0], width=size[1]))
+               if todo else None)
+        try:
             for i in range(cfg.episodes):
-                episodes.append(run_episode(env, policy, task, i, limit, cfg.max_hold))
-                ok = sum(e.success for e in episodes)
-                bar.set_postfix(success=f"{ok}/{len(episodes)}")
+                if (task.index, i) in done:
+                    ep = done[(task.index, i)]
+                    resumed += 1
+                else:
+                    video = [] if i < cfg.video else None
+                    ep = run_episode(env, policy, task, i, limit, cfg.max_hold, video)
+                    if cfg.out is not None:
+                        _append(cfg.out / EPISODES_FILE, ep)
+                    if video:
+                        from vla4d_data.preview import write_mp4
+
+                        (cfg.out / "videos").mkdir(exist_ok=True)
+                        name = f"task{task.index}_init{i}_{'success' if ep.success else 'failure'}.mp4"
+                        write_mp4(video, cfg.out / "videos" / name, FPS)
+                episodes.append(ep)
+                bar.set_postfix(success=f"{sum(e.success for e in episodes)}/{len(episodes)}", resumed=resumed)
                 bar.update(1)
+        finally:
+            if env is not None:
+                env.close()
     bar.close()
     result = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
               "summary": summarize(episodes), "episodes": [asdict(e) for e in episodes]}
     if cfg.out is not None:
-        cfg.out.mkdir(parents=True, exist_ok=True)
         (cfg.out / "results.json").write_text(json.dumps(result, indent=1) + "\n")
         (cfg.out / "results.md").write_text(format_markdown(result))
+        plot(result, cfg.out / "results.png")
     return result
 
 
 def format_markdown(result: dict[str, Any]) -> str:
     s = result["summary"]
     lines = [f"# Closed-loop evaluation: {result['config']['checkpoint']} on {result['config']['suite']}", "",
-             "| task | episodes | success rate (%) | completion time (s) | policy calls / episode |", "|---|---|---|---|---|"]
-    for t, b in s["tasks"].items():
-        lines.append(f"| {t} | {b['episodes']} | {b['success_rate']} | {b['completion_time_s']} | "
+             "| task | episodes | success rate (%) | 95% interval (%) | completion time (s) | policy calls / episode |",
+             "|---|---|---|---|---|---|"]
+    rows = [*s["tasks"].items(), ("all", s["overall"])]
+    for t, b in rows:
+        lo, hi = b["success_rate_ci95"]
+        lines.append(f"| {t} | {b['episodes']} | {b['success_rate']} | {lo}-{hi} | {b['completion_time_s']} | "
                      f"{b['queries_per_episode']} |")
-    o = s["overall"]
-    lines.append(f"| all | {o['episodes']} | {o['success_rate']} | {o['completion_time_s']} | {o['queries_per_episode']} |")
     return "\n".join(lines) + "\n"
+
+
+def plot(result: dict[str, Any], path: Path) -> Path:
+    """Per-task success rate (with its 95% interval) and completion time, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = result["summary"]["tasks"]
+    names = list(tasks)
+    x = np.arange(len(names))
+    sr = np.array([tasks[t]["success_rate"] for t in names])
+    ci = np.array([tasks[t]["success_rate_ci95"] for t in names]).reshape(-1, 2)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(max(6.0, 1.0 * len(names) + 3), 3.2), constrained_layout=True)
+    a1.bar(x, sr, color="tab:blue")
+    a1.errorbar(x, sr, yerr=np.stack([sr - ci[:, 0], ci[:, 1] - sr]), fmt="none", ecolor="k", capsize=3, lw=1)
+    a1.set_xticks(x, names), a1.set_ylim(0, 100), a1.set_xlabel("task"), a1.set_ylabel("success rate (%)")
+    o = result["summary"]["overall"]
+    a1.set_title(f"{result['config']['suite']}: {o['success_rate']}% of {o['episodes']} episodes")
+    ct = [tasks[t]["completion_time_s"] for t in names]
+    a2.bar(x, [c or 0 for c in ct], color="tab:green")
+    a2.set_xticks(x, names), a2.set_xlabel("task"), a2.set_ylabel("completion time of successes (s)")
+    a2.set_title(f"mean {o['completion_time_s']} s" if o["completion_time_s"] is not None else "no successes")
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
