@@ -186,6 +186,43 @@ def test_train_learns_saves_and_reloads_deterministically(chunked, tmp_path):
 
 
 @pytest.mark.slow
+def test_interrupted_training_resumes_to_the_same_weights(chunked, tmp_path, monkeypatch):
+    """Killed after its step-20 state was saved, a rerun continues from step 20 and ends byte-identical to an
+    uninterrupted run; a saved state of another config is refused, naming the file and what differs."""
+    from vla4d_model import train as train_mod
+    from vla4d_model.train import STATE_FILE, TrainConfig, train
+
+    cfg = TrainConfig(dataset=chunked, out=tmp_path / "full", model=ModelConfig(**SMALL), cache=tmp_path / "cache",
+                      steps=30, batch_size=4, lr=3e-3, warmup=5, save_every=10, val_episodes=1, val_every=10,
+                      threads=1, progress=False)
+    full = train(cfg)
+    assert not (tmp_path / "full" / STATE_FILE).exists() and full["resumed_at_step"] == 0
+
+    real, calls = train_mod.action_loss, [0]
+
+    def dies_in_step_25(*args, **kwargs):
+        calls[0] += 1
+        if calls[0] == 25 + 2:  # + the two validations (after steps 10 and 20) that also compute the loss
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(train_mod, "action_loss", dies_in_step_25)
+    cut = TrainConfig(**{**cfg.__dict__, "out": tmp_path / "cut"})
+    with pytest.raises(KeyboardInterrupt):
+        train(cut)
+    assert torch.load(tmp_path / "cut" / STATE_FILE, weights_only=False)["step"] == 20
+    assert not (tmp_path / "cut" / "model.safetensors").exists()  # nothing that looks like a finished policy
+    monkeypatch.setattr(train_mod, "action_loss", real)
+    with pytest.raises(ValueError, match=r"train_state\.pt: the saved state of another training run \(lr differ"):
+        train(TrainConfig(**{**cut.__dict__, "lr": 1e-3}))
+    resumed = train(cut)
+    assert resumed["resumed_at_step"] == 20 and not (tmp_path / "cut" / STATE_FILE).exists()
+    assert (tmp_path / "cut" / "model.safetensors").read_bytes() == (tmp_path / "full" / "model.safetensors").read_bytes()
+    logs = [json.loads((tmp_path / d / "train_log.json").read_text()) for d in ("full", "cut")]
+    assert logs[0]["train"] == logs[1]["train"] and logs[0]["val"] == logs[1]["val"]
+
+
+@pytest.mark.slow
 def test_closed_loop_episode_in_libero(chunked, tmp_path):
     """A trained checkpoint acts in the real environment: LIBERO's protocol runs and reports SR and CT; a killed
     evaluation resumes from its episode log to the same results; an out folder of another run is refused."""

@@ -35,8 +35,11 @@ def train(
     dt_label: Annotated[str, typer.Option(help="time_left (in the frame's chunk) or dt (the chunk's)")] = "time_left",
     cache: Annotated[Path | None, typer.Option(help="Feature cache (default <dataset>.cache-<size>px)")] = None,
     threads: Annotated[int | None, typer.Option(help="torch CPU threads")] = None,
+    save_every: Annotated[int, typer.Option(help="Steps between resumable states (OUT/train_state.pt; 0: none)")] = 500,
 ) -> None:
-    """Train on a chunked dataset; writes model.safetensors, policy.json, train_log.json and loss.png."""
+    """Train on a chunked dataset; writes model.safetensors, policy.json, train_log.json and loss.png.
+
+    A killed run started again with the same options continues from its last saved state."""
     from vla4d_model.config import ModelConfig
     from vla4d_model.data import DatasetError
     from vla4d_model.train import TrainConfig
@@ -46,7 +49,8 @@ def train(
         model = ModelConfig(image_size=image_size, width=width, layers=layers, history=history, fusion=fusion,
                             spatial=spatial, temporal=temporal, proprio=proprio, use_dt=use_dt, dt_label=dt_label)
         summary = run(TrainConfig(dataset=dataset, out=out, model=model, cache=cache, steps=steps,
-                                  batch_size=batch_size, lr=lr, seed=seed, val_episodes=val_episodes, threads=threads))
+                                  batch_size=batch_size, lr=lr, seed=seed, val_episodes=val_episodes, threads=threads,
+                                  save_every=save_every))
     except (ValueError, DatasetError, FileNotFoundError) as err:
         console.print(f"[red]error:[/red] {err}", highlight=False)
         raise typer.Exit(code=2) from None

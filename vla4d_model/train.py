@@ -5,11 +5,17 @@ and runs AdamW with a cosine schedule on the L1 action loss, with a progress bar
 (``loss.png``), a JSON log and a final summary. The same dataset, config and seed give the same weights
 (seeded initialisation and sampling, deterministic CPU kernels, single-process data loading).
 Episodes can be held out for validation (``val_episodes``), evaluated every ``val_every`` steps.
+
+Long runs resume: every ``save_every`` steps the whole training state (weights, optimiser, step, log, RNG) is
+written to ``<out>/train_state.pt`` (atomically), and a run started again with the same config continues from
+it, ending with the same bytes as an uninterrupted run (tested). A state of another config is refused; the file
+is removed when training completes.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -39,6 +45,7 @@ class TrainConfig:
     val_episodes: int = 0  # the last N episodes are held out for validation
     val_every: int = 200
     threads: int | None = None  # torch CPU threads (None: torch's default)
+    save_every: int = 500  # steps between resumable training states (0: none)
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -48,6 +55,8 @@ class TrainConfig:
             object.__setattr__(self, "cache", Path(self.cache))
         if self.steps < 1 or self.batch_size < 1:
             raise ValueError(f"steps and batch_size must be >= 1, got {self.steps}, {self.batch_size}")
+        if self.save_every < 0:
+            raise ValueError(f"save_every must be >= 0, got {self.save_every}")
 
     @property
     def cache_dir(self) -> Path:
@@ -76,6 +85,36 @@ def _evaluate(policy: Policy, data: Samples, batch_size: int) -> dict[str, float
             n += len(b["target"])
     policy.model.train()
     return {k: round(v / n, 5) for k, v in sums.items()}
+
+
+STATE_FILE = "train_state.pt"
+
+
+def _state_key(cfg: TrainConfig, cache: Path) -> dict[str, Any]:
+    """What the training trajectory depends on: a saved state resumes only a run with the same key."""
+    keep = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()
+            if k not in ("out", "cache", "threads", "save_every", "progress", "dataset")}
+    return {**keep, "cache": json.loads((cache / "meta.json").read_text())["key"]}
+
+
+def _load_state(path: Path, key: dict[str, Any]) -> dict[str, Any] | None:
+    if not path.exists():
+        return None
+    state = torch.load(path, weights_only=False)
+    if state.get("key") != key:
+        old = state.get("key", {})
+        diff = sorted(k for k in key.keys() | old.keys() if key.get(k) != old.get(k))
+        raise ValueError(f"{path}: the saved state of another training run ({', '.join(diff)} differ); delete it "
+                         f"to start over, or train into another --out")
+    return state
+
+
+def _save_state(path: Path, state: dict[str, Any]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(state, tmp)
+    with open(tmp, "rb") as fh:
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
 
 
 def plot_losses(log: dict[str, Any], path: Path) -> None:
@@ -129,13 +168,23 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     opt = torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay}, {"params": other,
                              "weight_decay": 0.0}], lr=cfg.lr)
     gen = torch.Generator().manual_seed(cfg.seed)
-    sampler = torch.utils.data.RandomSampler(data, replacement=True, num_samples=cfg.steps * cfg.batch_size,
-                                             generator=gen)
-    loader = torch.utils.data.DataLoader(data, batch_size=cfg.batch_size, sampler=sampler, drop_last=True)
+    order = list(torch.utils.data.RandomSampler(data, replacement=True, num_samples=cfg.steps * cfg.batch_size,
+                                                generator=gen))
     log: dict[str, Any] = {"dataset_name": cfg.dataset.name, "train": [], "val": []}
     window: list[dict[str, float]] = []
-    bar = tqdm(total=cfg.steps, desc="train", disable=not cfg.progress)
-    for step, b in enumerate(loader):
+    start, wall_before = 0, 0.0
+    state_path, key = cfg.out / STATE_FILE, _state_key(cfg, cache)
+    saved = _load_state(state_path, key)
+    if saved is not None:
+        model.load_state_dict(saved["model"])
+        opt.load_state_dict(saved["opt"])
+        torch.set_rng_state(saved["torch_rng"])
+        start, log, window, wall_before = saved["step"], saved["log"], saved["window"], saved["wall_s"]
+    bar = tqdm(total=cfg.steps, initial=start, desc="train" + (f" (resumed at step {start})" if start else ""),
+               disable=not cfg.progress)
+    for step in range(start, cfg.steps):
+        b = torch.utils.data.default_collate([data[i] for i in order[step * cfg.batch_size:
+                                                                     (step + 1) * cfg.batch_size]])
         for g in opt.param_groups:
             g["lr"] = _lr_at(step, cfg)
         pred = model(b["images"], b["points"], b["times"], b["state"], b["words"])
@@ -153,8 +202,13 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         if val is not None and ((step + 1) % cfg.val_every == 0 or step + 1 == cfg.steps):
             log["val"].append({"step": step + 1, **_evaluate(policy, val, cfg.batch_size)})
         bar.update(1)
+        if cfg.save_every and (step + 1) % cfg.save_every == 0 and step + 1 < cfg.steps:
+            cfg.out.mkdir(parents=True, exist_ok=True)
+            _save_state(state_path, {"key": key, "step": step + 1, "model": model.state_dict(),
+                                     "opt": opt.state_dict(), "torch_rng": torch.get_rng_state(), "log": log,
+                                     "window": window, "wall_s": wall_before + time.perf_counter() - t0})
     bar.close()
-    wall = time.perf_counter() - t0
+    wall = wall_before + time.perf_counter() - t0
     meta = json.loads((cache / "meta.json").read_text())
     summary = {
         "steps": cfg.steps, "batch_size": cfg.batch_size, "parameters": count_parameters(model),
@@ -162,7 +216,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         "episodes": {"train": len(train_eps), "val": len(val_eps)}, "tasks": len(meta["tasks"]),
         "first_loss": log["train"][0]["total"], "final_loss": log["train"][-1]["total"],
         "final_val": log["val"][-1] if log["val"] else None, "wall_s": round(wall, 1),
-        "samples_per_s": round(cfg.steps * cfg.batch_size / wall, 1),
+        "samples_per_s": round(cfg.steps * cfg.batch_size / wall, 1), "resumed_at_step": start,
     }
     info = json.loads((cfg.dataset / "meta" / "info.json").read_text())
     from vla4d_data import constants as C
@@ -173,9 +227,10 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         "observation_size": list(info["features"][C.image_key(cfg.model.cameras[0])]["shape"][:2]),
         "train_config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items() if k != "model"},
         "versions": {**package_versions(), "torch": torch.__version__},
-        "summary": {k: v for k, v in summary.items() if k not in ("wall_s", "samples_per_s")},
+        "summary": {k: v for k, v in summary.items() if k not in ("wall_s", "samples_per_s", "resumed_at_step")},
     }
     policy.save(cfg.out)
     (cfg.out / "train_log.json").write_text(json.dumps({"summary": summary, **log}, indent=1) + "\n")
     plot_losses(log, cfg.out / "loss.png")
+    state_path.unlink(missing_ok=True)  # complete: the policy is the result
     return summary
