@@ -186,6 +186,37 @@ def test_train_learns_saves_and_reloads_deterministically(chunked, tmp_path):
 
 
 @pytest.mark.slow
+def test_interrupted_cache_build_resumes_to_the_same_arrays(chunked, tmp_path, monkeypatch):
+    """A feature-cache build killed mid-way leaves only a .partial folder and, rerun, decodes just the frames
+    it had not written, ending with the same arrays as an uninterrupted build."""
+    from vla4d_model import data as data_mod
+
+    cfg = ModelConfig(**SMALL)
+    whole = data_mod.build_cache(chunked, tmp_path / "whole", cfg, progress=False)
+    monkeypatch.setattr(data_mod, "PROGRESS_EVERY", 5)
+    real, calls = data_mod.view_inputs, [0]
+
+    def counting(*args, **kwargs):
+        calls[0] += 1
+        if calls[0] == 2 * 15 + 1:  # two views per frame: dies in frame 15, after the checkpoint at 15
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(data_mod, "view_inputs", counting)
+    with pytest.raises(KeyboardInterrupt):
+        data_mod.build_cache(chunked, tmp_path / "cut", cfg, progress=False)
+    assert not (tmp_path / "cut").exists()
+    assert json.loads((tmp_path / "cut.partial" / "progress.json").read_text())["done"] == 15
+    calls[0] = -10**6  # no more interruptions; count the resumed run's decodes
+    data_mod.build_cache(chunked, tmp_path / "cut", cfg, progress=False)
+    assert calls[0] + 10**6 == 2 * (26 - 15) and not (tmp_path / "cut.partial").exists()
+    names = sorted(p.name for p in whole.iterdir())
+    assert names == sorted(p.name for p in (tmp_path / "cut").iterdir()) and "progress.json" not in names
+    for name in names:  # the arrays and meta.json (same dataset, same key), byte for byte
+        assert (whole / name).read_bytes() == (tmp_path / "cut" / name).read_bytes(), name
+
+
+@pytest.mark.slow
 def test_interrupted_training_resumes_to_the_same_weights(chunked, tmp_path, monkeypatch):
     """Killed after its step-20 state was saved, a rerun continues from step 20 and ends byte-identical to an
     uninterrupted run; a saved state of another config is refused, naming the file and what differs."""

@@ -5,7 +5,9 @@ in order, by ``lerobot.datasets.LeRobotDataset`` (depth in metres) and kept in a
 resized images, the per-patch world points (:mod:`vla4d_model.features`), proprioception, time and the action
 targets. The cache is a folder of ``.npy`` arrays (memory-mapped at training time) written as ``<cache>.partial``
 and renamed when complete; its ``meta.json`` records the dataset's fingerprint and the preprocessing, and a
-cache that does not match the dataset or the model's inputs is rebuilt rather than used.
+cache that does not match the dataset or the model's inputs is rebuilt rather than used. A build that is killed
+resumes: every ``PROGRESS_EVERY`` frames the arrays are flushed and ``<cache>.partial/progress.json`` records how
+many frames are written, and the next build of the same dataset and preprocessing continues from there.
 
 Targets per frame (VLA-4D's A = [dx, dtheta, grip, dt]): the spatial part and gripper are its chunk's command
 (``annotate.labels.chunk_actions``: the mean recorded delta over the chunk, the chunk's gripper command),
@@ -33,6 +35,7 @@ from vla4d_model.config import ModelConfig
 from vla4d_model.features import view_inputs
 
 CACHE_VERSION = 1
+PROGRESS_EVERY = 1000  # frames between two resumable points of a cache build
 ARRAYS = ("images", "points", "state", "timestamp", "episode", "task", "command", "time_left", "chunk_dt")
 
 
@@ -88,21 +91,37 @@ def build_cache(root: str | Path, cache: str | Path, cfg: ModelConfig, workers: 
     if (cache / "meta.json").is_file() and json.loads((cache / "meta.json").read_text()).get("key") == key:
         return cache
     partial = cache.with_name(cache.name + ".partial")
-    if partial.exists():
-        shutil.rmtree(partial)
-    partial.mkdir(parents=True)
     ds = LeRobotDataset("vla4d/train", root=root, depth_output_unit="m", return_uint8=True)
     n, v, s, g2 = len(ds), len(cfg.cameras), cfg.image_size, cfg.grid**2
-    arr = {
-        "images": np.lib.format.open_memmap(partial / "images.npy", "w+", np.uint8, (n, v, 3, s, s)),
-        "points": np.lib.format.open_memmap(partial / "points.npy", "w+", np.float32, (n, v, g2, 3)),
-    }
-    small = {"state": np.zeros((n, C.STATE_DIM), np.float32), "timestamp": np.zeros(n, np.float32),
-             "episode": np.zeros(n, np.int64), "task": np.zeros(n, np.int64), "action": np.zeros((n, 7), np.float32),
-             "start": np.zeros(n, bool), "time_left": np.zeros(n, np.float32), "chunk_dt": np.zeros(n, np.float32)}
-    tasks: dict[int, str] = {}
-    loader = torch.utils.data.DataLoader(ds, batch_size=None, shuffle=False, num_workers=workers)
-    for i, item in enumerate(tqdm(loader, total=n, desc=f"cache {root.name}", disable=not progress)):
+    shapes = {"images": ((n, v, 3, s, s), np.uint8), "points": ((n, v, g2, 3), np.float32),
+              "state": ((n, C.STATE_DIM), np.float32), "timestamp": ((n,), np.float32), "episode": ((n,), np.int64),
+              "task": ((n,), np.int64), "action": ((n, 7), np.float32), "start": ((n,), bool),
+              "time_left": ((n,), np.float32), "chunk_dt": ((n,), np.float32)}
+    progress_file = partial / "progress.json"
+    done, tasks = 0, {}
+    if progress_file.is_file():
+        record = json.loads(progress_file.read_text())
+        if record.get("key") == key and record.get("frames") == n:
+            done, tasks = int(record["done"]), {int(k): t for k, t in record["tasks"].items()}
+    if done == 0:
+        if partial.exists():
+            shutil.rmtree(partial)
+        partial.mkdir(parents=True)
+    arr = {name: np.lib.format.open_memmap(partial / f"{name}.npy", "w+" if done == 0 else "r+", dtype, shape)
+           for name, (shape, dtype) in shapes.items()}
+
+    def checkpoint(upto: int) -> None:
+        for a in arr.values():
+            a.flush()
+        tmp = progress_file.with_name("progress.json.tmp")
+        tmp.write_text(json.dumps({"key": key, "frames": n, "done": upto, "tasks": tasks}))
+        tmp.replace(progress_file)
+
+    todo = torch.utils.data.Subset(ds, range(done, n))
+    loader = torch.utils.data.DataLoader(todo, batch_size=None, shuffle=False, num_workers=workers)
+    bar = tqdm(loader, total=n, initial=done, desc=f"cache {root.name}" + (f" (resumed at {done})" if done else ""),
+               disable=not progress)
+    for i, item in enumerate(bar, start=done):
         for c, cam in enumerate(cfg.cameras):
             rgb = item[C.image_key(cam)]
             rgb = rgb if rgb.dtype == torch.uint8 else (rgb * 255).round().clamp(0, 255).to(torch.uint8)
@@ -110,15 +129,20 @@ def build_cache(root: str | Path, cache: str | Path, cfg: ModelConfig, workers: 
             img, pts = view_inputs(rgb.permute(1, 2, 0).numpy(), depth, item[C.intrinsics_key(cam)].numpy(),
                                    item[C.extrinsics_key(cam)].numpy(), s, cfg.grid)
             arr["images"][i, c], arr["points"][i, c] = img, pts
-        small["state"][i] = item[C.OBS_STATE].numpy()
-        small["timestamp"][i] = float(item[C.TIMESTAMP])
-        small["episode"][i] = int(item["episode_index"])
-        small["task"][i] = int(item["task_index"])
-        small["action"][i] = item[C.ACTION].numpy()
-        small["start"][i] = bool(item[K.CHUNK_START])
-        small["time_left"][i] = float(item[K.CHUNK_TIME_LEFT])
-        small["chunk_dt"][i] = float(item[K.CHUNK_DT])
+        arr["state"][i] = item[C.OBS_STATE].numpy()
+        arr["timestamp"][i] = float(item[C.TIMESTAMP])
+        arr["episode"][i] = int(item["episode_index"])
+        arr["task"][i] = int(item["task_index"])
+        arr["action"][i] = item[C.ACTION].numpy()
+        arr["start"][i] = bool(item[K.CHUNK_START])
+        arr["time_left"][i] = float(item[K.CHUNK_TIME_LEFT])
+        arr["chunk_dt"][i] = float(item[K.CHUNK_DT])
         tasks[int(item["task_index"])] = item[C.TASK]
+        if (i + 1) % PROGRESS_EVERY == 0 and i + 1 < n:
+            checkpoint(i + 1)
+    bar.close()
+    small = {name: np.array(arr[name]) for name in ("state", "timestamp", "episode", "task", "action", "start",
+                                                      "time_left", "chunk_dt")}
     command = np.zeros((n, 7), np.float32)
     fps = float(info["fps"])
     for ep in np.unique(small["episode"]):
@@ -130,12 +154,15 @@ def build_cache(root: str | Path, cache: str | Path, cfg: ModelConfig, workers: 
             raise DatasetError(f"{root}: episode {int(ep)}, key {K.CHUNK_START}: {err}") from err
         chunk_of = np.searchsorted(starts, np.arange(rows.size), side="right") - 1
         command[rows] = per_chunk[chunk_of, :7]
-    for name in ("state", "timestamp", "episode", "task", "time_left", "chunk_dt"):
-        np.save(partial / f"{name}.npy", small[name])
     np.save(partial / "command.npy", command)
     for a in arr.values():
         a.flush()
-    meta = {"key": key, "dataset": str(root), "frames": n, "fps": fps, "episodes": int(np.unique(small["episode"]).size),
+    n_episodes = int(np.unique(small["episode"]).size)
+    arr.clear()  # closes the memory maps
+    for name in ("action", "start"):  # only needed to build the commands
+        (partial / f"{name}.npy").unlink()
+    progress_file.unlink(missing_ok=True)
+    meta = {"key": key, "dataset": str(root), "frames": n, "fps": fps, "episodes": n_episodes,
             "tasks": [tasks[k] for k in sorted(tasks)], "task_indices": sorted(tasks)}
     (partial / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")  # last: marks the cache complete
     if cache.exists():
