@@ -256,7 +256,8 @@ def test_interrupted_training_resumes_to_the_same_weights(chunked, tmp_path, mon
 @pytest.mark.slow
 def test_closed_loop_episode_in_libero(chunked, tmp_path):
     """A trained checkpoint acts in the real environment: LIBERO's protocol runs and reports SR and CT; a killed
-    evaluation resumes from its episode log to the same results; an out folder of another run is refused."""
+    evaluation resumes from its episode log to the same results; 2 worker processes give the same episodes;
+    an out folder of another run is refused."""
     import av
 
     from vla4d_model.evaluate import EPISODES_FILE, EvalConfig, evaluate
@@ -293,6 +294,10 @@ def test_closed_loop_episode_in_libero(chunked, tmp_path):
     assert {k: v for k, v in again["episodes"][1].items() if k != "wall_s"} == \
         {k: v for k, v in ep1.items() if k != "wall_s"}  # rerun, deterministic
     assert again["summary"] == result["summary"] and len(log.read_text().splitlines()) == 2
+    # Two worker processes (one episode each): the same episodes as one process.
+    par = evaluate(EvalConfig(**{**cfg.__dict__, "out": tmp_path / "eval2", "video": 0, "workers": 2}))
+    no_wall = lambda eps: [{k: v for k, v in e.items() if k != "wall_s"} for e in eps]
+    assert no_wall(par["episodes"]) == no_wall(result["episodes"]) and par["summary"] == result["summary"]
     # The same folder with another hold limit would mix two evaluations: refused, naming the file and key.
     with pytest.raises(ValueError, match=r"eval_run\.json: max_hold differ"):
         evaluate(EvalConfig(**{**cfg.__dict__, "max_hold": 3}))

@@ -70,6 +70,8 @@ def evaluate(
     out: Annotated[Path | None, typer.Option(help="Write results.{json,md,png} and the resume log episodes.jsonl "
                                                   "here (a rerun into it resumes)")] = None,
     video: Annotated[int, typer.Option(help="Per task, write the first N episodes as MP4 to OUT/videos")] = 0,
+    workers: Annotated[int, typer.Option(help="Processes running episodes (0: one per CPU); results do not "
+                                              "depend on it")] = 1,
 ) -> None:
     """Closed-loop evaluation in LIBERO: success rate and completion time per task."""
     from vla4d_data import sim
@@ -78,7 +80,8 @@ def evaluate(
 
     try:
         result = run(EvalConfig(checkpoint=checkpoint, suite=suite, tasks=tuple(task or ()), episodes=episodes,
-                                max_steps=max_steps, max_hold=max_hold, out=out, video=video))
+                                max_steps=max_steps, max_hold=max_hold, out=out, video=video,
+                                workers=workers))
     except (ValueError, FileNotFoundError, IndexError, sim.SimError) as err:
         console.print(f"[red]error:[/red] {err}", highlight=False)
         raise typer.Exit(code=2) from None

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from vla4d_data import sim
+from vla4d_data import procs, sim
 from vla4d_model.policy import Policy
 
 FPS = 20.0  # LIBERO's control rate
@@ -46,6 +46,7 @@ class EvalConfig:
     max_hold: int = 20  # most control steps one action is held
     out: Path | None = None  # write results.json/.md/.png and episodes.jsonl (the resume log) here
     video: int = 0  # per task, write the first N episodes as MP4 (agentview | wrist, every control step) to out
+    workers: int = 1  # processes running episodes (0: one per CPU)
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -53,6 +54,8 @@ class EvalConfig:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
         if self.video < 0:
             raise ValueError(f"video must be >= 0, got {self.video}")
+        if self.workers < 0:
+            raise ValueError(f"workers must be >= 0, got {self.workers}")
         if self.video and self.out is None:
             raise ValueError("video needs an out folder to write the MP4s to")
 
@@ -198,50 +201,111 @@ def _append(log: Path, ep: Episode) -> None:
         os.fsync(fh.fileno())
 
 
+class Runner:
+    """Runs episodes of one checkpoint, keeping the environment of the last task it ran (one per process)."""
+
+    def __init__(self, checkpoint: Path, suite: str, max_steps: int | None, max_hold: int) -> None:
+        self.policy = Policy.load(checkpoint)
+        self.size = self.policy.provenance.get("observation_size", [128, 128])
+        self.suite, self.max_steps, self.max_hold = suite, max_steps, max_hold
+        self.env: sim.LiberoSim | None = None
+        self.task: sim.TaskSpec | None = None
+
+    def run(self, task_index: int, init: int, video_dir: Path | None = None) -> Episode:
+        """One episode; with ``video_dir``, also its MP4 (``task<T>_init<I>_<success|failure>.mp4``)."""
+        if self.task is None or self.task.index != task_index:
+            self.close()
+            self.task = sim.get_task(self.suite, task_index)
+            self.env = sim.LiberoSim(self.task, sim.SimConfig(cameras=self.policy.cfg.cameras, height=self.size[0],
+                                                              width=self.size[1]))
+        video: list[np.ndarray] | None = [] if video_dir is not None else None
+        ep = run_episode(self.env, self.policy, self.task, init, self.max_steps or self.task.step_limit,
+                         self.max_hold, video)
+        if video_dir is not None:
+            from vla4d_data.preview import write_mp4
+
+            video_dir.mkdir(parents=True, exist_ok=True)
+            write_mp4(video, video_dir / f"task{task_index}_init{init}_{'success' if ep.success else 'failure'}.mp4",
+                      FPS)
+        return ep
+
+    def close(self) -> None:
+        if self.env is not None:
+            self.env.close()
+        self.env = self.task = None
+
+
+_RUNNER: Runner | None = None  # a pool worker's runner
+
+
+def _init_worker(parent: int, args: tuple) -> None:
+    import torch
+
+    procs.die_with_parent(parent)
+    procs.set_gl_threads(1)  # one llvmpipe thread per process, as vla4d build's workers
+    torch.set_num_threads(1)
+    global _RUNNER
+    _RUNNER = Runner(*args)
+
+
+def _run_in_worker(task_index: int, init: int, video_dir: Path | None) -> Episode:
+    assert _RUNNER is not None
+    return _RUNNER.run(task_index, init, video_dir)
+
+
 def evaluate(cfg: EvalConfig) -> dict[str, Any]:
-    """Runs the closed-loop evaluation; returns (and with ``out`` writes) the per-episode results and summary."""
+    """Runs the closed-loop evaluation; returns (and with ``out`` writes) the per-episode results and summary.
+
+    Episodes run in ``workers`` processes (1: in this process); each is deterministic, so the results do not
+    depend on the worker count or on resuming."""
     from tqdm import tqdm
 
-    policy = Policy.load(cfg.checkpoint)
-    size = policy.provenance.get("observation_size", [128, 128])
     tasks = [sim.get_task(cfg.suite, t) for t in (cfg.tasks or range(10))]
+    Policy.load(cfg.checkpoint)  # a bad checkpoint fails here, before any environment is built
     done: dict[tuple[int, int], Episode] = {}
     if cfg.out is not None:
         key = run_key(cfg)
         done = load_done(cfg.out, key)
         cfg.out.mkdir(parents=True, exist_ok=True)
         (cfg.out / RUN_FILE).write_text(json.dumps(key, indent=1, sort_keys=True) + "\n")
-    episodes: list[Episode] = []
-    bar = tqdm(total=len(tasks) * cfg.episodes, desc=f"eval {cfg.suite}", disable=not cfg.progress)
-    resumed = 0
-    for task in tasks:
-        todo = [i for i in range(cfg.episodes) if (task.index, i) not in done]
-        limit = cfg.max_steps or task.step_limit
-        env = (sim.LiberoSim(task, sim.SimConfig(cameras=policy.cfg.cameras, height=size[0], width=size[1]))
-               if todo else None)
-        try:
-            for i in range(cfg.episodes):
-                if (task.index, i) in done:
-                    ep = done[(task.index, i)]
-                    resumed += 1
-                else:
-                    video = [] if i < cfg.video else None
-                    ep = run_episode(env, policy, task, i, limit, cfg.max_hold, video)
-                    if cfg.out is not None:
-                        _append(cfg.out / EPISODES_FILE, ep)
-                    if video:
-                        from vla4d_data.preview import write_mp4
+    wanted = [(t.index, i) for t in tasks for i in range(cfg.episodes)]
+    results = {k: done[k] for k in wanted if k in done}
+    todo = [k for k in wanted if k not in done]
+    videos = cfg.out / "videos" if cfg.out is not None else None
+    bar = tqdm(total=len(wanted), initial=len(results), desc=f"eval {cfg.suite}", disable=not cfg.progress)
 
-                        (cfg.out / "videos").mkdir(exist_ok=True)
-                        name = f"task{task.index}_init{i}_{'success' if ep.success else 'failure'}.mp4"
-                        write_mp4(video, cfg.out / "videos" / name, FPS)
-                episodes.append(ep)
-                bar.set_postfix(success=f"{sum(e.success for e in episodes)}/{len(episodes)}", resumed=resumed)
-                bar.update(1)
+    def finished(k: tuple[int, int], ep: Episode) -> None:
+        results[k] = ep
+        if cfg.out is not None:
+            _append(cfg.out / EPISODES_FILE, ep)
+        bar.set_postfix(success=f"{sum(e.success for e in results.values())}/{len(results)}",
+                        resumed=len(wanted) - len(todo))
+        bar.update(1)
+
+    args = (cfg.checkpoint, cfg.suite, cfg.max_steps, cfg.max_hold)
+    workers = min(cfg.workers or procs.cpu_count(), max(len(todo), 1))
+    if workers <= 1:
+        runner = Runner(*args)
+        try:
+            for t, i in todo:
+                finished((t, i), runner.run(t, i, videos if i < cfg.video else None))
         finally:
-            if env is not None:
-                env.close()
+            runner.close()
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                                 initargs=(os.getpid(), args)) as pool:
+            futures = {pool.submit(_run_in_worker, t, i, videos if i < cfg.video else None): (t, i) for t, i in todo}
+            try:
+                for fut in as_completed(futures):
+                    finished(futures[fut], fut.result())
+            except BaseException:
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
     bar.close()
+    episodes = [results[k] for k in wanted]
     result = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
               "summary": summarize(episodes), "episodes": [asdict(e) for e in episodes]}
     if cfg.out is not None:
