@@ -95,6 +95,16 @@ def test_patch_points_of_a_camera_looking_down_at_a_table():
     assert img.shape == (3, 64, 64) and img.dtype == np.uint8
 
 
+def test_validation_episodes_last_or_spread_over_a_suites_tasks():
+    from vla4d_model.train import pick_validation
+
+    suite = list(range(500))  # 10 tasks x 50 episodes, in task order as vla4d build merges them
+    assert pick_validation(suite, 10, "last") == list(range(490, 500))  # all of task 9
+    spread = pick_validation(suite, 10, "spread")
+    assert sorted({e // 50 for e in spread}) == list(range(10)) and len(set(spread)) == 10  # one per task
+    assert pick_validation(suite, 0, "spread") == [] and pick_validation([3, 7], 2, "spread") == [3, 7]
+
+
 def test_normalizer_and_vocab_round_trip():
     rng = np.random.default_rng(0)
     cmd = np.c_[rng.normal(0, 0.3, (50, 6)), np.where(rng.random(50) > 0.5, 1.0, -1.0)]

@@ -22,7 +22,8 @@ def train(
     batch_size: Annotated[int, typer.Option(help="Samples per step")] = 32,
     lr: Annotated[float, typer.Option(help="Peak learning rate (AdamW, cosine)")] = 3e-4,
     seed: Annotated[int, typer.Option(help="Seed of initialisation and sampling")] = 0,
-    val_episodes: Annotated[int, typer.Option(help="Hold out the last N episodes for validation")] = 0,
+    val_episodes: Annotated[int, typer.Option(help="Hold out N episodes for validation")] = 0,
+    val_pick: Annotated[str, typer.Option(help="last (the last N) or spread (evenly spaced over the dataset)")] = "last",
     image_size: Annotated[int, typer.Option(help="Encoder input size (px)")] = 64,
     width: Annotated[int, typer.Option(help="Token width")] = 128,
     layers: Annotated[int, typer.Option(help="Transformer layers")] = 4,
@@ -49,8 +50,8 @@ def train(
         model = ModelConfig(image_size=image_size, width=width, layers=layers, history=history, fusion=fusion,
                             spatial=spatial, temporal=temporal, proprio=proprio, use_dt=use_dt, dt_label=dt_label)
         summary = run(TrainConfig(dataset=dataset, out=out, model=model, cache=cache, steps=steps,
-                                  batch_size=batch_size, lr=lr, seed=seed, val_episodes=val_episodes, threads=threads,
-                                  save_every=save_every))
+                                  batch_size=batch_size, lr=lr, seed=seed, val_episodes=val_episodes,
+                                  val_pick=val_pick, threads=threads, save_every=save_every))
     except (ValueError, DatasetError, FileNotFoundError) as err:
         console.print(f"[red]error:[/red] {err}", highlight=False)
         raise typer.Exit(code=2) from None

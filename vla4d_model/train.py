@@ -42,7 +42,8 @@ class TrainConfig:
     weight_decay: float = 1e-4
     warmup: int = 100
     seed: int = 0
-    val_episodes: int = 0  # the last N episodes are held out for validation
+    val_episodes: int = 0  # N episodes are held out for validation
+    val_pick: str = "last"  # which: "last" (the last N) or "spread" (evenly spaced: every task of a suite)
     val_every: int = 200
     threads: int | None = None  # torch CPU threads (None: torch's default)
     save_every: int = 500  # steps between resumable training states (0: none)
@@ -55,6 +56,8 @@ class TrainConfig:
             object.__setattr__(self, "cache", Path(self.cache))
         if self.steps < 1 or self.batch_size < 1:
             raise ValueError(f"steps and batch_size must be >= 1, got {self.steps}, {self.batch_size}")
+        if self.val_pick not in ("last", "spread"):
+            raise ValueError(f"val_pick must be 'last' or 'spread', got {self.val_pick!r}")
         if self.save_every < 0:
             raise ValueError(f"save_every must be >= 0, got {self.save_every}")
 
@@ -63,6 +66,15 @@ class TrainConfig:
         if self.cache is not None:
             return self.cache
         return self.dataset.with_name(f"{self.dataset.name}.cache-{self.model.image_size}px")
+
+
+def pick_validation(episodes: list[int], n: int, how: str) -> list[int]:
+    """The held-out episodes: the last ``n``, or ``n`` evenly spaced ones (episode k*len/n + len/2n)."""
+    if n == 0:
+        return []
+    if how == "last":
+        return episodes[len(episodes) - n:]
+    return [episodes[int((k + 0.5) * len(episodes) / n)] for k in range(n)]
 
 
 def _lr_at(step: int, cfg: TrainConfig) -> float:
@@ -155,8 +167,8 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     if cfg.val_episodes >= len(episodes):
         raise ValueError(f"val_episodes={cfg.val_episodes} leaves no training episode (the dataset has "
                          f"{len(episodes)})")
-    train_eps = episodes[: len(episodes) - cfg.val_episodes]
-    val_eps = episodes[len(episodes) - cfg.val_episodes:]
+    val_eps = pick_validation(episodes, cfg.val_episodes, cfg.val_pick)
+    train_eps = [e for e in episodes if e not in set(val_eps)]
     data = Samples(cache, cfg.model, vocab, norm, train_eps)
     val = Samples(cache, cfg.model, vocab, norm, val_eps) if val_eps else None
     torch.manual_seed(cfg.seed)  # here: building the cache (or not, when reused) draws from torch's global RNG
