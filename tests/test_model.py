@@ -198,7 +198,7 @@ def test_train_learns_saves_and_reloads_deterministically(chunked, tmp_path):
 @pytest.mark.slow
 def test_interrupted_cache_build_resumes_to_the_same_arrays(chunked, tmp_path, monkeypatch):
     """A feature-cache build killed mid-way leaves only a .partial folder and, rerun, decodes just the frames
-    it had not written, ending with the same arrays as an uninterrupted build."""
+    it had not written, ending with the same arrays as an uninterrupted build (and as one decoded by 2 workers)."""
     from vla4d_model import data as data_mod
 
     cfg = ModelConfig(**SMALL)
@@ -222,8 +222,9 @@ def test_interrupted_cache_build_resumes_to_the_same_arrays(chunked, tmp_path, m
     assert calls[0] + 10**6 == 2 * (26 - 15) and not (tmp_path / "cut.partial").exists()
     names = sorted(p.name for p in whole.iterdir())
     assert names == sorted(p.name for p in (tmp_path / "cut").iterdir()) and "progress.json" not in names
+    par = data_mod.build_cache(chunked, tmp_path / "par", cfg, workers=2, progress=False)  # 2 decoding processes
     for name in names:  # the arrays and meta.json (same dataset, same key), byte for byte
-        assert (whole / name).read_bytes() == (tmp_path / "cut" / name).read_bytes(), name
+        assert (whole / name).read_bytes() == (tmp_path / "cut" / name).read_bytes() == (par / name).read_bytes(), name
 
 
 @pytest.mark.slow

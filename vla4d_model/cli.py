@@ -36,6 +36,7 @@ def train(
     dt_label: Annotated[str, typer.Option(help="time_left (in the frame's chunk) or dt (the chunk's)")] = "time_left",
     cache: Annotated[Path | None, typer.Option(help="Feature cache (default <dataset>.cache-<size>px)")] = None,
     threads: Annotated[int | None, typer.Option(help="torch CPU threads")] = None,
+    cache_workers: Annotated[int, typer.Option(help="Processes decoding the dataset into the feature cache")] = 0,
     save_every: Annotated[int, typer.Option(help="Steps between resumable states (OUT/train_state.pt; 0: none)")] = 500,
 ) -> None:
     """Train on a chunked dataset; writes model.safetensors, policy.json, train_log.json and loss.png.
@@ -51,7 +52,8 @@ def train(
                             spatial=spatial, temporal=temporal, proprio=proprio, use_dt=use_dt, dt_label=dt_label)
         summary = run(TrainConfig(dataset=dataset, out=out, model=model, cache=cache, steps=steps,
                                   batch_size=batch_size, lr=lr, seed=seed, val_episodes=val_episodes,
-                                  val_pick=val_pick, threads=threads, save_every=save_every))
+                                  val_pick=val_pick, threads=threads, save_every=save_every,
+                                  cache_workers=cache_workers))
     except (ValueError, DatasetError, FileNotFoundError) as err:
         console.print(f"[red]error:[/red] {err}", highlight=False)
         raise typer.Exit(code=2) from None

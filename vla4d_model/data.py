@@ -118,7 +118,9 @@ def build_cache(root: str | Path, cache: str | Path, cfg: ModelConfig, workers: 
         tmp.replace(progress_file)
 
     todo = torch.utils.data.Subset(ds, range(done, n))
-    loader = torch.utils.data.DataLoader(todo, batch_size=None, shuffle=False, num_workers=workers)
+    # spawn, not fork: this process already runs threads (torch, video decoders), and a forked child can deadlock
+    loader = torch.utils.data.DataLoader(todo, batch_size=None, shuffle=False, num_workers=workers,
+                                         multiprocessing_context="spawn" if workers else None)
     bar = tqdm(loader, total=n, initial=done, desc=f"cache {root.name}" + (f" (resumed at {done})" if done else ""),
                disable=not progress)
     for i, item in enumerate(bar, start=done):

@@ -46,6 +46,7 @@ class TrainConfig:
     val_pick: str = "last"  # which: "last" (the last N) or "spread" (evenly spaced: every task of a suite)
     val_every: int = 200
     threads: int | None = None  # torch CPU threads (None: torch's default)
+    cache_workers: int = 0  # DataLoader processes decoding the dataset into the feature cache (0: this one)
     save_every: int = 500  # steps between resumable training states (0: none)
     progress: bool = True
 
@@ -105,7 +106,7 @@ STATE_FILE = "train_state.pt"
 def _state_key(cfg: TrainConfig, cache: Path) -> dict[str, Any]:
     """What the training trajectory depends on: a saved state resumes only a run with the same key."""
     keep = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()
-            if k not in ("out", "cache", "threads", "save_every", "progress", "dataset")}
+            if k not in ("out", "cache", "threads", "cache_workers", "save_every", "progress", "dataset")}
     return {**keep, "cache": json.loads((cache / "meta.json").read_text())["key"]}
 
 
@@ -161,7 +162,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
     torch.use_deterministic_algorithms(True)
-    cache = build_cache(cfg.dataset, cfg.cache_dir, cfg.model, progress=cfg.progress)
+    cache = build_cache(cfg.dataset, cfg.cache_dir, cfg.model, workers=cfg.cache_workers, progress=cfg.progress)
     vocab, norm = training_stats(cache, cfg.model)
     episodes = sorted(set(np.load(cache / "episode.npy").tolist()))
     if cfg.val_episodes >= len(episodes):
