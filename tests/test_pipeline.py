@@ -282,6 +282,16 @@ def test_status_counts_finished_shards_and_their_measured_cost(reference, demos,
     assert not fresh["output_complete"] and len(fresh["missing"]) == 1
 
 
+def test_cost_left_uses_each_suites_measured_cost_and_the_pooled_one_for_others():
+    rows = {"libero_spatial": {"cpu_s_done": 270.0, "steps_timed": 1000, "steps_left": 100},
+            "libero_object": {"cpu_s_done": 170.0, "steps_timed": 1000, "steps_left": 1000},
+            "libero_goal": {"cpu_s_done": 0.0, "steps_timed": 0, "steps_left": 2000}}
+    assert pipeline.estimate_cost_left(rows) == pytest.approx(0.22)  # (270 + 170) / 2000 steps
+    assert [r["cpu_s_left_estimate"] for r in rows.values()] == [27.0, 170.0, 440.0]
+    untimed = {"libero_10": {"cpu_s_done": 0.0, "steps_timed": 0, "steps_left": 10}}
+    assert pipeline.estimate_cost_left(untimed) is None and untimed["libero_10"]["cpu_s_left_estimate"] is None
+
+
 def test_two_level_merge_holds_the_same_episodes(reference, tmp_path):
     """Merging in groups (what the full build does with its 200 shards) gives the one-level merge's episodes: rows
     and video packets (stream copies), byte for byte in the same files while no file fills up, and the same

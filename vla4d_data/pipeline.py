@@ -278,7 +278,7 @@ def status(cfg: BuildConfig) -> dict[str, Any]:
     """Where a build stands, without rendering: shards done per suite, their measured cost, the cost left.
 
     The cost left is the recorded control steps of the unfinished shards times the CPU seconds per step
-    measured on the finished ones (this machine, these options); None until a shard with a CPU time exists.
+    measured on the finished ones (this machine, these options; see :func:`estimate_cost_left`).
     """
     from vla4d_data import pipeline_merge
 
@@ -290,8 +290,7 @@ def status(cfg: BuildConfig) -> dict[str, Any]:
                    "tasks_without_demos": sum(Path(p).parent.name == s for p in the_plan.missing),
                    "files_short": sum(Path(p).parent.name == s for p in the_plan.short),
                    "shards": 0, "shards_done": 0, "frames_done": 0, "steps_done": 0, "steps_left": 0,
-                   "cpu_s_done": 0.0, "wall_s_done": 0.0}
-    timed_cpu = timed_steps = 0.0
+                   "cpu_s_done": 0.0, "wall_s_done": 0.0, "steps_timed": 0}
     for sh in the_plan.shards:
         row = rows[sh.suite]
         row["shards"] += 1
@@ -305,18 +304,35 @@ def status(cfg: BuildConfig) -> dict[str, Any]:
         row["wall_s_done"] += marker["wall_s"]
         if "cpu_s" in marker:
             row["cpu_s_done"] += marker["cpu_s"]
-            timed_cpu += marker["cpu_s"]
-            timed_steps += sh.source_steps
-    per_step = timed_cpu / timed_steps if timed_steps else None
+            row["steps_timed"] += sh.source_steps
+    per_step = estimate_cost_left(rows)
     for row in rows.values():
-        row["cpu_s_left_estimate"] = round(row["steps_left"] * per_step, 1) if per_step is not None else None
         row["cpu_s_done"], row["wall_s_done"] = round(row["cpu_s_done"], 2), round(row["wall_s_done"], 2)
-    total = {k: sum(r[k] for r in rows.values()) for k in next(iter(rows.values())) if k != "cpu_s_left_estimate"}
-    total["cpu_s_left_estimate"] = round(total["steps_left"] * per_step, 1) if per_step is not None else None
+    total = {k: sum(r[k] for r in rows.values()) for k in next(iter(rows.values()))
+             if k not in ("cpu_s_left_estimate", "cpu_s_per_step")}
+    lefts = [r["cpu_s_left_estimate"] for r in rows.values()]
+    total["cpu_s_left_estimate"] = None if None in lefts else round(sum(lefts), 1)
     complete = not the_plan.missing and pipeline_merge.is_built(cfg.output, the_plan)
     return {"work": str(cfg.work), "output_complete": complete,
             "cpu_s_per_step": per_step, "suites": rows, "total": total,
             "missing": the_plan.missing, "short": the_plan.short}
+
+
+def estimate_cost_left(rows: dict[str, dict[str, Any]]) -> float | None:
+    """Fills each suite row's ``cpu_s_per_step`` and ``cpu_s_left_estimate``; returns the pooled CPU s per step.
+
+    A suite's own measured cost per step is used once one of its shards is timed (suites differ: libero_object's
+    scenes render ~1.6x faster than libero_spatial's); a suite with none uses the pooled cost of all timed
+    shards. Both are None until some shard anywhere has a CPU time.
+    """
+    cpu = sum(r["cpu_s_done"] for r in rows.values() if r["steps_timed"])
+    steps = sum(r["steps_timed"] for r in rows.values())
+    pooled = cpu / steps if steps else None
+    for r in rows.values():
+        own = r["cpu_s_done"] / r["steps_timed"] if r["steps_timed"] else pooled
+        r["cpu_s_per_step"] = own
+        r["cpu_s_left_estimate"] = round(r["steps_left"] * own, 1) if own is not None else None
+    return pooled
 
 
 def format_status(st: dict[str, Any]) -> str:
@@ -331,8 +347,10 @@ def format_status(st: dict[str, Any]) -> str:
         lines.append(f"{name:16s} {r['tasks']:5d} {r['tasks_without_demos']:8d} {r['shards_done']:5d}/{r['shards']:<5d}"
                      f" {r['frames_done']:8d} {hours(r['cpu_s_done']):>10s} {hours(r['cpu_s_left_estimate']):>10s}")
     if st["cpu_s_per_step"] is not None:
-        lines.append(f"measured: {st['cpu_s_per_step'] * 1000:.0f} ms CPU per recorded step (finished shards);"
-                     " 'left' = unfinished shards' steps x that (tasks without demo files not counted)")
+        own = ", ".join(f"{n} {r['cpu_s_per_step'] * 1000:.0f}" for n, r in st["suites"].items() if r["steps_timed"])
+        lines.append(f"measured: {st['cpu_s_per_step'] * 1000:.0f} ms CPU per recorded step over the finished shards"
+                     f" ({own}); 'left' = unfinished shards' steps x their suite's cost (the pooled one for a suite"
+                     " not timed yet; tasks without demo files not counted)")
     if st["short"]:
         lines.append(f"{len(st['short'])} demo files hold fewer demos than requested (make demos is unfinished?)")
     lines.append("output: " + ("complete" if st["output_complete"] else "not merged yet"))
