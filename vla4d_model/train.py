@@ -169,7 +169,8 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         raise ValueError(f"val_episodes={cfg.val_episodes} leaves no training episode (the dataset has "
                          f"{len(episodes)})")
     val_eps = pick_validation(episodes, cfg.val_episodes, cfg.val_pick)
-    train_eps = [e for e in episodes if e not in set(val_eps)]
+    held = set(val_eps)
+    train_eps = [e for e in episodes if e not in held]
     data = Samples(cache, cfg.model, vocab, norm, train_eps)
     val = Samples(cache, cfg.model, vocab, norm, val_eps) if val_eps else None
     torch.manual_seed(cfg.seed)  # here: building the cache (or not, when reused) draws from torch's global RNG
