@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.vla4d-setup-stamp
 REQS   := requirements/lock.txt requirements/sim.txt pyproject.toml scripts/setup.sh
 PYTEST_ARGS ?=
 
-.PHONY: setup sysdeps test test-fast snapshot demos render render-status render-quick quick train eval tasks-manifest lint clean
+.PHONY: setup sysdeps test test-fast snapshot demos render render-status render-quick quick train eval baseline tasks-manifest lint clean
 
 setup: sysdeps $(STAMP)
 
@@ -88,6 +88,21 @@ train: setup
 	$(VENV)/bin/vla4d-model train $(TRAIN_DATA) --out $(POLICY) $(TRAIN_ARGS)
 eval: setup
 	$(VENV)/bin/vla4d-model eval $(POLICY) --out $(POLICY)/eval $(EVAL_ARGS)
+
+# A suite-level baseline: the suite's part of the full build (shards `make render` finished in $(RENDER_OUT).work are
+# reused, the rest rendered), chunked, trained and evaluated in closed loop. Every step resumes or skips when done
+# (training with the same options and data trains nothing; a killed evaluation continues from its episode log).
+# Not while `make render` runs on the same work folder (it holds its lock). make baseline SUITE=libero_object
+BASE_DATA      ?= data/vla4d_$(SUITE)
+BASE_POLICY    ?= data/policy_$(SUITE)
+BASELINE_TRAIN ?= --steps 6000 --batch-size 32 --val-episodes 10 --val-pick spread --threads 1
+BASELINE_EVAL  ?= --episodes 5 --video 1
+baseline: setup
+	$(VENV)/bin/vla4d build --input $(RENDER_INPUT) --suite $(SUITE) --demos-per-task 50 --shard-size 10 \
+		--work-dir $(RENDER_OUT).work --output $(BASE_DATA) --workers $(WORKERS)
+	test -f $(BASE_DATA)_chunked/meta/info.json || $(VENV)/bin/annotate chunk $(BASE_DATA) --out $(BASE_DATA)_chunked
+	$(VENV)/bin/vla4d-model train $(BASE_DATA)_chunked --out $(BASE_POLICY) $(BASELINE_TRAIN)
+	$(VENV)/bin/vla4d-model eval $(BASE_POLICY) --suite $(SUITE) --out $(BASE_POLICY)/eval_$(SUITE) $(BASELINE_EVAL)
 
 # Regenerate manifests/tasks.json from the installed LIBERO (checked in; a test compares them).
 tasks-manifest: setup

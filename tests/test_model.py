@@ -262,6 +262,11 @@ def test_interrupted_training_resumes_to_the_same_weights(chunked, tmp_path, mon
     assert (tmp_path / "cut" / "model.safetensors").read_bytes() == (tmp_path / "full" / "model.safetensors").read_bytes()
     logs = [json.loads((tmp_path / d / "train_log.json").read_text()) for d in ("full", "cut")]
     assert logs[0]["train"] == logs[1]["train"] and logs[0]["val"] == logs[1]["val"]
+    # Done already: the same command again trains nothing and leaves the policy as it is.
+    before = (tmp_path / "cut" / "model.safetensors").stat().st_mtime_ns
+    again = train(cut)
+    assert again["already_trained"] and again["final_loss"] == resumed["final_loss"]
+    assert (tmp_path / "cut" / "model.safetensors").stat().st_mtime_ns == before
 
 
 @pytest.mark.slow

@@ -9,7 +9,8 @@ Episodes can be held out for validation (``val_episodes``), evaluated every ``va
 Long runs resume: every ``save_every`` steps the whole training state (weights, optimiser, step, log, RNG) is
 written to ``<out>/train_state.pt`` (atomically), and a run started again with the same config continues from
 it, ending with the same bytes as an uninterrupted run (tested). A state of another config is refused; the file
-is removed when training completes.
+is removed when training completes. A run into a folder that already holds the policy of the same config and
+data returns its summary without training again (another config retrains and replaces it).
 """
 
 from __future__ import annotations
@@ -122,6 +123,18 @@ def _load_state(path: Path, key: dict[str, Any]) -> dict[str, Any] | None:
     return state
 
 
+def _finished(out: Path, key: dict[str, Any]) -> dict[str, Any] | None:
+    """The summary of a complete policy in ``out`` trained with exactly this key (then there is nothing to do)."""
+    from vla4d_model.policy import POLICY_FILE, WEIGHTS_FILE
+
+    if not all((out / f).is_file() for f in (POLICY_FILE, WEIGHTS_FILE, "train_log.json")):
+        return None
+    saved = json.loads((out / POLICY_FILE).read_text()).get("provenance", {}).get("train_key")
+    if saved != json.loads(json.dumps(key)):  # as JSON has it (tuples are lists there)
+        return None
+    return {**json.loads((out / "train_log.json").read_text())["summary"], "already_trained": True}
+
+
 def _save_state(path: Path, state: dict[str, Any]) -> None:
     tmp = path.with_name(path.name + ".tmp")
     torch.save(state, tmp)
@@ -188,6 +201,9 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     window: list[dict[str, float]] = []
     start, wall_before = 0, 0.0
     state_path, key = cfg.out / STATE_FILE, _state_key(cfg, cache)
+    finished = _finished(cfg.out, key)
+    if finished is not None:
+        return finished
     saved = _load_state(state_path, key)
     if saved is not None:
         model.load_state_dict(saved["model"])
@@ -242,6 +258,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         "train_config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items() if k != "model"},
         "versions": {**package_versions(), "torch": torch.__version__},
         "summary": {k: v for k, v in summary.items() if k not in ("wall_s", "samples_per_s", "resumed_at_step")},
+        "train_key": key,
     }
     policy.save(cfg.out)
     (cfg.out / "train_log.json").write_text(json.dumps({"summary": summary, **log}, indent=1) + "\n")
