@@ -31,6 +31,7 @@ import torch
 from annotate import keys as K
 from annotate.labels import chunk_actions
 from vla4d_data import constants as C
+from vla4d_data.lerobot_io import write_json
 from vla4d_model.config import ModelConfig
 from vla4d_model.features import view_inputs
 
@@ -113,9 +114,7 @@ def build_cache(root: str | Path, cache: str | Path, cfg: ModelConfig, workers: 
     def checkpoint(upto: int) -> None:
         for a in arr.values():
             a.flush()
-        tmp = progress_file.with_name("progress.json.tmp")
-        tmp.write_text(json.dumps({"key": key, "frames": n, "done": upto, "tasks": tasks}))
-        tmp.replace(progress_file)
+        write_json(partial, progress_file.name, {"key": key, "frames": n, "done": upto, "tasks": tasks})
 
     todo = torch.utils.data.Subset(ds, range(done, n))
     # spawn, not fork: this process already runs threads (torch, video decoders), and a forked child can deadlock

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from vla4d_data import procs, sim
+from vla4d_data.lerobot_io import write_json
 from vla4d_model.policy import Policy
 
 FPS = 20.0  # LIBERO's control rate
@@ -267,7 +268,7 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
         key = run_key(cfg)
         done = load_done(cfg.out, key)
         cfg.out.mkdir(parents=True, exist_ok=True)
-        (cfg.out / RUN_FILE).write_text(json.dumps(key, indent=1, sort_keys=True) + "\n")
+        write_json(cfg.out, RUN_FILE, key)  # atomic: a torn record would block every resume
     wanted = [(t.index, i) for t in tasks for i in range(cfg.episodes)]
     results = {k: done[k] for k in wanted if k in done}
     todo = [k for k in wanted if k not in done]

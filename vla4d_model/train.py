@@ -176,6 +176,10 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         torch.set_num_threads(cfg.threads)
     torch.use_deterministic_algorithms(True)
     cache = build_cache(cfg.dataset, cfg.cache_dir, cfg.model, workers=cfg.cache_workers, progress=cfg.progress)
+    state_path, key = cfg.out / STATE_FILE, _state_key(cfg, cache)
+    finished = _finished(cfg.out, key)
+    if finished is not None:  # before building samples, model and the sampling order: nothing to train
+        return finished
     vocab, norm = training_stats(cache, cfg.model)
     episodes = sorted(set(np.load(cache / "episode.npy").tolist()))
     if cfg.val_episodes >= len(episodes):
@@ -200,10 +204,6 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     log: dict[str, Any] = {"dataset_name": cfg.dataset.name, "train": [], "val": []}
     window: list[dict[str, float]] = []
     start, wall_before = 0, 0.0
-    state_path, key = cfg.out / STATE_FILE, _state_key(cfg, cache)
-    finished = _finished(cfg.out, key)
-    if finished is not None:
-        return finished
     saved = _load_state(state_path, key)
     if saved is not None:
         model.load_state_dict(saved["model"])
