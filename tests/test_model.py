@@ -197,18 +197,45 @@ def test_train_learns_saves_and_reloads_deterministically(chunked, tmp_path):
 
 @pytest.mark.slow
 def test_interrupted_cache_build_resumes_to_the_same_arrays(chunked, tmp_path, monkeypatch):
-    """A feature-cache build killed mid-way leaves only a .partial folder and, rerun, decodes just the frames
-    it had not written, ending with the same arrays as an uninterrupted build (and as one decoded by 2 workers)."""
+    """A feature-cache build killed mid-way leaves only a .partial folder and, rerun, decodes just the episodes
+    it had not written, ending with the same arrays as an uninterrupted build (and as one decoded by 2 workers),
+    and those arrays are what LeRobotDataset gives frame by frame."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from vla4d_data import constants as C
+    from vla4d_data.lerobot_io import EpisodeReadError, read_episode
     from vla4d_model import data as data_mod
 
     cfg = ModelConfig(**SMALL)
     whole = data_mod.build_cache(chunked, tmp_path / "whole", cfg, progress=False)
+    # The cache holds, per frame, the model's inputs computed from LeRobotDataset's own frame-by-frame read.
+    ds = LeRobotDataset("vla4d/check", root=chunked, depth_output_unit="m", return_uint8=True)
+    images, points = np.load(whole / "images.npy"), np.load(whole / "points.npy")
+    assert images.shape[0] == len(ds) == 26
+    for i in (0, 13, 14, 25):  # first and last frames of both episodes (14 and 12 frames)
+        item = ds[i]
+        for c, cam in enumerate(cfg.cameras):
+            img, pts = data_mod.view_inputs(item[C.image_key(cam)].permute(1, 2, 0).numpy(),
+                                            item[C.depth_key(cam)][0].numpy(), item[C.intrinsics_key(cam)].numpy(),
+                                            item[C.extrinsics_key(cam)].numpy(), cfg.image_size, cfg.grid)
+            assert np.array_equal(images[i, c], img) and np.array_equal(points[i, c], pts), (i, cam)
+    assert np.array_equal(np.load(whole / "episode.npy"), [0] * 14 + [1] * 12)
+    whole_ep = read_episode(ds, 1)  # every key of a whole-episode read is the frame-by-frame read, stacked
+    for j in range(12):
+        item = ds[14 + j]
+        assert whole_ep[C.TASK] == item[C.TASK]
+        for k, v in item.items():
+            if k != C.TASK:
+                assert torch.equal(whole_ep[k][j], v), (j, k)
+    with pytest.raises(EpisodeReadError, match="all its episodes"):
+        read_episode(LeRobotDataset("vla4d/check", root=chunked, episodes=[1]), 1)
+
     monkeypatch.setattr(data_mod, "PROGRESS_EVERY", 5)
     real, calls = data_mod.view_inputs, [0]
 
     def counting(*args, **kwargs):
         calls[0] += 1
-        if calls[0] == 2 * 15 + 1:  # two views per frame: dies in frame 15, after the checkpoint at 15
+        if calls[0] == 2 * 15 + 1:  # two views per frame: dies in frame 15 (episode 1), after the checkpoint at 14
             raise KeyboardInterrupt
         return real(*args, **kwargs)
 
@@ -216,10 +243,11 @@ def test_interrupted_cache_build_resumes_to_the_same_arrays(chunked, tmp_path, m
     with pytest.raises(KeyboardInterrupt):
         data_mod.build_cache(chunked, tmp_path / "cut", cfg, progress=False)
     assert not (tmp_path / "cut").exists()
-    assert json.loads((tmp_path / "cut.partial" / "progress.json").read_text())["done"] == 15
+    record = json.loads((tmp_path / "cut.partial" / "progress.json").read_text())
+    assert (record["episodes_done"], record["done"]) == (1, 14)
     calls[0] = -10**6  # no more interruptions; count the resumed run's decodes
     data_mod.build_cache(chunked, tmp_path / "cut", cfg, progress=False)
-    assert calls[0] + 10**6 == 2 * (26 - 15) and not (tmp_path / "cut.partial").exists()
+    assert calls[0] + 10**6 == 2 * (26 - 14) and not (tmp_path / "cut.partial").exists()
     names = sorted(p.name for p in whole.iterdir())
     assert names == sorted(p.name for p in (tmp_path / "cut").iterdir()) and "progress.json" not in names
     par = data_mod.build_cache(chunked, tmp_path / "par", cfg, workers=2, progress=False)  # 2 decoding processes

@@ -1,4 +1,5 @@
-"""Writing rendered episodes into a LeRobot v3.0 dataset, with vla4d's per-episode provenance sidecars.
+"""Writing rendered episodes into a LeRobot v3.0 dataset, with vla4d's per-episode provenance sidecars, and
+reading whole episodes back.
 
 The dataset is built in ``<output>.partial`` and renamed to ``<output>`` once ``finalize()`` has written the
 parquet footers, so a folder at ``<output>`` is always a complete dataset.
@@ -181,3 +182,40 @@ def write_json(root: Path, rel: str, payload: dict[str, Any]) -> Path:
     tmp.write_text(json.dumps(payload, indent=1, default=str) + "\n")
     tmp.replace(path)
     return path
+
+
+class EpisodeReadError(ValueError):
+    """An episode of a dataset cannot be read as a whole (its rows are not where its metadata says)."""
+
+
+def read_episode(ds: LeRobotDataset, episode: int) -> dict[str, Any]:
+    """Every frame of episode ``episode`` of an open ``LeRobotDataset`` (all episodes selected): per key, what
+    ``ds[i]`` gives for each of its frames, stacked along a first dimension of frames (tensors), and ``task`` (the
+    instruction, a string). The same values as frame-by-frame reads (tested), but each video is decoded in one
+    forward pass over the episode instead of one seek back to a keyframe per frame: ~14x faster on a CPU
+    (``benchmarks/decode.py``).
+
+    This is the one place vla4d reaches into LeRobot's reader (``DatasetReader._query_videos``, lerobot 0.6.1,
+    pinned), so that the videos are decoded and depth converted exactly as ``LeRobotDataset.__getitem__`` does.
+
+    Raises:
+        EpisodeReadError: the dataset's rows for the episode are not the ones its metadata names.
+    """
+    import torch
+
+    meta = ds.meta.episodes[episode]
+    lo, hi = int(meta["dataset_from_index"]), int(meta["dataset_to_index"])
+    if len(ds.hf_dataset) != ds.meta.total_frames:
+        raise EpisodeReadError(f"{ds.root}: read_episode needs a dataset opened with all its episodes")
+    rows = ds.hf_dataset[lo:hi]
+    out: dict[str, Any] = {k: torch.stack(v) for k, v in rows.items()}
+    n = hi - lo
+    if n < 1 or out["index"].tolist() != list(range(lo, hi)) or set(out["episode_index"].tolist()) != {episode}:
+        raise EpisodeReadError(f"{ds.root}: episode {episode}: rows {lo}-{hi} of its data files are not its frames "
+                               f"(key episode_index / index)")
+    timestamps = [float(t) for t in out[C.TIMESTAMP]]
+    videos = ds._ensure_reader()._query_videos({k: timestamps for k in ds.meta.video_keys}, episode)
+    for k, v in videos.items():
+        out[k] = v.reshape(n, *v.shape[-3:])  # the reader squeezes a one-frame episode's frame axis
+    out[C.TASK] = ds.meta.tasks.iloc[int(out["task_index"][0])].name
+    return out

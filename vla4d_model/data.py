@@ -1,13 +1,15 @@
 """Training samples from a chunked vla4d dataset (``annotate chunk`` output), through LeRobot's reader.
 
 Decoding four videos per frame is far slower than a training step on a CPU, so the frames are decoded once,
-in order, by ``lerobot.datasets.LeRobotDataset`` (depth in metres) and kept in a feature cache: per frame the
-resized images, the per-patch world points (:mod:`vla4d_model.features`), proprioception, time and the action
+an episode at a time through ``lerobot.datasets.LeRobotDataset``'s reader (``vla4d_data.lerobot_io.read_episode``:
+the values ``LeRobotDataset[i]`` gives, depth in metres, each video decoded in one pass per episode) and kept
+in a feature cache: per frame the resized images, the per-patch world points (:mod:`vla4d_model.features`), proprioception, time and the action
 targets. The cache is a folder of ``.npy`` arrays (memory-mapped at training time) written as ``<cache>.partial``
 and renamed when complete; its ``meta.json`` records the dataset's fingerprint and the preprocessing, and a
 cache that does not match the dataset or the model's inputs is rebuilt rather than used. A build that is killed
-resumes: every ``PROGRESS_EVERY`` frames the arrays are flushed and ``<cache>.partial/progress.json`` records how
-many frames are written, and the next build of the same dataset and preprocessing continues from there.
+resumes: after the first episode that ends ``PROGRESS_EVERY`` frames or more past the last checkpoint, the arrays
+are flushed and ``<cache>.partial/progress.json`` records how many episodes (and frames) are written, and the
+next build of the same dataset and preprocessing continues from there.
 
 Targets per frame (VLA-4D's A = [dx, dtheta, grip, dt]): the spatial part and gripper are its chunk's command
 (``annotate.labels.chunk_actions``: the mean recorded delta over the chunk, the chunk's gripper command),
@@ -31,7 +33,7 @@ import torch
 from annotate import keys as K
 from annotate.labels import chunk_actions
 from vla4d_data import constants as C
-from vla4d_data.lerobot_io import write_json
+from vla4d_data.lerobot_io import read_episode, write_json
 from vla4d_model.config import ModelConfig
 from vla4d_model.features import view_inputs
 
@@ -70,16 +72,59 @@ def _check_features(root: Path, info: dict, cfg: ModelConfig) -> None:
         raise DatasetError(f"{root / 'meta' / 'info.json'}: missing feature(s) {', '.join(missing)}{hint}")
 
 
+class EpisodeFeatures(torch.utils.data.Dataset):
+    """The cache's per-frame arrays of whole episodes of a LeRobot dataset, one item per episode (decoded with
+    ``lerobot_io.read_episode``); opens the dataset lazily, so that it can be sent to spawned loader workers."""
+
+    def __init__(self, root: Path, cfg: ModelConfig, episodes: list[int]) -> None:
+        self.root, self.cfg, self.episodes = root, cfg, episodes
+        self.ds = None
+
+    def __len__(self) -> int:
+        return len(self.episodes)
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {**self.__dict__, "ds": None}
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        if self.ds is None:
+            self.ds = LeRobotDataset("vla4d/train", root=self.root, depth_output_unit="m", return_uint8=True)
+        fr = read_episode(self.ds, self.episodes[i])
+        cams, s, g2 = self.cfg.cameras, self.cfg.image_size, self.cfg.grid**2
+        n = fr[C.TIMESTAMP].shape[0]
+        images, points = np.zeros((n, len(cams), 3, s, s), np.uint8), np.zeros((n, len(cams), g2, 3), np.float32)
+        for c, cam in enumerate(cams):
+            rgb = fr[C.image_key(cam)]
+            rgb = rgb if rgb.dtype == torch.uint8 else (rgb * 255).round().clamp(0, 255).to(torch.uint8)
+            rgb = rgb.permute(0, 2, 3, 1).numpy()
+            depth = fr[C.depth_key(cam)].float()[:, 0].numpy()
+            intr, extr = fr[C.intrinsics_key(cam)].numpy(), fr[C.extrinsics_key(cam)].numpy()
+            for t in range(n):
+                images[t, c], points[t, c] = view_inputs(rgb[t], depth[t], intr[t], extr[t], s, self.cfg.grid)
+        return {"images": images, "points": points, "state": fr[C.OBS_STATE].numpy(),
+                "timestamp": fr[C.TIMESTAMP].numpy(), "episode": fr["episode_index"].numpy(),
+                "task": fr["task_index"].numpy(), "action": fr[C.ACTION].numpy(), "start": fr[K.CHUNK_START].numpy(),
+                "time_left": fr[K.CHUNK_TIME_LEFT].numpy(), "chunk_dt": fr[K.CHUNK_DT].numpy(),
+                "index": fr["index"].numpy(), "text": fr[C.TASK]}
+
+
+def _as_is(item: Any) -> Any:  # the loader's collate: keep the numpy arrays (module-level: spawn pickles it)
+    return item
+
+
 def build_cache(root: str | Path, cache: str | Path, cfg: ModelConfig, workers: int = 0,
                 progress: bool = True) -> Path:
-    """Decodes every frame of the dataset at ``root`` once into the feature cache at ``cache`` (see module doc).
+    """Decodes every frame of the dataset at ``root`` once into the feature cache at ``cache`` (see module doc),
+    an episode at a time, in ``workers`` spawned processes (0: in this one; the same arrays either way).
 
     Returns the cache folder; a complete cache of the same dataset and preprocessing is reused as it is.
 
     Raises:
         DatasetError: the dataset lacks a key the model needs (file and key named).
     """
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
     from tqdm import tqdm
 
     root, cache = Path(root), Path(cache)
@@ -92,55 +137,53 @@ def build_cache(root: str | Path, cache: str | Path, cfg: ModelConfig, workers: 
     if (cache / "meta.json").is_file() and json.loads((cache / "meta.json").read_text()).get("key") == key:
         return cache
     partial = cache.with_name(cache.name + ".partial")
-    ds = LeRobotDataset("vla4d/train", root=root, depth_output_unit="m", return_uint8=True)
-    n, v, s, g2 = len(ds), len(cfg.cameras), cfg.image_size, cfg.grid**2
+    lr_meta = LeRobotDatasetMetadata("vla4d/train", root=root)
+    n, n_eps, v, s, g2 = lr_meta.total_frames, lr_meta.total_episodes, len(cfg.cameras), cfg.image_size, cfg.grid**2
+    first = [int(lr_meta.episodes[e]["dataset_from_index"]) for e in range(n_eps)]  # each episode's first frame
     shapes = {"images": ((n, v, 3, s, s), np.uint8), "points": ((n, v, g2, 3), np.float32),
               "state": ((n, C.STATE_DIM), np.float32), "timestamp": ((n,), np.float32), "episode": ((n,), np.int64),
               "task": ((n,), np.int64), "action": ((n, 7), np.float32), "start": ((n,), bool),
               "time_left": ((n,), np.float32), "chunk_dt": ((n,), np.float32)}
     progress_file = partial / "progress.json"
-    done, tasks = 0, {}
+    done_eps, tasks = 0, {}
     if progress_file.is_file():
         record = json.loads(progress_file.read_text())
-        if record.get("key") == key and record.get("frames") == n:
-            done, tasks = int(record["done"]), {int(k): t for k, t in record["tasks"].items()}
-    if done == 0:
+        if record.get("key") == key and record.get("frames") == n and "episodes_done" in record:
+            done_eps, tasks = int(record["episodes_done"]), {int(k): t for k, t in record["tasks"].items()}
+    if done_eps == 0:
         if partial.exists():
             shutil.rmtree(partial)
         partial.mkdir(parents=True)
-    arr = {name: np.lib.format.open_memmap(partial / f"{name}.npy", "w+" if done == 0 else "r+", dtype, shape)
+    arr = {name: np.lib.format.open_memmap(partial / f"{name}.npy", "w+" if done_eps == 0 else "r+", dtype, shape)
            for name, (shape, dtype) in shapes.items()}
 
-    def checkpoint(upto: int) -> None:
+    def checkpoint(episodes: int) -> None:
         for a in arr.values():
             a.flush()
-        write_json(partial, progress_file.name, {"key": key, "frames": n, "done": upto, "tasks": tasks})
+        frames = first[episodes] if episodes < n_eps else n
+        write_json(partial, progress_file.name, {"key": key, "frames": n, "done": frames, "episodes_done": episodes,
+                                                 "tasks": tasks})
 
-    todo = torch.utils.data.Subset(ds, range(done, n))
+    done = first[done_eps] if done_eps < n_eps else n
+    todo = EpisodeFeatures(root, cfg, list(range(done_eps, n_eps)))
     # spawn, not fork: this process already runs threads (torch, video decoders), and a forked child can deadlock
     loader = torch.utils.data.DataLoader(todo, batch_size=None, shuffle=False, num_workers=workers,
-                                         multiprocessing_context="spawn" if workers else None)
-    bar = tqdm(loader, total=n, initial=done, desc=f"cache {root.name}" + (f" (resumed at {done})" if done else ""),
+                                         collate_fn=_as_is, multiprocessing_context="spawn" if workers else None)
+    bar = tqdm(total=n, initial=done, unit="frame", desc=f"cache {root.name}" + (f" (resumed at {done})" if done else ""),
                disable=not progress)
-    for i, item in enumerate(bar, start=done):
-        for c, cam in enumerate(cfg.cameras):
-            rgb = item[C.image_key(cam)]
-            rgb = rgb if rgb.dtype == torch.uint8 else (rgb * 255).round().clamp(0, 255).to(torch.uint8)
-            depth = item[C.depth_key(cam)].float()[0].numpy()
-            img, pts = view_inputs(rgb.permute(1, 2, 0).numpy(), depth, item[C.intrinsics_key(cam)].numpy(),
-                                   item[C.extrinsics_key(cam)].numpy(), s, cfg.grid)
-            arr["images"][i, c], arr["points"][i, c] = img, pts
-        arr["state"][i] = item[C.OBS_STATE].numpy()
-        arr["timestamp"][i] = float(item[C.TIMESTAMP])
-        arr["episode"][i] = int(item["episode_index"])
-        arr["task"][i] = int(item["task_index"])
-        arr["action"][i] = item[C.ACTION].numpy()
-        arr["start"][i] = bool(item[K.CHUNK_START])
-        arr["time_left"][i] = float(item[K.CHUNK_TIME_LEFT])
-        arr["chunk_dt"][i] = float(item[K.CHUNK_DT])
-        tasks[int(item["task_index"])] = item[C.TASK]
-        if (i + 1) % PROGRESS_EVERY == 0 and i + 1 < n:
-            checkpoint(i + 1)
+    last = done
+    for e, item in enumerate(loader, start=done_eps):
+        lo = first[e]
+        hi = lo + item["index"].shape[0]
+        if item["index"][0] != lo:
+            raise DatasetError(f"{root}: episode {e}: its first frame is {int(item['index'][0])}, not {lo} (key index)")
+        for name in shapes:
+            arr[name][lo:hi] = item[name]
+        tasks[int(item["task"][0])] = item["text"]
+        bar.update(hi - lo)
+        if hi - last >= PROGRESS_EVERY and e + 1 < n_eps:
+            checkpoint(e + 1)
+            last = hi
     bar.close()
     small = {name: np.array(arr[name]) for name in ("state", "timestamp", "episode", "task", "action", "start",
                                                       "time_left", "chunk_dt")}
