@@ -120,6 +120,57 @@ def test_normalizer_and_vocab_round_trip():
                                 vocab.words.index("the") + 2, 1] and ids[-1] == 0  # unknown word 1, padding 0
 
 
+def _eval_folder(root, name, suite, outcomes, fusion="attention"):
+    """A finished evaluation folder as `vla4d-model eval --out` writes it, with its checkpoint's policy.json."""
+    from dataclasses import asdict
+
+    from vla4d_model.evaluate import RUN_FILE, Episode, summarize
+
+    ckpt, out = root / f"policy_{name}", root / f"policy_{name}" / "eval"
+    out.mkdir(parents=True)
+    (ckpt / "policy.json").write_text(json.dumps({"config": {**ModelConfig().__dict__, "fusion": fusion,
+                                                             "cameras": ["agentview", "wrist"]}}))
+    eps = [Episode(t, i, ok, 100 if ok else 220, 5.0 if ok else None, 40, 1.0) for (t, i), ok in outcomes.items()]
+    (out / RUN_FILE).write_text(json.dumps({"suite": suite, "max_steps": None}))
+    (out / "results.json").write_text(json.dumps({"config": {"checkpoint": str(ckpt), "suite": suite},
+                                                  "summary": summarize(eps), "episodes": [asdict(e) for e in eps]}))
+    return out
+
+
+def test_compare_pairs_episodes_and_tests_the_difference(tmp_path):
+    """Two evaluations of the same 20 episodes: labelled by their config difference, paired by episode, and
+    the discordant pairs tested exactly (6 solved only by the first, 0 only by the second: p = 2 / 2^6)."""
+    from typer.testing import CliRunner
+
+    from vla4d_model.cli import app
+    from vla4d_model.compare import CompareError, compare, mcnemar_exact
+
+    keys = [(t, i) for t in range(2) for i in range(10)]
+    full = {k: n < 10 for n, k in enumerate(keys)}  # 10 of 20
+    none = {k: n < 4 for n, k in enumerate(keys)}  # 4 of 20, all among the first's successes
+    a = _eval_folder(tmp_path, "a", "libero_spatial", full)
+    b = _eval_folder(tmp_path, "b", "libero_spatial", none, fusion="none")
+    result = compare([a, b])
+    assert [r["label"] for r in result["runs"]] == ["fusion=attention", "fusion=none"]
+    assert [r["summary"]["overall"]["success_rate"] for r in result["runs"]] == [50.0, 20.0]
+    pair = result["paired"][0]
+    assert (pair["both"], pair["neither"], pair["only fusion=attention"], pair["only fusion=none"]) == (4, 10, 6, 0)
+    assert pair["mcnemar_p"] == round(2 / 2**6, 4) and mcnemar_exact(0, 0) == 1.0 and mcnemar_exact(3, 3) == 1.0
+    res = CliRunner().invoke(app, ["compare", str(a), str(b), "--out", str(tmp_path / "cmp")])
+    assert res.exit_code == 0, res.output
+    assert "| fusion=none | 20.0 |" in res.output and "p = 0.0312" in res.output
+    assert (tmp_path / "cmp" / "compare.png").stat().st_size > 1000
+    # Runs of other episodes, of another suite, or without results are refused, naming the folder.
+    fewer = _eval_folder(tmp_path, "c", "libero_spatial", {k: True for k in keys[:-1]})
+    with pytest.raises(CompareError, match=r"policy_c/eval: other episodes .*missing \(task, init\) \[\(1, 9\)\]"):
+        compare([a, fewer])
+    goal = _eval_folder(tmp_path, "d", "libero_goal", full)
+    with pytest.raises(CompareError, match="policy_d/eval: suite 'libero_goal'"):
+        compare([a, goal])
+    res = CliRunner().invoke(app, ["compare", str(a), str(tmp_path / "nothing")])
+    assert res.exit_code == 2 and "nothing/results.json: not found" in res.output
+
+
 # -- slow: the real thing on a tiny rendered dataset -------------------------------------------------
 
 

@@ -1,4 +1,5 @@
-"""``vla4d-model``: train the compact VLA-4D on a chunked dataset, and evaluate it in closed loop in LIBERO."""
+"""``vla4d-model``: train the compact VLA-4D on a chunked dataset, evaluate it in closed loop in LIBERO, and compare
+evaluations (ablations)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from rich.console import Console
 
 app = typer.Typer(help="vla4d-model: the compact VLA-4D (train on a chunked vla4d dataset, evaluate in LIBERO).",
                   no_args_is_help=True)
-console = Console()
+console = Console(soft_wrap=True)  # paths and tables stay on one line
 
 
 @app.command()
@@ -88,7 +89,27 @@ def evaluate(
     except (ValueError, FileNotFoundError, IndexError, sim.SimError) as err:
         console.print(f"[red]error:[/red] {err}", highlight=False)
         raise typer.Exit(code=2) from None
-    console.print(format_markdown(result), markup=False, highlight=False)
+    typer.echo(format_markdown(result))
+
+
+@app.command("compare")
+def compare_runs(
+    runs: Annotated[list[Path], typer.Argument(help="Evaluation folders (vla4d-model eval --out) of the same "
+                                                    "episodes; the first is the reference")],
+    out: Annotated[Path | None, typer.Option(help="Write compare.{json,md,png} here")] = None,
+) -> None:
+    """Ablation table: success rates side by side, and an exact McNemar test of each run against the first on
+    the episodes they share (same task and init state)."""
+    from vla4d_model.compare import CompareError, compare, format_markdown, write
+
+    try:
+        result = compare(runs)
+    except CompareError as err:
+        console.print(f"[red]error:[/red] {err}", highlight=False)
+        raise typer.Exit(code=2) from None
+    typer.echo(format_markdown(result))
+    if out is not None:
+        console.print(f"[green]{write(result, out)}[/green]: compare.json, compare.md, compare.png", highlight=False)
 
 
 def main() -> None:  # pragma: no cover
