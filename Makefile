@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.vla4d-setup-stamp
 REQS   := requirements/lock.txt requirements/sim.txt pyproject.toml scripts/setup.sh
 PYTEST_ARGS ?=
 
-.PHONY: setup sysdeps test test-fast snapshot demos render render-status render-quick quick train eval baseline tasks-manifest lint clean
+.PHONY: setup sysdeps test test-fast snapshot demos render render-status render-quick quick train eval baseline ablation tasks-manifest lint clean
 
 setup: sysdeps $(STAMP)
 
@@ -103,6 +103,16 @@ baseline: setup
 	test -f $(BASE_DATA)_chunked/meta/info.json || $(VENV)/bin/annotate chunk $(BASE_DATA) --out $(BASE_DATA)_chunked
 	$(VENV)/bin/vla4d-model train $(BASE_DATA)_chunked --out $(BASE_POLICY) $(BASELINE_TRAIN)
 	$(VENV)/bin/vla4d-model eval $(BASE_POLICY) --suite $(SUITE) --out $(BASE_POLICY)/eval_$(SUITE) $(BASELINE_EVAL)
+
+# The paper's main ablation on the same suite: no 4D cues (--fusion none: no 3D points, no time), the same data,
+# training and episodes as `make baseline` (run that first: its feature cache is reused), then both evaluations
+# side by side with a paired test (vla4d-model compare -> $(BASE_POLICY)_compare/compare.{md,png}).
+ABLATION       ?= --fusion none
+ABL_POLICY     ?= $(BASE_POLICY)_no4d
+ablation: setup
+	$(VENV)/bin/vla4d-model train $(BASE_DATA)_chunked --out $(ABL_POLICY) $(BASELINE_TRAIN) $(ABLATION)
+	$(VENV)/bin/vla4d-model eval $(ABL_POLICY) --suite $(SUITE) --out $(ABL_POLICY)/eval_$(SUITE) $(BASELINE_EVAL)
+	$(VENV)/bin/vla4d-model compare $(BASE_POLICY)/eval_$(SUITE) $(ABL_POLICY)/eval_$(SUITE) --out $(BASE_POLICY)_compare
 
 # Regenerate manifests/tasks.json from the installed LIBERO (checked in; a test compares them).
 tasks-manifest: setup
