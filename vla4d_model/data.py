@@ -3,11 +3,11 @@
 Decoding four videos per frame is far slower than a training step on a CPU, so the frames are decoded once,
 an episode at a time through ``lerobot.datasets.LeRobotDataset``'s reader (``vla4d_data.lerobot_io.read_episode``:
 the values ``LeRobotDataset[i]`` gives, depth in metres, each video decoded in one pass per episode) and kept
-in a feature cache: per frame the resized images, the per-patch world points (:mod:`vla4d_model.features`), proprioception, time and the action
-targets. The cache is a folder of ``.npy`` arrays (memory-mapped at training time) written as ``<cache>.partial``
-and renamed when complete; its ``meta.json`` records the dataset's fingerprint and the preprocessing, and a
-cache that does not match the dataset or the model's inputs is rebuilt rather than used. A build that is killed
-resumes: after the first episode that ends ``PROGRESS_EVERY`` frames or more past the last checkpoint, the arrays
+in a feature cache: per frame the resized images, the per-patch world points (:mod:`vla4d_model.features`),
+proprioception, time and the action targets. The cache is a folder of ``.npy`` arrays (memory-mapped at
+training time) written as ``<cache>.partial`` and renamed when complete; its ``meta.json`` records the dataset's
+fingerprint and the preprocessing, and a cache that does not match the dataset or the model's inputs is rebuilt
+rather than used. A build that is killed resumes: after the first episode that ends ``PROGRESS_EVERY`` frames or more past the last checkpoint, the arrays
 are flushed and ``<cache>.partial/progress.json`` records how many episodes (and frames) are written, and the
 next build of the same dataset and preprocessing continues from there.
 
@@ -169,8 +169,8 @@ def build_cache(root: str | Path, cache: str | Path, cfg: ModelConfig, workers: 
     # spawn, not fork: this process already runs threads (torch, video decoders), and a forked child can deadlock
     loader = torch.utils.data.DataLoader(todo, batch_size=None, shuffle=False, num_workers=workers,
                                          collate_fn=_as_is, multiprocessing_context="spawn" if workers else None)
-    bar = tqdm(total=n, initial=done, unit="frame", desc=f"cache {root.name}" + (f" (resumed at {done})" if done else ""),
-               disable=not progress)
+    bar = tqdm(total=n, initial=done, unit="frame", disable=not progress,
+               desc=f"cache {root.name}" + (f" (resumed at {done})" if done else ""))
     last = done
     for e, item in enumerate(loader, start=done_eps):
         lo = first[e]
