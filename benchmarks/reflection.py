@@ -1,10 +1,10 @@
 """Why some LIBERO scenes render ~2x slower than others: MuJoCo's mirror pass.
 
-With the reflection flag on (LIBERO's default and ours), MuJoCo draws the whole scene once more, mirrored, for
-each visible plane or box geom whose material has reflectance > 0; reflective meshes (bowls, plates) cost no extra
-pass. In LIBERO, the only such geoms are the flat stove's base (a reflective box, drawn by its visual and its
-collision geom), present in every libero_spatial and libero_goal scene and in libero_10 tasks 2 and 8; libero_object
-has none. This script lists, per task, the reflective planes and boxes and measures the CPU time of one
+With the reflection flag on (LIBERO's default and ours), MuJoCo draws the whole scene once more, mirrored in the
+top of the plane and box geoms whose material has reflectance > 0; reflective meshes (bowls, plates) get no mirror
+image and cost no extra pass. In LIBERO, the only such geoms are the flat stove's base (two box geoms,
+``flat_stove_1_base`` and ``flat_stove_1_base_vis``, one extra pass between them), present in every libero_spatial
+and libero_goal scene and in libero_10 tasks 2 and 8; libero_object has none. This script lists, per task, the reflective planes and boxes and measures the CPU time of one
 ``LiberoSim.render()`` (the dataset's views, RGB + depth) with reflections as they are, with those geoms'
 reflectance set to 0, and with the reflection flag off (``--no-reflection``); medians of ``--n`` renders, the three
 alternated, in one run.
