@@ -28,7 +28,7 @@ DropNoopsOpt = Annotated[bool, typer.Option(help="Drop OpenVLA no-op steps")]
 DepthOpt = Annotated[bool, typer.Option(help="Also write metric depth videos")]
 MaxStateErrorOpt = Annotated[float | None, typer.Option(
     help="--replay actions: drop demos whose state error exceeds this (default: keep, flag above 0.01)")]
-ReflectionOpt = Annotated[bool, typer.Option(help="Table reflection (off: ~1.8x faster, different RGB)")]
+ReflectionOpt = Annotated[bool, typer.Option(help="Mirror reflections (off: ~2x faster in scenes with a stove, whose base mirrors the scene; depth same)")]
 
 
 def _fail(err: Exception) -> None:

@@ -45,7 +45,7 @@ class RenderConfig:
     max_state_error: float | None = None
     drop_noops: bool = True  # OpenVLA's rule: drop step t if ||a_t[:6]|| < 1e-4 and gripper == last kept one
     depth: bool = True  # also write metric depth videos
-    reflection: bool = True  # mirror reflections (sim.SimConfig.reflection); False: ~2x faster, depth identical
+    reflection: bool = True  # mirror reflections (sim.SimConfig.reflection); False: ~2x faster in stove scenes, depth identical
     max_demos: int | None = None  # render at most this many demos in total (for quick looks); None = all
     overwrite: bool = False  # replace an existing *vla4d-written or empty* output folder
     parallel_encoding: bool = False  # LeRobot's one-process-per-video encoding (off: 2-core shared machines)

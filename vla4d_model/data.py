@@ -106,8 +106,7 @@ class EpisodeFeatures(torch.utils.data.Dataset):
         return {"images": images, "points": points, "state": fr[C.OBS_STATE].numpy(),
                 "timestamp": fr[C.TIMESTAMP].numpy(), "episode": fr["episode_index"].numpy(),
                 "task": fr["task_index"].numpy(), "action": fr[C.ACTION].numpy(), "start": fr[K.CHUNK_START].numpy(),
-                "time_left": fr[K.CHUNK_TIME_LEFT].numpy(), "chunk_dt": fr[K.CHUNK_DT].numpy(),
-                "index": fr["index"].numpy(), "text": fr[C.TASK]}
+                "time_left": fr[K.CHUNK_TIME_LEFT].numpy(), "chunk_dt": fr[K.CHUNK_DT].numpy(), "text": fr[C.TASK]}
 
 
 def _as_is(item: Any) -> Any:  # the loader's collate: keep the numpy arrays (module-level: spawn pickles it)
@@ -139,7 +138,7 @@ def build_cache(root: str | Path, cache: str | Path, cfg: ModelConfig, workers: 
     partial = cache.with_name(cache.name + ".partial")
     lr_meta = LeRobotDatasetMetadata("vla4d/train", root=root)
     n, n_eps, v, s, g2 = lr_meta.total_frames, lr_meta.total_episodes, len(cfg.cameras), cfg.image_size, cfg.grid**2
-    first = [int(lr_meta.episodes[e]["dataset_from_index"]) for e in range(n_eps)]  # each episode's first frame
+    first = [int(lr_meta.episodes[e]["dataset_from_index"]) for e in range(n_eps)] + [n]  # per episode, and the end
     shapes = {"images": ((n, v, 3, s, s), np.uint8), "points": ((n, v, g2, 3), np.float32),
               "state": ((n, C.STATE_DIM), np.float32), "timestamp": ((n,), np.float32), "episode": ((n,), np.int64),
               "task": ((n,), np.int64), "action": ((n, 7), np.float32), "start": ((n,), bool),
@@ -160,11 +159,10 @@ def build_cache(root: str | Path, cache: str | Path, cfg: ModelConfig, workers: 
     def checkpoint(episodes: int) -> None:
         for a in arr.values():
             a.flush()
-        frames = first[episodes] if episodes < n_eps else n
-        write_json(partial, progress_file.name, {"key": key, "frames": n, "done": frames, "episodes_done": episodes,
-                                                 "tasks": tasks})
+        write_json(partial, progress_file.name, {"key": key, "frames": n, "done": first[episodes],
+                                                 "episodes_done": episodes, "tasks": tasks})
 
-    done = first[done_eps] if done_eps < n_eps else n
+    done = first[done_eps]
     todo = EpisodeFeatures(root, cfg, list(range(done_eps, n_eps)))
     # spawn, not fork: this process already runs threads (torch, video decoders), and a forked child can deadlock
     loader = torch.utils.data.DataLoader(todo, batch_size=None, shuffle=False, num_workers=workers,
@@ -173,10 +171,8 @@ def build_cache(root: str | Path, cache: str | Path, cfg: ModelConfig, workers: 
                desc=f"cache {root.name}" + (f" (resumed at {done})" if done else ""))
     last = done
     for e, item in enumerate(loader, start=done_eps):
-        lo = first[e]
-        hi = lo + item["index"].shape[0]
-        if item["index"][0] != lo:
-            raise DatasetError(f"{root}: episode {e}: its first frame is {int(item['index'][0])}, not {lo} (key index)")
+        lo = first[e]  # read_episode checked that its rows from there are the episode's frames
+        hi = lo + item["timestamp"].shape[0]
         for name in shapes:
             arr[name][lo:hi] = item[name]
         tasks[int(item["task"][0])] = item["text"]
