@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from vla4d_model.config import differing_keys
 from vla4d_model.evaluate import RUN_FILE, Episode, summarize
 
 
@@ -56,7 +57,7 @@ def labels(runs: list[dict[str, Any]]) -> list[str]:
     """Per run: the config keys whose values differ between the runs (``fusion=none``), else its folder name."""
     configs = [r["config"] for r in runs]
     if all(c is not None for c in configs):
-        keys = sorted({k for c in configs for k in c if len({json.dumps(c2.get(k)) for c2 in configs}) > 1})
+        keys = differing_keys(*configs)
         if keys:
             out = [", ".join(f"{k}={c.get(k)}" for k in keys) for c in configs]
             if len(set(out)) == len(out):

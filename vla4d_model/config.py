@@ -82,3 +82,9 @@ class ModelConfig:
         if unknown:
             raise ValueError(f"unknown ModelConfig fields {unknown}")
         return cls(**{k: tuple(v) if k == "cameras" else v for k, v in d.items()})
+
+
+def differing_keys(*records: dict[str, Any]) -> list[str]:
+    """The keys (sorted) whose values are not the same in all the records (a key one lacks counts as None)."""
+    keys = set().union(*records)
+    return sorted(k for k in keys if any(r.get(k) != records[0].get(k) for r in records[1:]))

@@ -30,6 +30,7 @@ import numpy as np
 
 from vla4d_data import procs, sim
 from vla4d_data.lerobot_io import write_json
+from vla4d_model.config import differing_keys
 from vla4d_model.policy import Policy
 
 FPS = 20.0  # LIBERO's control rate
@@ -173,7 +174,7 @@ def load_done(out: Path, key: dict[str, Any]) -> dict[tuple[int, int], Episode]:
     run_file, log = out / RUN_FILE, out / EPISODES_FILE
     if run_file.exists():
         old = json.loads(run_file.read_text())
-        diff = sorted(k for k in key.keys() | old.keys() if key.get(k) != old.get(k))
+        diff = differing_keys(key, old)
         if diff:
             raise ValueError(f"{out}: holds the episodes of another evaluation ({run_file}: {', '.join(diff)} "
                              f"differ); give another --out or delete that folder")

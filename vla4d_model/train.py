@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from vla4d_model.config import ModelConfig
+from vla4d_model.config import ModelConfig, differing_keys
 from vla4d_model.data import Samples, build_cache, dataset_fingerprint, training_stats
 from vla4d_model.model import action_loss, count_parameters
 from vla4d_model.policy import Policy
@@ -117,7 +117,7 @@ def _load_state(path: Path, key: dict[str, Any]) -> dict[str, Any] | None:
     state = torch.load(path, weights_only=False)
     if state.get("key") != key:
         old = state.get("key", {})
-        diff = sorted(k for k in key.keys() | old.keys() if key.get(k) != old.get(k))
+        diff = differing_keys(key, old)
         raise ValueError(f"{path}: the saved state of another training run ({', '.join(diff)} differ); delete it "
                          f"to start over, or train into another --out")
     return state
