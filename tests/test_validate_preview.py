@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import shutil
 
 import numpy as np
@@ -140,3 +141,27 @@ def test_unfinished_build_output_is_not_valid(dataset, tmp_path):
     assert "COMPLETE" in msg and "not finished" in msg
     partial = ds.rename(tmp_path / "ds.partial")
     assert ".partial folder" in _messages(val.run(val.ValidateConfig(partial, sample_frames=0)))
+
+
+def _readme_snippet(repo_root, name):
+    text = (repo_root / "README.md").read_text()
+    m = re.search(rf"<!-- readme-snippet: {name} -->\n```python\n(.*?)```", text, re.DOTALL)
+    assert m, f"README.md has no python block marked 'readme-snippet: {name}'"
+    return m.group(1)
+
+
+def test_readme_reading_snippet_gives_metric_world_points(dataset, repo_root):
+    """The README's recipe for a frame's point cloud, run as written on a fresh render: the table top it shows
+    (most of libero_spatial's agentview) lands at the table's height, 0.9 m."""
+    code = _readme_snippet(repo_root, "read-points")
+    root_line = 'root = "data/vla4d_libero_quick"'
+    assert root_line in code
+    ns: dict = {}
+    code = compile(code.replace(root_line, f"root = {str(dataset)!r}"), "README.md:read-points", "exec")
+    exec(code, ns)  # noqa: S102 (the README's own code, on purpose)
+    points, colors = ns["points"], ns["colors"]
+    assert points.shape == colors.shape == (128 * 128, 3)
+    assert np.isfinite(points).all() and 0.0 <= colors.min() and colors.max() <= 1.0
+    hist, edges = np.histogram(points[:, 2], bins=np.arange(0.5, 1.5, 0.002))
+    assert abs(edges[hist.argmax()] + 0.001 - 0.9) < 0.003
+

@@ -192,7 +192,7 @@ def read_episode(ds: LeRobotDataset, episode: int) -> dict[str, Any]:
     """Every frame of episode ``episode`` of an open ``LeRobotDataset`` (all episodes selected): per key, what
     ``ds[i]`` gives for each of its frames, stacked along a first dimension of frames (tensors), and ``task`` (the
     instruction, a string). The same values as frame-by-frame reads (tested), but each video is decoded in one
-    forward pass over the episode instead of one seek back to a keyframe per frame: ~14x faster on a CPU
+    forward pass over the episode instead of one seek back to a keyframe per frame: 6.8x faster on this CPU
     (``benchmarks/decode.py``).
 
     This is the one place vla4d reaches into LeRobot's reader (``DatasetReader._query_videos``, lerobot 0.6.1,
