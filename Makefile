@@ -69,13 +69,13 @@ render-quick: setup
 		--demos-per-task 2 --shard-size 1 --workers $(WORKERS) --manifest-out $(QUICK_OUT).manifest.json $(RENDER_ARGS)
 
 # The main job on a small built-in default: render-quick, then dt chunks (annotate chunk), validation of both
-# datasets and a preview of episode 0 (MP4 + contact sheet PNG).
+# datasets and a preview of episode 0 (MP4, contact sheet PNG, point-cloud PNG).
 quick: render-quick
 	$(VENV)/bin/annotate chunk $(QUICK_OUT) --out $(QUICK_OUT)_chunked --overwrite
 	$(VENV)/bin/vla4d validate $(QUICK_OUT)
 	$(VENV)/bin/vla4d validate $(QUICK_OUT)_chunked
 	$(VENV)/bin/vla4d preview $(QUICK_OUT)_chunked --episode 0 --out $(QUICK_OUT)_preview
-	@echo "done: dataset $(QUICK_OUT), chunked $(QUICK_OUT)_chunked, preview $(QUICK_OUT)_preview/episode_0.{mp4,png}"
+	@echo "done: dataset $(QUICK_OUT), chunked $(QUICK_OUT)_chunked, preview $(QUICK_OUT)_preview/episode_0{.mp4,.png,_points.png}"
 
 # The compact VLA-4D (vla4d_model): train on a chunked dataset, then evaluate in closed loop in LIBERO.
 # Defaults: the quick dataset of `make quick` and a short run (minutes on a CPU; it shows the loop, it does not

@@ -19,7 +19,7 @@ from vla4d_data import lerobot_io, sim
 from vla4d_data import validate as val
 from vla4d_data.cli import app
 from vla4d_data.libero_hdf5 import open_demo_file
-from vla4d_data.preview import PreviewConfig
+from vla4d_data.preview import PreviewConfig, frame_points, load_episode, view_agreement
 from vla4d_data.preview import run as run_preview
 from vla4d_data.render import render_demo, run
 from vla4d_data.render_config import RenderConfig
@@ -128,8 +128,24 @@ def test_preview_writes_video_and_contact_sheet(dataset, tmp_path):
     assert frames == lengths[1] == 16 - 4  # the demo's 16 steps minus its no-ops (steps 0-2 and 15)
     sheet = np.asarray(Image.open(paths["sheet"]))
     assert sheet.shape[0] > 300 and sheet.std() > 10
+    points = np.asarray(Image.open(paths["points"]))
+    assert points.shape[0] > 300 and points.std() > 10
     with pytest.raises(ValueError, match="no episode 7"):
         run_preview(PreviewConfig(dataset=dataset, episode=7, out=tmp_path))
+
+
+def test_views_back_project_onto_each_other_unless_a_pose_is_off(dataset):
+    """The point-cloud preview's number: the wrist camera's world points lie on the agentview's (median gap at
+    the pixel spacing, a few mm) with the stored matrices; with its pose 3 cm off along its optical axis, or in
+    OpenGL's axes instead of OpenCV's, the gap says so."""
+    ep = load_episode(dataset, 0)
+    for t in (0, len(ep["state"]) - 1):
+        assert view_agreement(frame_points(ep, t))["wrist"] < 0.006
+    T = ep["T"]["wrist"][0].copy()
+    ep["T"]["wrist"][0] = T @ np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.03], [0, 0, 0, 1]])
+    assert view_agreement(frame_points(ep, 0))["wrist"] > 0.015
+    ep["T"]["wrist"][0] = T @ np.diag([1.0, -1.0, -1.0, 1.0])
+    assert view_agreement(frame_points(ep, 0))["wrist"] > 0.05
 
 
 def test_unfinished_build_output_is_not_valid(dataset, tmp_path):

@@ -203,14 +203,15 @@ def preview(
     episode: Annotated[int, typer.Option(help="Episode index")] = 0,
     out: Annotated[Path, typer.Option(help="Output folder")] = Path("out/preview"),
 ) -> None:
-    """Write an MP4 of every view beside its depth, and a PNG contact sheet with the end-effector path."""
+    """Write an MP4 of every view beside its depth, a PNG contact sheet with the end-effector path and, with depth,
+    a PNG of the views' depth back-projected into the world frame."""
     from vla4d_data import preview as pv
 
     try:
         paths = pv.run(pv.PreviewConfig(dataset=dataset, episode=episode, out=out))
     except (ValueError, FileNotFoundError) as err:
         _fail(err)
-    console.print(f"wrote {paths['video']} and {paths['sheet']}")
+    console.print("wrote " + ", ".join(str(p) for p in paths.values()))
 
 
 @app.command()

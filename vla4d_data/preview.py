@@ -2,7 +2,10 @@
 
 Writes ``episode_<N>.mp4`` (every camera's RGB beside its colour-mapped depth, one row per camera) and
 ``episode_<N>.png`` (a contact sheet: frames sampled over the episode, the 3D end-effector path, its per-axis
-plot, and chunk boundaries when the dataset carries ``annotate chunk`` labels).
+plot, and chunk boundaries when the dataset carries ``annotate chunk`` labels) and, when the dataset has depth and
+camera matrices, ``episode_<N>_points.png``: every view's depth back-projected into one world frame at a few
+times, coloured by its RGB, with each view's median distance to the first view's points (a few millimetres when
+the cameras' intrinsics and poses are right, centimetres when one is off).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ class PreviewConfig:
     out: Path  # output folder
     fps: int | None = None  # video frame rate; default: the dataset's
     sheet_frames: int = 6  # frames sampled for the contact sheet
+    point_frames: int = 3  # frames of the point-cloud figure
 
     def __post_init__(self) -> None:
         if self.episode < 0:
@@ -52,8 +56,9 @@ def load_episode(root: Path, episode: int) -> dict:
         raise ValueError(f"{root}: no episode {episode} (the dataset has {meta.total_episodes} episodes)")
     ds = LeRobotDataset(repo_id=f"local/{root.name}", root=root, episodes=[episode], depth_output_unit="m")
     cams = [k.removeprefix(C.OBS_IMAGES + ".") for k in ds.meta.video_keys if k.startswith(C.OBS_IMAGES + ".")]
-    out: dict = {"rgb": {c: [] for c in cams}, "depth": {c: [] for c in cams}, "state": [], "action": [],
-                 "chunk_start": [], "task": None, "fps": ds.meta.fps}
+    out: dict = {"rgb": {c: [] for c in cams}, "depth": {c: [] for c in cams}, "K": {c: [] for c in cams},
+                 "T": {c: [] for c in cams}, "state": [], "action": [], "chunk_start": [], "task": None,
+                 "fps": ds.meta.fps}
     for i in range(len(ds)):
         item = ds[i]
         out["task"] = item.get("task", out["task"])
@@ -61,6 +66,9 @@ def load_episode(root: Path, episode: int) -> dict:
             out["rgb"][c].append((item[C.image_key(c)].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8))
             if C.depth_key(c) in item:
                 out["depth"][c].append(item[C.depth_key(c)].numpy()[0])
+            if C.intrinsics_key(c) in item and C.extrinsics_key(c) in item:
+                out["K"][c].append(item[C.intrinsics_key(c)].numpy().astype(np.float64).reshape(3, 3))
+                out["T"][c].append(item[C.extrinsics_key(c)].numpy().astype(np.float64).reshape(4, 4))
         out["state"].append(item[C.OBS_STATE].numpy())
         out["action"].append(item[C.ACTION].numpy())
         if CHUNK_START_KEY in item:
@@ -159,10 +167,88 @@ def write_sheet(ep: dict, path: Path, k: int) -> Path:
     return path
 
 
+def point_cameras(ep: dict) -> list[str]:
+    """The cameras with depth and matrices on every frame (the ones a point cloud can be made of)."""
+    n = len(ep["state"])
+    return [c for c in ep["rgb"] if len(ep["depth"][c]) == len(ep["K"][c]) == len(ep["T"][c]) == n]
+
+
+def frame_points(ep: dict, t: int, stride: int = 1) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per camera, frame ``t``'s back-projected depth pixels as world points (N, 3) in metres and their RGB
+    colours (N, 3) uint8, every ``stride``-th pixel along each axis."""
+    from vla4d_data.sim import backproject
+
+    out = {}
+    for c in point_cameras(ep):
+        pts = backproject(ep["depth"][c][t], ep["K"][c][t], ep["T"][c][t])[::stride, ::stride]
+        out[c] = pts.reshape(-1, 3), ep["rgb"][c][t][::stride, ::stride].reshape(-1, 3)
+    return out
+
+
+def view_agreement(points: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, float]:
+    """For every view but the first, the median distance (m) from its points to the nearest point of the first
+    view: at the pixel spacing (a few mm at 128 px) when both views' matrices are right, far more when one is off
+    across the surfaces it sees (a pose error that slides a view along the table top hides in it). Parts that only
+    one view sees (the gripper's inside, occluded table) sit in the upper quantiles, not the median."""
+    from scipy.spatial import cKDTree
+
+    cams = list(points)
+    if len(cams) < 2:
+        return {}
+    tree = cKDTree(points[cams[0]][0])
+    return {c: float(np.median(tree.query(points[c][0])[0])) for c in cams[1:]}
+
+
+def write_points(ep: dict, path: Path, k: int) -> Path | None:
+    """The point-cloud figure (module docstring); None when the dataset has no depth with camera matrices."""
+    cams = point_cameras(ep)
+    if not cams:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pos = ep["state"][:, :3]
+    n, fps = len(pos), ep["fps"]
+    picks = np.linspace(0, n - 1, min(k, n)).round().astype(int)
+    lo = np.array([*(pos[:, :2].min(0) - 0.35), pos[:, 2].min() - 0.15])  # the workspace around the eef path
+    hi = np.array([*(pos[:, :2].max(0) + 0.35), pos[:, 2].max() + 0.2])
+    markers = dict(zip(cams, "o^sv", strict=False))
+    fig = plt.figure(figsize=(5 * len(picks), 5.4), constrained_layout=True)
+    for j, t in enumerate(picks):
+        pts = frame_points(ep, int(t), stride=2)
+        agree = view_agreement(frame_points(ep, int(t)))
+        ax = fig.add_subplot(1, len(picks), j + 1, projection="3d", computed_zorder=False)
+        for c, (p, rgb) in pts.items():
+            keep = np.all((p >= lo) & (p <= hi), axis=1)
+            ax.scatter(*p[keep].T, c=rgb[keep] / 255.0, s=1.5, marker=markers.get(c, "o"), depthshade=False,
+                       label=c)
+        ax.plot(*pos.T, color="red", lw=0.8, alpha=0.6)
+        ax.scatter(*pos[t], color="red", s=120, marker="*", edgecolors="k", linewidths=0.5,
+                   label="end effector (path)")
+        ax.set_xlim(lo[0], hi[0]), ax.set_ylim(lo[1], hi[1]), ax.set_zlim(lo[2], hi[2])
+        ax.set_box_aspect(hi - lo)
+        ax.view_init(elev=30, azim=-150)
+        ax.set_xlabel("x (m)", fontsize=8), ax.set_ylabel("y (m)", fontsize=8), ax.set_zlabel("z (m)", fontsize=8)
+        gap = ", ".join(f"{c} to {cams[0]}: {d * 1000:.1f} mm" for c, d in agree.items())
+        ax.set_title(f"t = {t / fps:.2f} s (frame {t})" + (f"\nmedian gap {gap}" if gap else ""), fontsize=9)
+        if j == 0:
+            for handle in ax.legend(fontsize=7, loc="upper left").legend_handles:
+                handle.set_sizes([30])
+    fig.suptitle(f"{ep['task']}: {' + '.join(cams)} depth in the world frame")
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
+
+
 def run(cfg: PreviewConfig) -> dict[str, Path]:
-    """Writes the episode's MP4 and contact-sheet PNG; returns their paths."""
+    """Writes the episode's MP4, contact-sheet PNG and (with depth) point-cloud PNG; returns their paths."""
     ep = load_episode(cfg.dataset, cfg.episode)
     cfg.out.mkdir(parents=True, exist_ok=True)
-    video = write_video(ep, cfg.out / f"episode_{cfg.episode}.mp4", cfg.fps or ep["fps"])
-    sheet = write_sheet(ep, cfg.out / f"episode_{cfg.episode}.png", cfg.sheet_frames)
-    return {"video": video, "sheet": sheet}
+    paths = {"video": write_video(ep, cfg.out / f"episode_{cfg.episode}.mp4", cfg.fps or ep["fps"]),
+             "sheet": write_sheet(ep, cfg.out / f"episode_{cfg.episode}.png", cfg.sheet_frames)}
+    points = write_points(ep, cfg.out / f"episode_{cfg.episode}_points.png", cfg.point_frames)
+    if points is not None:
+        paths["points"] = points
+    return paths
