@@ -143,6 +143,7 @@ def test_card_from_provenance(dataset):
     assert "| episodes_out | 2 |" in body and "| dropped: replay_failed | 1 |" in body
     assert f"{1:064x}" in body and "manifest digest" in body
     assert "upright" in body  # the conventions section (constants.py's module docstring)
+    assert "world point cloud" not in body  # that recipe needs depth and camera matrices (tested on a render)
 
 
 def test_card_convention_of_camera_keys():

@@ -181,3 +181,22 @@ def test_readme_reading_snippet_gives_metric_world_points(dataset, repo_root):
     hist, edges = np.histogram(points[:, 2], bins=np.arange(0.5, 1.5, 0.002))
     assert abs(edges[hist.argmax()] + 0.001 - 0.9) < 0.003
 
+
+def test_card_point_cloud_recipe_matches_backproject(dataset):
+    """The dataset card's numpy-only recipe (for hub users without vla4d) gives sim.backproject's points."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from vla4d_data import card
+
+    text = card.build_card(dataset, "me/validate")
+    m = re.search(r"<!-- card-snippet: points -->\n```python\n(.*?)```", text, re.DOTALL)
+    assert m, "the card of a dataset with depth and camera matrices has no point-cloud recipe"
+    ds = LeRobotDataset("me/validate", root=dataset)
+    ns: dict = {"ds": ds}
+    exec(compile(m.group(1), "card:points", "exec"), ns)  # noqa: S102 (the card's own code, on purpose)
+    item = ds[0]
+    depth = item["observation.depth.agentview"].numpy()[0] / 1000.0
+    K = item["observation.camera.agentview.intrinsics"].numpy().astype(np.float64).reshape(3, 3)
+    T = item["observation.camera.agentview.extrinsics"].numpy().astype(np.float64).reshape(4, 4)
+    np.testing.assert_allclose(ns["points"], sim.backproject(depth, K, T), atol=1e-9)
+

@@ -137,6 +137,38 @@ def _summary_section(info: dict[str, Any], repo_id: str) -> str:
             f"ds = LeRobotDataset(\"{repo_id}\")\n```\n")
 
 
+POINTS_SNIPPET = '''\
+import numpy as np
+
+item = ds[0]
+cam = "{camera}"
+depth = item[f"observation.depth.{{cam}}"].numpy()[0] / 1000.0  # (H, W) metres (LeRobot returns mm)
+K = item[f"observation.camera.{{cam}}.intrinsics"].numpy().astype(np.float64).reshape(3, 3)
+T = item[f"observation.camera.{{cam}}.extrinsics"].numpy().astype(np.float64).reshape(4, 4)
+u, v = np.meshgrid(np.arange(depth.shape[1]) + {ou}, np.arange(depth.shape[0]) + {ov})
+xyz = np.stack([(u - K[0, 2]) / K[0, 0] * depth, (v - K[1, 2]) / K[1, 1] * depth, depth], axis=-1)
+points = xyz @ T[:3, :3].T + T[:3, 3]  # (H, W, 3) world frame, metres
+colors = item[f"observation.images.{{cam}}"].numpy().transpose(1, 2, 0)  # (H, W, 3) RGB in [0, 1]
+'''
+
+
+def _points_section(root: Path, info: dict[str, Any]) -> str:
+    """A recipe with numpy alone (no vla4d) for a frame's world point cloud, when the dataset has a camera with
+    depth and both matrices; the depth sample offset is the one its first episode's provenance records."""
+    feats = info.get("features", {})
+    cams = [k.removeprefix(C.OBS_DEPTH + ".") for k in feats if k.startswith(C.OBS_DEPTH + ".")]
+    cams = [c for c in cams if C.intrinsics_key(c) in feats and C.extrinsics_key(c) in feats]
+    if not cams:
+        return ""
+    ou, ov = (_read_json(root, C.EPISODE_META_FILE.format(index=0)) or {}).get("depth_sample_offset", (0.5, 0.5))
+    code = POINTS_SNIPPET.format(camera=cams[0], ou=ou, ov=ov)
+    return ("### A frame as a world point cloud\n\n"
+            "Depth in metres, `K` and the camera-to-world pose `T` of the same frame give each pixel's world point. "
+            f"A depth pixel (u, v) was sampled at (u + {ou}, v + {ov}) (the renderer's MSAA depth resolve; the pixel "
+            "centre puts the table top ~1-2 mm off):\n\n"
+            f"<!-- card-snippet: points -->\n```python\n{code}```\n")
+
+
 def _provenance_section(run: dict[str, Any] | None, report: dict[str, Any] | None) -> str:
     if run is None and report is None:
         return "## Provenance\n\nNo `meta/vla4d/run.json`: this dataset was not written by `vla4d render`.\n"
@@ -216,6 +248,7 @@ def build_card(root: str | Path, repo_id: str, license: str = "apache-2.0") -> s
          f"{info.get('codebase_version', '')} dataset: {info.get('total_episodes')} episodes, "
          f"{info.get('total_frames')} frames at {info.get('fps')} fps, {info.get('total_tasks')} tasks.\n"),
         _summary_section(info, repo_id),
+        _points_section(root, info),
         _features_section(info),
         _conventions_section(),
         _provenance_section(run, report),
