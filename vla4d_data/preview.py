@@ -4,8 +4,10 @@ Writes ``episode_<N>.mp4`` (every camera's RGB beside its colour-mapped depth, o
 ``episode_<N>.png`` (a contact sheet: frames sampled over the episode, the 3D end-effector path, its per-axis
 plot, and chunk boundaries when the dataset carries ``annotate chunk`` labels) and, when the dataset has depth and
 camera matrices, ``episode_<N>_points.png``: every view's depth back-projected into one world frame at a few
-times, coloured by its RGB, with each view's median distance to the first view's points (a few millimetres when
-the cameras' intrinsics and poses are right, centimetres when one is off).
+times, coloured by its RGB, with each view's median distance to the first view's points (the "gap": 4.2 mm median,
+6.6 mm at the 90th percentile over 150 random frames of libero_spatial + libero_object with the stored matrices;
+up to ~3 cm on frames where the wrist camera sees mostly what the agentview cannot, such as the inside of the
+basket it is over; centimetres on every frame when a camera's pose is off across the surfaces it sees).
 """
 
 from __future__ import annotations
@@ -187,9 +189,10 @@ def frame_points(ep: dict, t: int, stride: int = 1) -> dict[str, tuple[np.ndarra
 
 def view_agreement(points: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, float]:
     """For every view but the first, the median distance (m) from its points to the nearest point of the first
-    view: at the pixel spacing (a few mm at 128 px) when both views' matrices are right, far more when one is off
-    across the surfaces it sees (a pose error that slides a view along the table top hides in it). Parts that only
-    one view sees (the gripper's inside, occluded table) sit in the upper quantiles, not the median."""
+    view: about the pixel spacing (a few mm at 128 px) when both views' matrices are right, far more when one is
+    off across the surfaces it sees (a pose error that slides a view along the table top hides in it). Parts that
+    only one view sees (occluded table, the inside of a basket) raise it on the frames where they fill the view
+    (module docstring)."""
     from scipy.spatial import cKDTree
 
     cams = list(points)
