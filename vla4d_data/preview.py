@@ -6,9 +6,9 @@ plot, and chunk boundaries when the dataset carries ``annotate chunk`` labels) a
 camera matrices, ``episode_<N>_points.png``: every view's depth back-projected into one world frame at a few
 times, coloured by its RGB, with each view's median distance to the first view's points (the "gap": 4.2 mm median,
 6.6 mm at the 90th percentile over 150 random frames of libero_spatial + libero_object with the stored matrices,
-``benchmarks/view_gap.py``;
-up to ~3 cm on frames where the wrist camera sees mostly what the agentview cannot, such as the inside of the
-basket it is over; centimetres on every frame when a camera's pose is off across the surfaces it sees).
+``benchmarks/view_gap.py``; up to ~3 cm on frames where the wrist camera sees mostly what the agentview cannot,
+such as the inside of the basket it is over; centimetres on every frame when a camera's pose is off across the
+surfaces it sees).
 """
 
 from __future__ import annotations
