@@ -207,6 +207,46 @@ def test_push_mirrors_deletions_and_branches(dataset, server, tmp_path):
     assert _pull("me/mirror", tmp_path / "dev", revision="dev").commit == dev.commit
 
 
+def test_commit_batches_put_info_json_and_the_card_last():
+    from huggingface_hub import CommitOperationAdd, CommitOperationDelete
+
+    def add(p):
+        return CommitOperationAdd(path_in_repo=p, path_or_fileobj=b"x")
+
+    adds = [add("meta/info.json"), *(add(f"data/f{i}.parquet") for i in range(5)), add("README.md")]
+    dels = [CommitOperationDelete(path_in_repo="videos/old.mp4")]
+    paths = [[op.path_in_repo for op in b] for b in hub.commit_batches(adds, dels, 3)]
+    assert paths == [["data/f0.parquet", "data/f1.parquet", "data/f2.parquet"],
+                     ["data/f3.parquet", "data/f4.parquet", "videos/old.mp4"], ["meta/info.json", "README.md"]]
+    assert [len(b) for b in hub.commit_batches(adds, dels, 8)] == [8]  # small: one commit, final files in it
+    assert [len(b) for b in hub.commit_batches(adds[1:3], [], 3)] == [2]  # info.json unchanged: not committed
+    assert hub.commit_batches([], [], 3) == []
+
+
+def test_push_in_several_commits_is_only_complete_at_the_end_and_resumes(dataset, server):
+    repo_id, files = "me/batched", len(hub.local_files(dataset)) + 1  # + README.md
+    ok = server.count("commit", 200)
+    server.faults.drop_after("commit", 2)  # the connection dies on every commit after the second
+    with pytest.raises(hub.HubError, match="commit 3 of"):
+        _push(dataset, repo_id, files_per_commit=2)
+    repo = server.repo(repo_id)
+    assert server.count("commit", 200) - ok == 2
+    head = repo.resolve("main").files
+    assert len(head) == 1 + 4 and "meta/info.json" not in head and "README.md" not in head  # .gitattributes + 4
+    assert "v3.0" not in repo.tags  # what LeRobot loads never points at a partial push
+
+    server.faults.clear()
+    r = _push(dataset, repo_id, files_per_commit=2)
+    rest = files - 4 - 2  # not committed yet, besides info.json and the card (which then go alone, last)
+    assert r.commits == server.count("commit", 200) - ok - 2 == -(-rest // 2) + 1
+    last = repo.resolve("main")
+    assert {"meta/info.json", "README.md"} <= set(last.files) - set(repo.commits[last.parent].files)
+    assert repo.tags["v3.0"] == r.commit == last.oid and r.files == files
+    for rel in hub.local_files(dataset):
+        assert server.read(repo_id, rel) == (dataset / rel).read_bytes(), rel
+    assert _push(dataset, repo_id, files_per_commit=2).commits == 0  # nothing left to send
+
+
 def test_cli_push_pull_with_hf_endpoint(dataset, server, tmp_path):
     runner = CliRunner()
     res = runner.invoke(app, ["push", str(dataset), "me/cli"])  # endpoint from HF_ENDPOINT

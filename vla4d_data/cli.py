@@ -224,18 +224,22 @@ def push(
     license: Annotated[str, typer.Option(help="License id for the dataset card")] = "apache-2.0",
     tag: Annotated[bool, typer.Option(help="Tag the commit with the LeRobot codebase version (main only)")] = True,
     retries: Annotated[int, typer.Option(help="Attempts per hub step on connection errors / 5xx")] = 4,
+    files_per_commit: Annotated[int, typer.Option(help="Files per commit (the Hub wants < 100); meta/info.json "
+                                                       "and the card go in the last one")] = 75,
 ) -> None:
-    """Publish a dataset (and its generated card) to a Hugging Face Hub. Token: $HF_TOKEN or `hf auth login`."""
+    """Publish a dataset (and its generated card) to a Hugging Face Hub. Token: $HF_TOKEN or `hf auth login`.
+    A push that stopped part way is resumed by running it again."""
     from vla4d_data import hub
 
     try:
         cfg = hub.PushConfig(dataset=dataset, repo_id=repo_id, endpoint=endpoint, revision=revision,
-                             private=private, license=license, tag_version=tag, retries=retries)
+                             private=private, license=license, tag_version=tag, retries=retries,
+                             files_per_commit=files_per_commit)
         r = hub.push(cfg)
     except (hub.HubError, ValueError, OSError) as err:
         _fail(err)
     console.print(f"pushed {r.files} files ({r.changed_bytes} bytes changed, {len(r.deleted)} deleted) to {r.url}"
-                  f" @ {r.revision}, commit {r.commit}" + (f", tag {r.tag}" if r.tag else ""),
+                  f" @ {r.revision} in {r.commits} commit(s), head {r.commit}" + (f", tag {r.tag}" if r.tag else ""),
                   markup=False, highlight=False)
 
 

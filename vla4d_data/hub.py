@@ -1,10 +1,17 @@
 """Publishing a vla4d dataset to a Hugging Face Hub and fetching it back, through huggingface_hub's own API.
 
-``push`` makes one commit holding every file of the dataset folder plus the dataset card (``README.md``, see
-:mod:`vla4d_data.card`), removes files under ``data/``, ``meta/``, ``videos/`` that the hub has and the folder
-no longer has, checks the hub's file hashes against the local ones, then tags the commit with the LeRobot
-codebase version (``v3.0``), as ``LeRobotDataset.push_to_hub`` does (LeRobot picks the revision to load from
-that tag). It does not call ``push_to_hub`` itself: that makes two commits and writes LeRobot's generic card.
+``push`` commits every file of the dataset folder that the hub does not already hold with the same content,
+plus the dataset card (``README.md``, see :mod:`vla4d_data.card`), removes files under ``data/``, ``meta/``,
+``videos/`` that the hub has and the folder no longer has, checks the hub's file hashes against the local ones,
+then tags the final commit with the LeRobot codebase version (``v3.0``), as ``LeRobotDataset.push_to_hub``
+does (LeRobot picks the revision to load from that tag). It does not call ``push_to_hub`` itself: that makes two
+commits and writes LeRobot's generic card. The Hub asks for commits of fewer than ~100 files (larger ones time
+out; its ``upload_large_folder`` commits 75 regular files at a time), and the full dataset has ~4,000 (two
+provenance files per episode), so the files go in commits of at most ``files_per_commit``, with
+``meta/info.json`` and the card in the last one: while a first push is under way the repo holds no
+``meta/info.json`` (nothing loads it as a dataset), and the version tag that LeRobot loads only moves once every
+commit has landed and been verified. A push that stopped between commits is resumed by running it again: the
+files already committed are skipped.
 
 ``pull`` resolves the revision to a commit, downloads that commit with ``snapshot_download`` and checks every
 file against the hub's tree listing: sha256 for LFS files, the git blob sha1 for the others.
@@ -12,8 +19,8 @@ file against the hub's tree listing: sha256 for LFS files, the git blob sha1 for
 Both go wherever ``endpoint`` (or ``HF_ENDPOINT``) points, with a token from ``token``, ``HF_TOKEN`` or
 ``hf auth login`` (``huggingface_hub.get_token``); the token is never printed or logged. Connection errors
 and 5xx answers are retried ``retries`` times with exponential backoff (on top of huggingface_hub's own
-retries of some requests). A push that was interrupted can be run again: LFS objects already on the hub are
-not uploaded again (the LFS batch answer omits them) and nothing is visible on the hub before the commit.
+retries of some requests). A push that was interrupted can be run again: committed files are skipped, and LFS
+objects already on the hub are not uploaded again (the LFS batch answer omits them).
 Endpoints without Xet storage (anything but huggingface.co) need ``HF_HUB_DISABLE_XET=1``.
 """
 
@@ -108,10 +115,14 @@ class PushConfig(HubTarget):
     license: str = "apache-2.0"  # SPDX-style id for the card's front matter
     tag_version: bool = True  # tag the commit with info.json's codebase_version (only when pushing to main)
     commit_message: str | None = None  # None = "Upload <name> (<episodes> episodes, <frames> frames)"
+    files_per_commit: int = 75  # files added or deleted per commit (the Hub's upload_large_folder: 75)
 
     def __post_init__(self) -> None:
         super().__post_init__()
         object.__setattr__(self, "dataset", Path(self.dataset))
+        if self.files_per_commit < 2:
+            raise ValueError(f"files_per_commit must be >= 2 (meta/info.json and the card go together), "
+                             f"got {self.files_per_commit}")
         if not (self.dataset / "meta" / "info.json").is_file():
             raise FileNotFoundError(f"{self.dataset} is not a LeRobot dataset (no meta/info.json); pass the folder"
                                     " that `vla4d render` wrote")
@@ -140,12 +151,13 @@ class PushResult:
     repo_id: str
     endpoint: str
     revision: str
-    commit: str  # oid of the commit that holds the dataset
+    commit: str  # oid of the commit that holds the dataset (the last one of this push)
     url: str
-    files: int  # files in the commit (dataset + README.md)
+    files: int  # files of the dataset on the hub (dataset folder + README.md)
     changed_bytes: int  # size of the files whose content on the hub changed with this push
     deleted: list[str]
     tag: str | None
+    commits: int = 0  # commits this push made (0: the hub already held exactly this dataset)
 
 
 @dataclass
@@ -381,16 +393,27 @@ def push(cfg: PushConfig) -> PushResult:
     additions.append(CommitOperationAdd(path_in_repo="README.md", path_or_fileobj=readme))
     message = cfg.commit_message or (f"Upload {cfg.dataset.name} ({info.get('total_episodes')} episodes, "
                                      f"{info.get('total_frames')} frames) with vla4d")
-    # The same operation objects are reused across attempts: huggingface_hub marks the LFS files it has
-    # uploaded, so a retry only sends what is missing.
-    commit = with_retries(lambda: api.create_commit(cfg.repo_id, operations=[*deletions, *additions],
-                                                    commit_message=message, repo_type="dataset",
-                                                    revision=cfg.rev), cfg, "commit")
+    batches = commit_batches([op for op in additions if not _same(op, before.get(op.path_in_repo))], deletions,
+                             cfg.files_per_commit)
+    head = None
+    for i, ops in enumerate(batches, 1):
+        title = message if len(batches) == 1 else f"{message} ({i}/{len(batches)})"
+        what = "commit" if len(batches) == 1 else f"commit {i} of {len(batches)}"
+        # The same operation objects are reused across attempts: huggingface_hub marks the LFS files it has
+        # uploaded, so a retry only sends what is missing.
+        head = with_retries(lambda ops=ops, title=title: api.create_commit(
+            cfg.repo_id, operations=ops, commit_message=title, repo_type="dataset", revision=cfg.rev).oid, cfg, what)
+        if len(batches) > 1:
+            logger.info("%s: commit %d of %d (%d files) landed", cfg.repo_id, i, len(batches), len(ops))
+    if head is None:  # the hub already holds exactly this dataset
+        head = with_retries(lambda: api.repo_info(cfg.repo_id, repo_type="dataset", revision=cfg.rev).sha, cfg,
+                            "read the head commit")
+    commit_oid = head
 
-    after = with_retries(lambda: remote_files(api, cfg.repo_id, commit.oid), cfg, "list the pushed files")
+    after = with_retries(lambda: remote_files(api, cfg.repo_id, commit_oid), cfg, "list the pushed files")
     bad = [op.path_in_repo for op in additions if not _same(op, after.get(op.path_in_repo))]
     if bad:
-        raise HubVerifyError(f"push to {cfg.url}: commit {commit.oid} does not hold the local content of "
+        raise HubVerifyError(f"push to {cfg.url}: commit {commit_oid} does not hold the local content of "
                              f"{len(bad)} files ({', '.join(bad[:5])}); run the push again")
 
     tag = None
@@ -402,14 +425,30 @@ def push(cfg: PushConfig) -> PushResult:
                 api.delete_tag(cfg.repo_id, tag=tag, repo_type="dataset")
             except RevisionNotFoundError:
                 pass
-            api.create_tag(cfg.repo_id, tag=tag, revision=commit.oid, repo_type="dataset")
+            api.create_tag(cfg.repo_id, tag=tag, revision=commit_oid, repo_type="dataset")
 
         with_retries(retag, cfg, f"tag {tag}")
 
     changed = [op for op in additions if before.get(op.path_in_repo) != after[op.path_in_repo]]
-    return PushResult(repo_id=cfg.repo_id, endpoint=cfg.url, revision=cfg.rev, commit=commit.oid, url=str(repo_url),
-                      files=len(additions), changed_bytes=sum(op.upload_info.size for op in changed), deleted=[d.path_in_repo for d in deletions],
-                      tag=tag)
+    return PushResult(repo_id=cfg.repo_id, endpoint=cfg.url, revision=cfg.rev, commit=commit_oid, url=str(repo_url),
+                      files=len(additions), changed_bytes=sum(op.upload_info.size for op in changed),
+                      deleted=[d.path_in_repo for d in deletions], tag=tag, commits=len(batches))
+
+
+FINAL_FILES = ("meta/info.json", "README.md")  # committed last: a dataset without info.json is not loadable
+
+
+def commit_batches(additions: list, deletions: list, size: int) -> list[list]:
+    """The operations of a push in commits of at most ``size``: the added files, then the deletions, then a last
+    commit with :data:`FINAL_FILES` (those of them that changed; with nothing else to commit, none at all)."""
+    final = [op for op in additions if op.path_in_repo in FINAL_FILES]
+    rest = [op for op in additions if op.path_in_repo not in FINAL_FILES] + deletions
+    batches = [rest[i:i + size] for i in range(0, len(rest), size)]
+    if final and batches and len(batches[-1]) + len(final) <= size:
+        batches[-1] += final  # still the last commit (and a small push stays one commit)
+    elif final:
+        batches.append(final)
+    return batches
 
 
 # --------------------------------------------------------------------------------------------------------
