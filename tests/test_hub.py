@@ -223,7 +223,7 @@ def test_commit_batches_put_info_json_and_the_card_last():
     assert hub.commit_batches([], [], 3) == []
 
 
-def test_push_in_several_commits_is_only_complete_at_the_end_and_resumes(dataset, server):
+def test_push_in_several_commits_is_only_complete_at_the_end_and_resumes(dataset, server, tmp_path):
     repo_id, files = "me/batched", len(hub.local_files(dataset)) + 1  # + README.md
     ok = server.count("commit", 200)
     server.faults.drop_after("commit", 2)  # the connection dies on every commit after the second
@@ -234,6 +234,9 @@ def test_push_in_several_commits_is_only_complete_at_the_end_and_resumes(dataset
     head = repo.resolve("main").files
     assert len(head) == 1 + 4 and "meta/info.json" not in head and "README.md" not in head  # .gitattributes + 4
     assert "v3.0" not in repo.tags  # what LeRobot loads never points at a partial push
+    with pytest.raises(hub.HubError, match="holds no meta/info.json.*stopped part way"):
+        _pull(repo_id, tmp_path / "partial")
+    assert not (tmp_path / "partial").exists()
 
     server.faults.clear()
     r = _push(dataset, repo_id, files_per_commit=2)
@@ -245,6 +248,19 @@ def test_push_in_several_commits_is_only_complete_at_the_end_and_resumes(dataset
     for rel in hub.local_files(dataset):
         assert server.read(repo_id, rel) == (dataset / rel).read_bytes(), rel
     assert _push(dataset, repo_id, files_per_commit=2).commits == 0  # nothing left to send
+    assert _pull(repo_id, tmp_path / "whole").behind_tag is None
+
+
+def test_pull_warns_when_main_is_past_the_version_tag(dataset, server, tmp_path):
+    """An update that stopped between commits: main holds new files, the v3.0 tag the last complete push."""
+    local = tmp_path / "ds"
+    shutil.copytree(dataset, local)
+    first = _push(local, "me/update")
+    (local / C.VLA4D_META_DIR / "extra.json").write_text("{}\n")
+    _push(local, "me/update", tag_version=False)  # as if stopped before the tag moved
+    r = _pull("me/update", tmp_path / "main")
+    assert r.behind_tag and "v3.0" in r.behind_tag and first.commit in r.behind_tag
+    assert _pull("me/update", tmp_path / "tagged", revision="v3.0").commit == first.commit
 
 
 def test_cli_push_pull_with_hf_endpoint(dataset, server, tmp_path):

@@ -260,6 +260,8 @@ def pull(
         _fail(err)
     console.print(f"pulled {r.files} files ({r.bytes} bytes, hashes verified) of {r.repo_id} @ {r.revision}"
                   f" (commit {r.commit}) into {r.out}", markup=False, highlight=False)
+    if r.behind_tag:
+        console.print(f"warning: {r.behind_tag}", markup=False, highlight=False)
     if r.extra_files:
         console.print(f"note: {len(r.extra_files)} local files are not in this commit (left by an earlier pull)",
                       markup=False, highlight=False)

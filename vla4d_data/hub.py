@@ -170,6 +170,7 @@ class PullResult:
     files: int
     bytes: int
     extra_files: list[str]  # local files the commit does not have (left by an earlier pull of another commit)
+    behind_tag: str | None = None  # a warning: the default branch is not where the codebase-version tag points
 
 
 @dataclass(frozen=True)
@@ -474,6 +475,10 @@ def pull(cfg: PullConfig) -> PullResult:
     commit = with_retries(lambda: api.repo_info(cfg.repo_id, repo_type="dataset", revision=cfg.rev).sha, cfg,
                           "resolve revision")
     remote = with_retries(lambda: remote_files(api, cfg.repo_id, commit), cfg, "list the hub's files")
+    if "meta/info.json" not in remote:  # push writes it last: without it the commit is not a whole dataset
+        raise HubError(f"pull from {cfg.url}: {cfg.repo_id} @ {cfg.rev} (commit {commit}) holds no meta/info.json:"
+                       " not a LeRobot dataset, or the first `vla4d push` to it stopped part way (run that push "
+                       "again); nothing was downloaded")
     cfg.out.mkdir(parents=True, exist_ok=True)
     with_retries(lambda: snapshot_download(cfg.repo_id, repo_type="dataset", revision=commit, local_dir=cfg.out,
                                            endpoint=cfg.url, token=token if token else False,
@@ -489,5 +494,16 @@ def pull(cfg: PullConfig) -> PullResult:
     if extra:
         logger.warning("%s holds %d files that commit %s does not have (e.g. %s)", cfg.out, len(extra), commit,
                        extra[0])
+    behind = None
+    version = json.loads((cfg.out / "meta" / "info.json").read_text()).get("codebase_version")
+    if cfg.revision is None and version:
+        refs = with_retries(lambda: api.list_repo_refs(cfg.repo_id, repo_type="dataset"), cfg, "list the tags")
+        tagged = {t.name: t.target_commit for t in refs.tags}.get(version)
+        if tagged is not None and tagged != commit:
+            behind = (f"{cfg.rev} (commit {commit}) is not where tag {version} points ({tagged}), the revision "
+                      f"LeRobot loads: a push may be under way or have stopped part way; --revision {version} "
+                      "pulls the last complete push")
+            logger.warning("%s: %s", cfg.repo_id, behind)
     return PullResult(repo_id=cfg.repo_id, endpoint=cfg.url, revision=cfg.rev, commit=commit, out=cfg.out,
-                      files=len(remote), bytes=sum(r.size for r in remote.values()), extra_files=extra)
+                      files=len(remote), bytes=sum(r.size for r in remote.values()), extra_files=extra,
+                      behind_tag=behind)
