@@ -14,7 +14,9 @@ commit has landed and been verified. A push that stopped between commits is resu
 files already committed are skipped.
 
 ``pull`` resolves the revision to a commit, downloads that commit with ``snapshot_download`` and checks every
-file against the hub's tree listing: sha256 for LFS files, the git blob sha1 for the others.
+file against the hub's tree listing: sha256 for LFS files, the git blob sha1 for the others. A commit without
+``meta/info.json`` is refused before anything is downloaded, and pulling the default branch when it is not where
+the codebase-version tag points (an update that stopped part way) gives a warning.
 
 Both go wherever ``endpoint`` (or ``HF_ENDPOINT``) points, with a token from ``token``, ``HF_TOKEN`` or
 ``hf auth login`` (``huggingface_hub.get_token``); the token is never printed or logged. Connection errors
