@@ -398,20 +398,19 @@ def push(cfg: PushConfig) -> PushResult:
                                      f"{info.get('total_frames')} frames) with vla4d")
     batches = commit_batches([op for op in additions if not _same(op, before.get(op.path_in_repo))], deletions,
                              cfg.files_per_commit)
-    head = None
+    commit_oid = None
     for i, ops in enumerate(batches, 1):
         title = message if len(batches) == 1 else f"{message} ({i}/{len(batches)})"
         what = "commit" if len(batches) == 1 else f"commit {i} of {len(batches)}"
         # The same operation objects are reused across attempts: huggingface_hub marks the LFS files it has
         # uploaded, so a retry only sends what is missing.
-        head = with_retries(lambda ops=ops, title=title: api.create_commit(
+        commit_oid = with_retries(lambda ops=ops, title=title: api.create_commit(
             cfg.repo_id, operations=ops, commit_message=title, repo_type="dataset", revision=cfg.rev).oid, cfg, what)
         if len(batches) > 1:
             logger.info("%s: commit %d of %d (%d files) landed", cfg.repo_id, i, len(batches), len(ops))
-    if head is None:  # the hub already holds exactly this dataset
-        head = with_retries(lambda: api.repo_info(cfg.repo_id, repo_type="dataset", revision=cfg.rev).sha, cfg,
-                            "read the head commit")
-    commit_oid = head
+    if commit_oid is None:  # the hub already holds exactly this dataset
+        commit_oid = with_retries(lambda: api.repo_info(cfg.repo_id, repo_type="dataset", revision=cfg.rev).sha,
+                                  cfg, "read the head commit")
 
     after = with_retries(lambda: remote_files(api, cfg.repo_id, commit_oid), cfg, "list the pushed files")
     bad = [op.path_in_repo for op in additions if not _same(op, after.get(op.path_in_repo))]
@@ -442,8 +441,8 @@ FINAL_FILES = ("meta/info.json", "README.md")  # committed last: a dataset witho
 
 
 def commit_batches(additions: list, deletions: list, size: int) -> list[list]:
-    """The operations of a push in commits of at most ``size``: the added files, then the deletions, then a last
-    commit with :data:`FINAL_FILES` (those of them that changed; with nothing else to commit, none at all)."""
+    """The operations of a push in commits of at most ``size``: the added files, then the deletions, and the
+    :data:`FINAL_FILES` among ``additions`` in the last commit (beside the others when they fit)."""
     final = [op for op in additions if op.path_in_repo in FINAL_FILES]
     rest = [op for op in additions if op.path_in_repo not in FINAL_FILES] + deletions
     batches = [rest[i:i + size] for i in range(0, len(rest), size)]
