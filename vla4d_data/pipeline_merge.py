@@ -164,11 +164,18 @@ def aggregate(repo_id: str, roots: list[Path], out: Path, scratch: Path, group: 
     depends only on the sources, so the bytes are the same on every run. ``group`` overrides
     :func:`group_size`; ``video_files_size_in_mb`` LeRobot's file size limit (default 200 MB).
     """
+    import av
     from lerobot.datasets.aggregate import aggregate_datasets
 
     def agg(sources: list[Path], dst: Path) -> None:
-        aggregate_datasets(repo_ids=[repo_id] * len(sources), aggr_repo_id=repo_id, roots=sources, aggr_root=dst,
-                           video_files_size_in_mb=video_files_size_in_mb)
+        # libav prints an INFO line per mp4 it finalises ("moving the moov atom", ~4 per source): hundreds
+        # in a full merge, burying the progress bars. Warnings and errors still print; INFO is libav's default.
+        av.logging.set_libav_level(av.logging.WARNING)
+        try:
+            aggregate_datasets(repo_ids=[repo_id] * len(sources), aggr_repo_id=repo_id, roots=sources,
+                               aggr_root=dst, video_files_size_in_mb=video_files_size_in_mb)
+        finally:
+            av.logging.set_libav_level(av.logging.INFO)
 
     g = group or (group_size(roots, video_files_size_in_mb) if len(roots) > 2 else len(roots))
     if g >= len(roots):
