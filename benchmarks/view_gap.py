@@ -32,11 +32,11 @@ def main() -> None:
     from tqdm import tqdm
 
     from vla4d_data import constants as C
-    from vla4d_data.preview import view_agreement
+    from vla4d_data.preview import camera_matrices, view_agreement
     from vla4d_data.sim import backproject
 
     ds = LeRobotDataset(f"local/{args.dataset.name}", root=args.dataset, depth_output_unit="m")
-    cams = [k.removeprefix(C.OBS_DEPTH + ".") for k in ds.meta.video_keys if k.startswith(C.OBS_DEPTH + ".")]
+    cams = C.camera_names(ds.meta.video_keys, C.OBS_DEPTH)
     if args.reference not in cams or len(cams) < 2:
         raise SystemExit(f"{args.dataset}: needs depth of {args.reference!r} and another view (has {cams})")
     cams = [args.reference] + [c for c in cams if c != args.reference]
@@ -44,11 +44,7 @@ def main() -> None:
     rows = []
     for i in tqdm(idx, desc="frames"):
         item = ds[int(i)]
-        pts = {}
-        for c in cams:
-            K = item[C.intrinsics_key(c)].numpy().astype(np.float64).reshape(3, 3)
-            T = item[C.extrinsics_key(c)].numpy().astype(np.float64).reshape(4, 4)
-            pts[c] = backproject(item[C.depth_key(c)].numpy()[0], K, T).reshape(-1, 3), None
+        pts = {c: (backproject(item[C.depth_key(c)].numpy()[0], *camera_matrices(item, c)), None) for c in cams}
         rows.append({"index": int(i), "episode": int(item["episode_index"]), "frame": int(item["frame_index"]),
                      "task": item["task"], "gap_mm": {c: d * 1000 for c, d in view_agreement(pts).items()}})
     out = {"dataset": str(args.dataset), "frames": len(rows), "seed": args.seed, "reference": args.reference,

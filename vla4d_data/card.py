@@ -156,8 +156,8 @@ def _points_section(root: Path, info: dict[str, Any]) -> str:
     """A recipe with numpy alone (no vla4d) for a frame's world point cloud, when the dataset has a camera with
     depth and both matrices; the depth sample offset is the one its first episode's provenance records."""
     feats = info.get("features", {})
-    cams = [k.removeprefix(C.OBS_DEPTH + ".") for k in feats if k.startswith(C.OBS_DEPTH + ".")]
-    cams = [c for c in cams if C.intrinsics_key(c) in feats and C.extrinsics_key(c) in feats]
+    cams = [c for c in C.camera_names(feats, C.OBS_DEPTH)
+            if C.intrinsics_key(c) in feats and C.extrinsics_key(c) in feats]
     if not cams:
         return ""
     ou, ov = (_read_json(root, C.EPISODE_META_FILE.format(index=0)) or {}).get("depth_sample_offset", (0.5, 0.5))

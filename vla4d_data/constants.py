@@ -62,6 +62,12 @@ def extrinsics_key(camera: str) -> str:
     return f"{OBS_CAMERA}.{camera}.extrinsics"
 
 
+def camera_names(keys, prefix: str = OBS_IMAGES) -> list[str]:
+    """The camera aliases among feature keys (in their order) that have ``prefix`` (``OBS_IMAGES``: RGB video,
+    ``OBS_DEPTH``: depth video), e.g. ``["agentview", "wrist"]``."""
+    return [k.removeprefix(prefix + ".") for k in keys if k.startswith(prefix + ".")]
+
+
 # -- per-episode metadata: sidecar files under the dataset's meta/ folder ----------------------------------
 # LeRobot's episodes parquet has a fixed schema, and LeRobot ignores files it does not know under meta/,
 # so vla4d's provenance lives beside it. (lerobot-edit-dataset merge/split does not carry these files.)

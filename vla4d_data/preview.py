@@ -47,6 +47,12 @@ def _depth_colour(depth_m: np.ndarray, lo: float, hi: float) -> np.ndarray:
     return cv2.applyColorMap(((1 - norm) * 255).astype(np.uint8), cv2.COLORMAP_TURBO)[..., ::-1]
 
 
+def camera_matrices(item: dict, camera: str) -> tuple[np.ndarray, np.ndarray]:
+    """A LeRobot frame's intrinsics K (3, 3) and camera-to-world pose (4, 4) of ``camera``, as float64."""
+    K = item[C.intrinsics_key(camera)].numpy().astype(np.float64).reshape(3, 3)
+    return K, item[C.extrinsics_key(camera)].numpy().astype(np.float64).reshape(4, 4)
+
+
 def load_episode(root: Path, episode: int) -> dict:
     """Decodes one episode through LeRobot: per-camera RGB (T,H,W,3) uint8, depth (T,H,W) metres, arrays."""
     from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
@@ -58,7 +64,7 @@ def load_episode(root: Path, episode: int) -> dict:
     if episode not in set(meta.episodes["episode_index"]):
         raise ValueError(f"{root}: no episode {episode} (the dataset has {meta.total_episodes} episodes)")
     ds = LeRobotDataset(repo_id=f"local/{root.name}", root=root, episodes=[episode], depth_output_unit="m")
-    cams = [k.removeprefix(C.OBS_IMAGES + ".") for k in ds.meta.video_keys if k.startswith(C.OBS_IMAGES + ".")]
+    cams = C.camera_names(ds.meta.video_keys)
     out: dict = {"rgb": {c: [] for c in cams}, "depth": {c: [] for c in cams}, "K": {c: [] for c in cams},
                  "T": {c: [] for c in cams}, "state": [], "action": [], "chunk_start": [], "task": None,
                  "fps": ds.meta.fps}
@@ -70,8 +76,9 @@ def load_episode(root: Path, episode: int) -> dict:
             if C.depth_key(c) in item:
                 out["depth"][c].append(item[C.depth_key(c)].numpy()[0])
             if C.intrinsics_key(c) in item and C.extrinsics_key(c) in item:
-                out["K"][c].append(item[C.intrinsics_key(c)].numpy().astype(np.float64).reshape(3, 3))
-                out["T"][c].append(item[C.extrinsics_key(c)].numpy().astype(np.float64).reshape(4, 4))
+                K, T = camera_matrices(item, c)
+                out["K"][c].append(K)
+                out["T"][c].append(T)
         out["state"].append(item[C.OBS_STATE].numpy())
         out["action"].append(item[C.ACTION].numpy())
         if CHUNK_START_KEY in item:
@@ -176,31 +183,28 @@ def point_cameras(ep: dict) -> list[str]:
     return [c for c in ep["rgb"] if len(ep["depth"][c]) == len(ep["K"][c]) == len(ep["T"][c]) == n]
 
 
-def frame_points(ep: dict, t: int, stride: int = 1) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Per camera, frame ``t``'s back-projected depth pixels as world points (N, 3) in metres and their RGB
-    colours (N, 3) uint8, every ``stride``-th pixel along each axis."""
+def frame_points(ep: dict, t: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per camera, frame ``t``'s back-projected depth pixels as world points (H, W, 3) in metres and their RGB
+    colours (H, W, 3) uint8."""
     from vla4d_data.sim import backproject
 
-    out = {}
-    for c in point_cameras(ep):
-        pts = backproject(ep["depth"][c][t], ep["K"][c][t], ep["T"][c][t])[::stride, ::stride]
-        out[c] = pts.reshape(-1, 3), ep["rgb"][c][t][::stride, ::stride].reshape(-1, 3)
-    return out
+    return {c: (backproject(ep["depth"][c][t], ep["K"][c][t], ep["T"][c][t]), ep["rgb"][c][t])
+            for c in point_cameras(ep)}
 
 
 def view_agreement(points: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, float]:
-    """For every view but the first, the median distance (m) from its points to the nearest point of the first
-    view: about the pixel spacing (a few mm at 128 px) when both views' matrices are right, far more when one is
-    off across the surfaces it sees (a pose error that slides a view along the table top hides in it). Parts that
-    only one view sees (occluded table, the inside of a basket) raise it on the frames where they fill the view
-    (module docstring)."""
+    """For every view but the first, the median distance (m) from its points (any shape (..., 3); the colours are
+    not used) to the nearest point of the first view: about the pixel spacing (a few mm at 128 px) when both
+    views' matrices are right, far more when one is off across the surfaces it sees (a pose error that slides a
+    view along the table top hides in it). Parts that only one view sees (occluded table, the inside of a basket)
+    raise it on the frames where they fill the view (module docstring)."""
     from scipy.spatial import cKDTree
 
     cams = list(points)
     if len(cams) < 2:
         return {}
-    tree = cKDTree(points[cams[0]][0])
-    return {c: float(np.median(tree.query(points[c][0])[0])) for c in cams[1:]}
+    tree = cKDTree(points[cams[0]][0].reshape(-1, 3))
+    return {c: float(np.median(tree.query(points[c][0].reshape(-1, 3))[0])) for c in cams[1:]}
 
 
 def write_points(ep: dict, path: Path, k: int) -> Path | None:
@@ -221,10 +225,11 @@ def write_points(ep: dict, path: Path, k: int) -> Path | None:
     markers = dict(zip(cams, "o^sv", strict=False))
     fig = plt.figure(figsize=(5 * len(picks), 5.4), constrained_layout=True)
     for j, t in enumerate(picks):
-        pts = frame_points(ep, int(t), stride=2)
-        agree = view_agreement(frame_points(ep, int(t)))
+        pts = frame_points(ep, int(t))
+        agree = view_agreement(pts)
         ax = fig.add_subplot(1, len(picks), j + 1, projection="3d", computed_zorder=False)
-        for c, (p, rgb) in pts.items():
+        for c, (grid, colours) in pts.items():  # every 2nd pixel along each axis is plenty for the eye
+            p, rgb = grid[::2, ::2].reshape(-1, 3), colours[::2, ::2].reshape(-1, 3)
             keep = np.all((p >= lo) & (p <= hi), axis=1)
             ax.scatter(*p[keep].T, c=rgb[keep] / 255.0, s=1.5, marker=markers.get(c, "o"), depthshade=False,
                        label=c)

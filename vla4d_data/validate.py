@@ -72,16 +72,11 @@ class _Report:
             self.problems.append(Problem(where, None, key, f"(more of the same '{check}' problem not listed)"))
 
 
-def _cameras(features: dict) -> list[str]:
-    prefix = C.OBS_IMAGES + "."
-    return [k.removeprefix(prefix) for k in features if k.startswith(prefix)]
-
-
 def _check_schema(info: dict, rep: _Report) -> None:
     feats = info.get("features", {})
     expected = {C.ACTION: ("float32", [C.ACTION_DIM]), C.OBS_STATE: ("float32", [C.STATE_DIM]),
                 C.OBS_JOINT_POS: ("float32", [len(C.JOINT_NAMES)])}
-    cams = _cameras(feats)
+    cams = C.camera_names(feats)
     if not cams:
         rep.add("meta/info.json", None, C.OBS_IMAGES, "no camera image features")
     for cam in cams:
@@ -126,7 +121,7 @@ def _check_frames(df, rel: str, info: dict, rep: _Report) -> None:
         q = _stack(df[C.OBS_STATE])[:, 3:7]
         for i in np.flatnonzero(np.abs(np.linalg.norm(q, axis=1) - 1) > 1e-3):
             rep.add(rel, int(ep[i]), C.OBS_STATE, f"row {i}: eef quaternion norm {np.linalg.norm(q[i]):.4f}", "quat")
-    for cam in _cameras(feats):
+    for cam in C.camera_names(feats):
         h, w = feats[C.image_key(cam)]["shape"][:2]
         if C.intrinsics_key(cam) in df:
             K = _stack(df[C.intrinsics_key(cam)]).reshape(-1, 3, 3)
@@ -213,7 +208,7 @@ def _check_decoded(root: Path, info: dict, cfg: ValidateConfig, broken: set[int]
 
     ds = LeRobotDataset(repo_id=f"local/{root.name}", root=root, depth_output_unit="m")
     eps = ds.meta.episodes
-    cams = _cameras(info["features"])
+    cams = C.camera_names(info["features"])
     for row in eps:
         ep = int(row["episode_index"])
         if ep in broken:
