@@ -159,17 +159,17 @@ def test_unfinished_build_output_is_not_valid(dataset, tmp_path):
     assert ".partial folder" in _messages(val.run(val.ValidateConfig(partial, sample_frames=0)))
 
 
-def _readme_snippet(repo_root, name):
-    text = (repo_root / "README.md").read_text()
-    m = re.search(rf"<!-- readme-snippet: {name} -->\n```python\n(.*?)```", text, re.DOTALL)
-    assert m, f"README.md has no python block marked 'readme-snippet: {name}'"
+def _snippet(text, marker):
+    """The python block right after ``<!-- marker -->`` in a markdown text."""
+    m = re.search(rf"<!-- {marker} -->\n```python\n(.*?)```", text, re.DOTALL)
+    assert m, f"no python block marked '{marker}'"
     return m.group(1)
 
 
 def test_readme_reading_snippet_gives_metric_world_points(dataset, repo_root):
     """The README's recipe for a frame's point cloud, run as written on a fresh render: the table top it shows
     (most of libero_spatial's agentview) lands at the table's height, 0.9 m."""
-    code = _readme_snippet(repo_root, "read-points")
+    code = _snippet((repo_root / "README.md").read_text(), "readme-snippet: read-points")
     root_line = 'root = "data/vla4d_libero_quick"'
     assert root_line in code
     ns: dict = {}
@@ -188,12 +188,10 @@ def test_card_point_cloud_recipe_matches_backproject(dataset):
 
     from vla4d_data import card
 
-    text = card.build_card(dataset, "me/validate")
-    m = re.search(r"<!-- card-snippet: points -->\n```python\n(.*?)```", text, re.DOTALL)
-    assert m, "the card of a dataset with depth and camera matrices has no point-cloud recipe"
+    code = _snippet(card.build_card(dataset, "me/validate"), "card-snippet: points")
     ds = LeRobotDataset("me/validate", root=dataset)
     ns: dict = {"ds": ds}
-    exec(compile(m.group(1), "card:points", "exec"), ns)  # noqa: S102 (the card's own code, on purpose)
+    exec(compile(code, "card:points", "exec"), ns)  # noqa: S102 (the card's own code, on purpose)
     item = ds[0]
     depth = item["observation.depth.agentview"].numpy()[0] / 1000.0
     K = item["observation.camera.agentview.intrinsics"].numpy().astype(np.float64).reshape(3, 3)
