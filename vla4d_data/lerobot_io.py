@@ -26,6 +26,14 @@ if TYPE_CHECKING:
 
 logger = logging.getLogger(__name__)
 
+# x265 options of the depth videos. LeRobot's default, "lossless=1", leaves x265's open GOPs: keyframes are CRA
+# pictures, and the 8-bit picture order count runs on across them and wraps every 256 frames. LeRobot reads a
+# frame by seeking to the keyframe before it and decoding forward; from that seek PyAV's HEVC decoder drops the
+# first frame of an episode that follows one of 256k + 3 frames (259, 515, ...), and LeRobotDataset raises
+# FrameTimestampError on it (7 of the 2,000 episodes of the first full build). Closed GOPs make every keyframe
+# an IDR picture, which resets the count, so every seek starts a clean decode. Still lossless; ~4% larger files.
+DEPTH_X265_PARAMS = "lossless=1:open-gop=0"
+
 
 class OutputExistsError(FileExistsError):
     """The output folder already holds something that is not ours to replace."""
@@ -108,7 +116,10 @@ def create_dataset(cfg: RenderConfig, root: Path, encoder_threads: int | None = 
     byte-identical videos across machines: x265 writes its ``frame-threads`` (which depends on the core count
     when not set) into an SEI message of the depth videos; the coded frames themselves, and SVT-AV1's RGB
     videos, were measured identical for every thread count.
+    Depth is encoded with :data:`DEPTH_X265_PARAMS` (recorded by LeRobot in ``info.json`` under the depth
+    features' ``video.extra_options``).
     """
+    from lerobot.configs.video import DepthEncoderConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     return LeRobotDataset.create(
@@ -118,6 +129,7 @@ def create_dataset(cfg: RenderConfig, root: Path, encoder_threads: int | None = 
         root=root,
         robot_type=C.ROBOT_TYPE,
         use_videos=True,
+        depth_encoder=DepthEncoderConfig(extra_options={"x265-params": DEPTH_X265_PARAMS}),
         encoder_threads=encoder_threads,
     )
 

@@ -38,7 +38,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from vla4d_data import constants as C
-from vla4d_data import procs, sim
+from vla4d_data import lerobot_io, procs, sim
 from vla4d_data.render_config import CONTROL_FREQ_HZ, RenderConfig, ReplayMode
 
 logger = logging.getLogger(__name__)
@@ -145,6 +145,8 @@ class BuildConfig:
             "fps": self.fps, "replay": self.replay, "drop_noops": self.drop_noops, "depth": self.depth,
             "reflection": self.reflection, "encoder_threads": self.encoder_threads,
         }
+        if self.depth:  # closed GOPs since the first full build (see lerobot_io.DEPTH_X265_PARAMS)
+            options["depth_x265_params"] = lerobot_io.DEPTH_X265_PARAMS
         if self.max_state_error is not None:  # only when set: fingerprints and manifests of older runs hold
             options["max_state_error"] = self.max_state_error
         return options
