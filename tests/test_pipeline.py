@@ -230,6 +230,21 @@ def test_manifest_check_passes_on_a_rerun_and_fails_with_a_readable_diff(referen
                          capture_output=True, text=True, check=False)
     assert cli.returncode == 1
     assert "manifest check failed" in cli.stdout and f"frames manifest {FRAMES[0] + 1}" in cli.stdout
+    # An entry without a content hash (measured before an encoding change, not regenerated since) is still
+    # checked on its counts and source hash, and counted.
+    unhashed = json.loads(manifest.read_text())
+    unhashed["tasks"][language]["content_hash"] = None
+    unhashed_path = tmp_path / "unhashed.json"
+    unhashed_path.write_text(json.dumps(unhashed))
+    summary = pipeline.run(_cfg(demos, out, manifest_out=None, check_manifest=unhashed_path))
+    assert summary["manifest_check"] == "passed" and summary["manifest_tasks_without_content_hash"] == 1
+    unhashed["tasks"][language]["frames"] += 1
+    unhashed_path.write_text(json.dumps(unhashed))
+    with pytest.raises(ManifestMismatch) as info:
+        pipeline.run(_cfg(demos, out, manifest_out=None, check_manifest=unhashed_path))
+    assert info.value.lines == [
+        f"libero_spatial/0 '{language}': frames manifest {FRAMES[0] + 1}, regenerated {FRAMES[0]}"
+    ]
 
 
 def test_a_subset_is_checked_against_the_tasks_it_covers(reference, demos, tmp_path):

@@ -7,7 +7,9 @@ packets are used rather than the mp4 files because LeRobot packs many episodes (
 one file, and rather than decoded frames because they are cheap to read and, with the pinned encoder
 threads, deterministic (concatenation is a stream copy: an episode keeps its packets whatever the shard
 size). ``source_hash`` covers the selected input demos (libero_hdf5 content hashes), so a diff says whether
-the inputs or the rendering changed. The manifest's ``tasks`` block is also what ``vla4d validate --manifest``
+the inputs or the rendering changed. A manifest entry may hold ``"content_hash": null``: its counts and source
+hash were measured, its content hash not (yet) under the current encoding (see ``scope``); a check compares
+its other fields and counts it in ``manifest_tasks_without_content_hash``. The manifest's ``tasks`` block is also what ``vla4d validate --manifest``
 reads (``{task string: {"episodes", "frames"}}``).
 """
 
@@ -176,6 +178,12 @@ def outside_selection(cfg: BuildConfig, expected: dict[str, Any]) -> list[str]:
             not in selected]
 
 
+def without_content_hash(cfg: BuildConfig, expected: dict[str, Any]) -> list[str]:
+    """The manifest's tasks in this run's selection whose entry records no content hash (compared on the rest)."""
+    skipped = set(outside_selection(cfg, expected))
+    return [t for t, w in expected.get("tasks", {}).items() if t not in skipped and w.get("content_hash") is None]
+
+
 def diff(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[str, Any]) -> list[str]:
     """Readable differences between a regeneration and a manifest (empty: they agree).
 
@@ -201,6 +209,8 @@ def diff(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[st
             lines.append(f"{label}: regenerated, not in the manifest")
             continue
         for k in COMPARED:
+            if k == "content_hash" and w.get(k) is None:  # not recorded: see without_content_hash()
+                continue
             if w.get(k) != h.get(k):
                 lines.append(f"{label}: {k} manifest {w.get(k)!r}, regenerated {h.get(k)!r}"
                              + (" (the input demos differ)" if k == "source_hash" else ""))
