@@ -230,14 +230,20 @@ def test_manifest_check_passes_on_a_rerun_and_fails_with_a_readable_diff(referen
                          capture_output=True, text=True, check=False)
     assert cli.returncode == 1
     assert "manifest check failed" in cli.stdout and f"frames manifest {FRAMES[0] + 1}" in cli.stdout
-    # An entry without a content hash (measured before an encoding change, not regenerated since) is still
-    # checked on its counts and source hash, and counted.
+    # A hash made on another platform differs, and the diff says that the platform differs.
+    other = json.loads(manifest.read_text())
+    other["tasks"][language]["source_hash"] = "0" * 64
+    other["platform"] = {**other["platform"], "openblas_core": "SkylakeX"}
+    assert pipeline_manifest.diff(_cfg(demos, out), pipeline_manifest.task_entries(out, pipeline.plan(_cfg(demos, out))),
+                                  other)[-1].startswith("note: the manifest was made on another platform")
+    # An entry without hashes (counts measured elsewhere, hashes not on this platform or encoding) is still
+    # checked on its counts, and counted.
     unhashed = json.loads(manifest.read_text())
-    unhashed["tasks"][language]["content_hash"] = None
+    unhashed["tasks"][language]["content_hash"] = unhashed["tasks"][language]["source_hash"] = None
     unhashed_path = tmp_path / "unhashed.json"
     unhashed_path.write_text(json.dumps(unhashed))
     summary = pipeline.run(_cfg(demos, out, manifest_out=None, check_manifest=unhashed_path))
-    assert summary["manifest_check"] == "passed" and summary["manifest_tasks_without_content_hash"] == 1
+    assert summary["manifest_check"] == "passed" and summary["manifest_tasks_without_hashes"] == 1
     unhashed["tasks"][language]["frames"] += 1
     unhashed_path.write_text(json.dumps(unhashed))
     with pytest.raises(ManifestMismatch) as info:

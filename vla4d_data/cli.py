@@ -394,9 +394,9 @@ def _manifest_check_line(summary: dict) -> str:
     if summary.get("manifest_check") != "passed":
         return ""
     outside = summary.get("manifest_tasks_outside_run", 0)
-    unhashed = summary.get("manifest_tasks_without_content_hash", 0)
+    unhashed = summary.get("manifest_tasks_without_hashes", 0)
     return (f", manifest check passed ({summary['manifest_tasks_checked']} task(s) compared"
-            + (f"; {unhashed} of them without a content hash in the manifest: counts and source hash only"
+            + (f"; {unhashed} of them with a hash missing in the manifest: the rest compared"
                if unhashed else "")
             + (f"; {outside} task(s) of the manifest not in this run's selection)" if outside else ")"))
 

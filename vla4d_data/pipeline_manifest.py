@@ -7,9 +7,15 @@ packets are used rather than the mp4 files because LeRobot packs many episodes (
 one file, and rather than decoded frames because they are cheap to read and, with the pinned encoder
 threads, deterministic (concatenation is a stream copy: an episode keeps its packets whatever the shard
 size). ``source_hash`` covers the selected input demos (libero_hdf5 content hashes), so a diff says whether
-the inputs or the rendering changed. A manifest entry may hold ``"content_hash": null``: its counts and source
-hash were measured, its content hash not (yet) under the current encoding (see ``scope``); a check compares
-its other fields and counts it in ``manifest_tasks_without_content_hash``. The manifest's ``tasks`` block is also what ``vla4d validate --manifest``
+the inputs or the rendering changed.
+
+The hashes are exact, so they reproduce on the same kind of machine: ``platform`` records the CPU, numpy's SIMD
+paths and OpenBLAS's kernel, because the physics of demo generation (robosuite's controller: numpy, OpenBLAS)
+differs in the last bits between them (measured: OpenBLAS's Sandybridge kernels instead of Haswell give other
+demos, the same lengths), and with it everything rendered from those demos. A diff made on another platform
+says so. A manifest entry may hold ``null`` for a hash that was not measured on this platform or encoding
+(see ``scope``): a check compares its other fields and counts it in ``manifest_tasks_without_hashes``. The
+manifest's ``tasks`` block is also what ``vla4d validate --manifest``
 reads (``{task string: {"episodes", "frames"}}``).
 """
 
@@ -31,6 +37,7 @@ if TYPE_CHECKING:
 MANIFEST_VERSION = 1
 GLOBAL_COLUMNS = frozenset({"index", "episode_index", "task_index"})  # change when other tasks are added
 COMPARED = ("episodes", "frames", "demos_in", "dropped", "content_hash", "source_hash")
+HASHES = ("content_hash", "source_hash")
 
 
 class ManifestMismatch(AssertionError):
@@ -157,6 +164,7 @@ def write(cfg: BuildConfig, entries: dict[str, dict[str, Any]], path: Path) -> P
         "scope": cfg.scope or default_scope(cfg, entries),
         "config": _config(cfg),
         "versions": package_versions(),
+        "platform": platform_info(),
         "totals": {"tasks": len(entries), "episodes": sum(e["episodes"] for e in entries.values()),
                    "frames": sum(e["frames"] for e in entries.values())},
         "tasks": entries,
@@ -178,10 +186,42 @@ def outside_selection(cfg: BuildConfig, expected: dict[str, Any]) -> list[str]:
             not in selected]
 
 
-def without_content_hash(cfg: BuildConfig, expected: dict[str, Any]) -> list[str]:
-    """The manifest's tasks in this run's selection whose entry records no content hash (compared on the rest)."""
+def without_hashes(cfg: BuildConfig, expected: dict[str, Any]) -> list[str]:
+    """The manifest's tasks in this run's selection whose entry lacks a hash (compared on the rest)."""
     skipped = set(outside_selection(cfg, expected))
-    return [t for t, w in expected.get("tasks", {}).items() if t not in skipped and w.get("content_hash") is None]
+    return [t for t, w in expected.get("tasks", {}).items()
+            if t not in skipped and any(w.get(k) is None for k in HASHES)]
+
+
+def platform_info() -> dict[str, Any]:
+    """The machine facts that the exact hashes depend on (see the module docstring)."""
+    import ctypes
+    import platform
+
+    import numpy
+
+    cpu = next((line.split(":", 1)[1].strip() for line in _read_lines("/proc/cpuinfo")
+                if line.startswith("model name")), platform.processor())
+    try:
+        from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+
+        simd = [f for f in __cpu_dispatch__ if __cpu_features__.get(f)]
+    except ImportError:  # another numpy layout: leave it out rather than guess
+        simd = None
+    core = None
+    for lib in sorted((Path(numpy.__file__).parent.parent / "numpy.libs").glob("*openblas*")):
+        fn = getattr(ctypes.CDLL(str(lib)), "scipy_openblas_get_corename64_", None)
+        if fn is not None:
+            fn.restype = ctypes.c_char_p
+            core = fn().decode()
+    return {"machine": platform.machine(), "cpu": cpu, "numpy_simd": simd, "openblas_core": core}
+
+
+def _read_lines(path: str) -> list[str]:
+    try:
+        return Path(path).read_text().splitlines()
+    except OSError:
+        return []
 
 
 def diff(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[str, Any]) -> list[str]:
@@ -209,13 +249,17 @@ def diff(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[st
             lines.append(f"{label}: regenerated, not in the manifest")
             continue
         for k in COMPARED:
-            if k == "content_hash" and w.get(k) is None:  # not recorded: see without_content_hash()
+            if k in HASHES and w.get(k) is None:  # not recorded: see without_hashes()
                 continue
             if w.get(k) != h.get(k):
                 lines.append(f"{label}: {k} manifest {w.get(k)!r}, regenerated {h.get(k)!r}"
                              + (" (the input demos differ)" if k == "source_hash" else ""))
     if lines and expected.get("versions") != package_versions():
         lines.append(f"note: versions differ: manifest {expected.get('versions')}, here {package_versions()}")
+    if any(k in x for x in lines for k in HASHES) and expected.get("platform") != platform_info():
+        lines.append(f"note: the manifest was made on another platform ({expected.get('platform')}; here "
+                     f"{platform_info()}): demos generated there differ in the last bits, and so does what is "
+                     "rendered from them (README, 'Reproducing the manifest')")
     return lines
 
 
