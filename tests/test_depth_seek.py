@@ -18,7 +18,9 @@ from vla4d_data.render import CameraTrack, RenderedEpisode
 from vla4d_data.render_config import RenderConfig
 
 SIZE = 32
-LENGTHS = (259, 6)  # 259 = 256 + 3: the length after which the default encoding loses the next first frame
+# 259 = 256 + 3: the length after which the default encoding loses the next first frame; then an episode of
+# lerobot_io.MIN_DEPTH_FRAMES, the shortest the renderer keeps
+LENGTHS = (259, 3, 6)
 
 
 def _episode(n: int, phase: float) -> RenderedEpisode:
@@ -82,5 +84,23 @@ def test_validate_reports_the_frame_that_lerobot_default_encoding_loses(tmp_path
     (If this starts failing, a LeRobot/FFmpeg update fixed the seek and DEPTH_X265_PARAMS could be revisited.)"""
     root, _ = _write(tmp_path, "default", default_lerobot_encoder=True)
     problems = val.run(val.ValidateConfig(root))
-    assert [(p.episode, p.message.split(":")[0]) for p in problems] == [(1, "frame 0 does not decode")], problems
-    assert "FrameTimestampError" in problems[0].message
+    # the episode after the 259-frame one, and (default encoding only) the one after the 3-frame episode
+    assert [(p.episode, p.message.split(":")[0]) for p in problems] == [(1, "frame 0 does not decode"),
+                                                                        (2, "frame 0 does not decode")], problems
+    assert all("FrameTimestampError" in p.message for p in problems)
+
+
+def test_an_episode_too_short_for_depth_video_is_dropped_with_its_reason(tmp_path):
+    """2 frames would break LeRobot's depth mp4 (or the next episode's first frame): dropped before rendering.
+    (The written dataset above holds an episode of MIN_DEPTH_FRAMES = 3, which reads back whole.)"""
+    from vla4d_data.libero_hdf5 import Demo
+    from vla4d_data.render import DemoDropped, render_demo
+
+    steps = 40  # at 1 fps (every 20th control step): 2 frames
+    actions = np.tile(np.array([0.5, 0, 0, 0, 0, 0, -1.0], np.float32), (steps, 1))
+    demo = Demo(key="demo_0", actions=actions, states=np.zeros((steps, 3)), model_xml="<mujoco/>",
+                init_state=np.zeros(3), num_samples=steps, rewards=np.zeros(steps), dones=np.zeros(steps))
+    cfg = RenderConfig(inputs=(tmp_path / "unused_demo.hdf5",), output=tmp_path / "out", fps=1, progress=False)
+    with pytest.raises(DemoDropped) as info:
+        render_demo(None, demo, cfg)  # dropped before the simulator is touched
+    assert info.value.kind == "too_short" and "2 frame(s)" in info.value.reason

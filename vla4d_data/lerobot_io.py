@@ -33,6 +33,12 @@ logger = logging.getLogger(__name__)
 # FrameTimestampError on it (7 of the 2,000 episodes of the first full build). Closed GOPs make every keyframe
 # an IDR picture, which resets the count, so every seek starts a clean decode. Still lossless; ~4% larger files.
 DEPTH_X265_PARAMS = "lossless=1:open-gop=0"
+# Fewest frames of an episode with depth: LeRobot's concatenation of depth episodes fails ("Invalid argument"
+# from the muxer) after one of 1 or 2 frames, or loses the next episode's first frame (measured, with these
+# options and with LeRobot's defaults); from 3 frames every frame reads back with these options (with LeRobot's
+# defaults the frame after a 3-frame episode is lost too: tests/test_depth_seek.py). The renderer drops shorter
+# episodes.
+MIN_DEPTH_FRAMES = 3
 
 
 class OutputExistsError(FileExistsError):

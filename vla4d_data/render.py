@@ -138,7 +138,8 @@ def render_demo(env: sim.LiberoSim, demo: Demo, cfg: RenderConfig) -> RenderedEp
     """Renders one demo at ``cfg.fps`` with ``cfg.replay``; ``env`` must be built for the demo's task.
 
     Raises:
-        DemoDropped: all steps are no-ops, or (actions mode) the replay does not end in success.
+        DemoDropped: all steps are no-ops, too few frames for depth video, or (actions mode) the replay does not
+            end in success.
         ValueError / sim.SimError: the demo does not fit the scene (wrong state size, broken model).
     """
     substeps = None
@@ -154,6 +155,9 @@ def render_demo(env: sim.LiberoSim, demo: Demo, cfg: RenderConfig) -> RenderedEp
         action, clipped = compose_actions(demo.actions, plan.windows)
     if len(frame_steps) == 0:
         raise DemoDropped("all_noops", f"all {demo.num_samples} steps are no-ops")
+    if cfg.depth and len(frame_steps) < lerobot_io.MIN_DEPTH_FRAMES:
+        raise DemoDropped("too_short", f"{len(frame_steps)} frame(s) after cleaning at {cfg.fps} fps: LeRobot's depth "
+                          f"video needs at least {lerobot_io.MIN_DEPTH_FRAMES} per episode")
     state_error, success = None, None
     if cfg.replay == "actions":
         capture: dict[int, list[int]] = {}
