@@ -236,21 +236,20 @@ def test_manifest_check_passes_on_a_rerun_and_fails_with_a_readable_diff(referen
     other["platform"] = {**other["platform"], "openblas_core": "SkylakeX"}
     assert pipeline_manifest.diff(_cfg(demos, out), pipeline_manifest.task_entries(out, pipeline.plan(_cfg(demos, out))),
                                   other)[-1].startswith("note: the manifest was made on another platform")
-    # An entry without hashes (counts measured elsewhere, hashes not on this platform or encoding) is still
-    # checked on its counts, and counted.
-    unhashed = json.loads(manifest.read_text())
-    unhashed["tasks"][language]["content_hash"] = unhashed["tasks"][language]["source_hash"] = None
-    unhashed_path = tmp_path / "unhashed.json"
-    unhashed_path.write_text(json.dumps(unhashed))
-    summary = pipeline.run(_cfg(demos, out, manifest_out=None, check_manifest=unhashed_path))
-    assert summary["manifest_check"] == "passed" and summary["manifest_tasks_without_hashes"] == 1
-    unhashed["tasks"][language]["frames"] += 1
-    unhashed_path.write_text(json.dumps(unhashed))
+    # A partial entry (frames and hashes not measured on the manifest's platform, null) is still checked on the
+    # rest, and counted.
+    partial = json.loads(manifest.read_text())
+    partial["tasks"][language].update(frames=None, content_hash=None, source_hash=None)
+    partial_path = tmp_path / "partial.json"
+    partial_path.write_text(json.dumps(partial))
+    summary = pipeline.run(_cfg(demos, out, manifest_out=None, check_manifest=partial_path))
+    assert summary["manifest_check"] == "passed" and summary["manifest_tasks_partial"] == 1
+    partial["tasks"][language]["episodes"] += 1
+    partial_path.write_text(json.dumps(partial))
     with pytest.raises(ManifestMismatch) as info:
-        pipeline.run(_cfg(demos, out, manifest_out=None, check_manifest=unhashed_path))
-    assert info.value.lines == [
-        f"libero_spatial/0 '{language}': frames manifest {FRAMES[0] + 1}, regenerated {FRAMES[0]}"
-    ]
+        pipeline.run(_cfg(demos, out, manifest_out=None, check_manifest=partial_path))
+    n = partial["tasks"][language]["episodes"]
+    assert info.value.lines == [f"libero_spatial/0 '{language}': episodes manifest {n}, regenerated {n - 1}"]
 
 
 def test_a_subset_is_checked_against_the_tasks_it_covers(reference, demos, tmp_path):

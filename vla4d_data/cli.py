@@ -394,10 +394,9 @@ def _manifest_check_line(summary: dict) -> str:
     if summary.get("manifest_check") != "passed":
         return ""
     outside = summary.get("manifest_tasks_outside_run", 0)
-    unhashed = summary.get("manifest_tasks_without_hashes", 0)
+    partial = summary.get("manifest_tasks_partial", 0)
     return (f", manifest check passed ({summary['manifest_tasks_checked']} task(s) compared"
-            + (f"; {unhashed} of them with a hash missing in the manifest: the rest compared"
-               if unhashed else "")
+            + (f"; {partial} of them with fields missing in the manifest: the rest compared" if partial else "")
             + (f"; {outside} task(s) of the manifest not in this run's selection)" if outside else ")"))
 
 

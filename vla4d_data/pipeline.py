@@ -536,7 +536,7 @@ def run(cfg: BuildConfig) -> dict[str, Any]:
             summary["manifest_check"] = "passed"
             summary["manifest_tasks_checked"] = len(entries)
             summary["manifest_tasks_outside_run"] = len(pipeline_manifest.outside_selection(cfg, expected))
-            summary["manifest_tasks_without_hashes"] = len(pipeline_manifest.without_hashes(cfg, expected))
+            summary["manifest_tasks_partial"] = len(pipeline_manifest.partial_entries(cfg, expected))
         if report["errors"]:
             raise BuildError(f"{report['errors']} demos failed with errors (see {cfg.output / C.REPORT_FILE})",
                              summary)

@@ -12,10 +12,10 @@ the inputs or the rendering changed.
 The hashes are exact, so they reproduce on the same kind of machine: ``platform`` records the CPU, numpy's SIMD
 paths and OpenBLAS's kernel, because the physics of demo generation (robosuite's controller: numpy, OpenBLAS)
 differs in the last bits between them (measured: OpenBLAS's Sandybridge kernels instead of Haswell give other
-demos, the same lengths), and with it everything rendered from those demos. A diff made on another platform
-says so. A manifest entry may hold ``null`` for a hash that was not measured on this platform or encoding
-(see ``scope``): a check compares its other fields and counts it in ``manifest_tasks_without_hashes``. The
-manifest's ``tasks`` block is also what ``vla4d validate --manifest``
+demos, the same lengths; across machines, a few steps also flip the no-op rule, so frame counts can differ
+too), and with it everything rendered from those demos. A diff made on another platform says so. A manifest
+entry may hold ``null`` for a field not measured on the manifest's platform and encoding (see ``scope``): a
+check compares its other fields and counts it in ``manifest_tasks_partial``. The manifest's ``tasks`` block is also what ``vla4d validate --manifest``
 reads (``{task string: {"episodes", "frames"}}``).
 """
 
@@ -37,7 +37,6 @@ if TYPE_CHECKING:
 MANIFEST_VERSION = 1
 GLOBAL_COLUMNS = frozenset({"index", "episode_index", "task_index"})  # change when other tasks are added
 COMPARED = ("episodes", "frames", "demos_in", "dropped", "content_hash", "source_hash")
-HASHES = ("content_hash", "source_hash")
 
 
 class ManifestMismatch(AssertionError):
@@ -186,11 +185,11 @@ def outside_selection(cfg: BuildConfig, expected: dict[str, Any]) -> list[str]:
             not in selected]
 
 
-def without_hashes(cfg: BuildConfig, expected: dict[str, Any]) -> list[str]:
-    """The manifest's tasks in this run's selection whose entry lacks a hash (compared on the rest)."""
+def partial_entries(cfg: BuildConfig, expected: dict[str, Any]) -> list[str]:
+    """The manifest's tasks in this run's selection whose entry lacks a field (compared on the rest)."""
     skipped = set(outside_selection(cfg, expected))
     return [t for t, w in expected.get("tasks", {}).items()
-            if t not in skipped and any(w.get(k) is None for k in HASHES)]
+            if t not in skipped and any(w.get(k) is None for k in COMPARED)]
 
 
 def platform_info() -> dict[str, Any]:
@@ -249,17 +248,17 @@ def diff(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[st
             lines.append(f"{label}: regenerated, not in the manifest")
             continue
         for k in COMPARED:
-            if k in HASHES and w.get(k) is None:  # not recorded: see without_hashes()
+            if w.get(k) is None:  # not measured on the manifest's platform: see partial_entries()
                 continue
             if w.get(k) != h.get(k):
                 lines.append(f"{label}: {k} manifest {w.get(k)!r}, regenerated {h.get(k)!r}"
                              + (" (the input demos differ)" if k == "source_hash" else ""))
     if lines and expected.get("versions") != package_versions():
         lines.append(f"note: versions differ: manifest {expected.get('versions')}, here {package_versions()}")
-    if any(k in x for x in lines for k in HASHES) and expected.get("platform") != platform_info():
+    if any(not x.startswith("config.") for x in lines) and expected.get("platform") != platform_info():
         lines.append(f"note: the manifest was made on another platform ({expected.get('platform')}; here "
-                     f"{platform_info()}): demos generated there differ in the last bits, and so does what is "
-                     "rendered from them (README, 'Reproducing the manifest')")
+                     f"{platform_info()}): demos generated there differ in the last bits (and a few no-op "
+                     "steps with them), and so does what is rendered from them (README, 'Reproducing the manifest')")
     return lines
 
 

@@ -245,7 +245,7 @@ def _check_manifest(path: Path, eps_df, rep: _Report) -> None:
     for task, counts in want.items():
         have = got.get(task, {"episodes": 0, "frames": 0})
         for k in ("episodes", "frames"):
-            if k in counts and counts[k] != have[k]:
+            if counts.get(k) is not None and counts[k] != have[k]:  # null: not measured (see the manifest)
                 rep.add(str(path), None, None, f"task '{task}': {have[k]} {k}, manifest says {counts[k]}")
 
 
