@@ -12,7 +12,7 @@ the inputs or the rendering changed.
 The hashes are exact, so they reproduce on the same kind of machine: ``platform`` records the CPU, numpy's SIMD
 paths and OpenBLAS's kernel, because the physics of demo generation (robosuite's controller: numpy, OpenBLAS)
 differs in the last bits between them (measured: OpenBLAS's Sandybridge kernels instead of Haswell give other
-demos, the same lengths; across machines, a few steps also flip the no-op rule, so frame counts can differ
+demos, the same lengths; across machines, frame counts after cleaning were seen to differ by a few frames
 too), and with it everything rendered from those demos. A diff made on another platform says so. A manifest
 entry may hold ``null`` for a field not measured on the manifest's platform and encoding (see ``scope``): a
 check compares its other fields and counts it in ``manifest_tasks_partial``. The manifest's ``tasks`` block is also what ``vla4d validate --manifest``
@@ -257,8 +257,8 @@ def diff(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[st
         lines.append(f"note: versions differ: manifest {expected.get('versions')}, here {package_versions()}")
     if any(not x.startswith("config.") for x in lines) and expected.get("platform") != platform_info():
         lines.append(f"note: the manifest was made on another platform ({expected.get('platform')}; here "
-                     f"{platform_info()}): demos generated there differ in the last bits (and a few no-op "
-                     "steps with them), and so does what is rendered from them (README, 'Reproducing the manifest')")
+                     f"{platform_info()}): demos generated there differ in the last bits (and their frame "
+                     "counts by a few), and so does what is rendered from them (README, 'Reproducing the manifest')")
     return lines
 
 
