@@ -5,7 +5,8 @@ import platform as _platform
 
 
 def _pin_numeric_kernels() -> None:
-    """The same floating-point kernels on every x86-64 machine with AVX2, so that demos hash alike across them.
+    """The same floating-point kernels on every x86-64 machine with AVX2, so that demos can hash alike across them
+    (not verified across machines yet: this project's machine has no AVX-512).
 
     robosuite's controller runs on numpy and OpenBLAS, which pick kernels by CPU at load time; another kernel
     gives other demos in the last bits (measured: OpenBLAS's Sandybridge kernels instead of Haswell change the

@@ -31,7 +31,8 @@ logger = logging.getLogger(__name__)
 # frame by seeking to the keyframe before it and decoding forward; from that seek PyAV's HEVC decoder drops the
 # first frame of an episode that follows one of 256k + 3 frames (259, 515, ...), and LeRobotDataset raises
 # FrameTimestampError on it (7 of the 2,000 episodes of the first full build). Closed GOPs make every keyframe
-# an IDR picture, which resets the count, so every seek starts a clean decode. Still lossless; ~4% larger files.
+# an IDR picture, which resets the count, so every seek starts a clean decode. Still lossless; 3.8% larger in a
+# synthetic test (tests/test_depth_seek.py reproduces the loss with LeRobot's default and checks this fix).
 DEPTH_X265_PARAMS = "lossless=1:open-gop=0"
 # Fewest frames of an episode with depth: LeRobot's concatenation of depth episodes fails ("Invalid argument"
 # from the muxer) after one of 1 or 2 frames, or loses the next episode's first frame (measured, with these

@@ -15,8 +15,8 @@ differs in the last bits between them (measured: OpenBLAS's Sandybridge kernels 
 demos, the same lengths; across machines, frame counts after cleaning were seen to differ by a few frames
 too), and with it everything rendered from those demos. A diff made on another platform says so. A manifest
 entry may hold ``null`` for a field not measured on the manifest's platform and encoding (see ``scope``): a
-check compares its other fields and counts it in ``manifest_tasks_partial``. The manifest's ``tasks`` block is also what ``vla4d validate --manifest``
-reads (``{task string: {"episodes", "frames"}}``).
+check compares its other fields and counts it in ``manifest_tasks_partial``. The manifest's ``tasks`` block is
+also what ``vla4d validate --manifest`` reads (``{task string: {"episodes", "frames"}}``).
 """
 
 from __future__ import annotations
