@@ -41,9 +41,9 @@ def _episode(n: int, phase: float) -> RenderedEpisode:
 
 
 def _write(tmp_path, name: str, default_lerobot_encoder: bool = False):
-    cfg = RenderConfig(inputs=(tmp_path / "unused_demo.hdf5",), output=tmp_path / name, cameras=("agentview",), height=SIZE, width=SIZE,
-                       progress=False)
     root = tmp_path / name
+    cfg = RenderConfig(inputs=(tmp_path / "unused_demo.hdf5",), output=root, cameras=("agentview",), height=SIZE,
+                       width=SIZE, progress=False)
     if default_lerobot_encoder:  # LeRobot's own defaults, as a dataset written without lerobot_io would be
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 

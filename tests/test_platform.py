@@ -7,20 +7,13 @@ import json
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
+from vla4d_data import has_avx2_fma
+
 RECORD = ("import os, json, vla4d_data; from vla4d_data.pipeline_manifest import platform_info; "
           "print(json.dumps({**platform_info(), 'env': os.environ.get('OPENBLAS_CORETYPE')}))")
-
-
-def _avx2() -> bool:
-    try:
-        flags = next(x for x in Path("/proc/cpuinfo").read_text().splitlines() if x.startswith("flags")).split()
-    except (OSError, StopIteration):
-        return False
-    return {"avx2", "fma"} <= set(flags)
 
 
 def _record(**env: str) -> dict:
@@ -30,7 +23,7 @@ def _record(**env: str) -> dict:
     return json.loads(out.stdout)
 
 
-@pytest.mark.skipif(not _avx2(), reason="the pin applies to x86-64 CPUs with AVX2 and FMA")
+@pytest.mark.skipif(not has_avx2_fma(), reason="the pin applies to x86-64 CPUs with AVX2 and FMA")
 def test_importing_vla4d_data_pins_openblas_and_numpy_kernels():
     rec = _record()
     assert rec["env"] == "Haswell"  # set for the workers it spawns, too (this machine may pick Haswell anyway)
@@ -39,7 +32,7 @@ def test_importing_vla4d_data_pins_openblas_and_numpy_kernels():
     assert not any(f.startswith("AVX512") for f in rec["numpy_simd"])
 
 
-@pytest.mark.skipif(not _avx2(), reason="Sandybridge kernels need AVX")
+@pytest.mark.skipif(not has_avx2_fma(), reason="Sandybridge kernels need AVX")
 def test_a_kernel_the_user_chose_wins_and_is_recorded():
     rec = _record(OPENBLAS_CORETYPE="Sandybridge")
     assert (rec["env"], rec["openblas_core"]) == ("Sandybridge", "Sandybridge")

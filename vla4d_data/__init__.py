@@ -4,6 +4,25 @@ import os as _os
 import platform as _platform
 
 
+def cpu_info() -> dict[str, object]:
+    """This CPU's model name and feature flags from ``/proc/cpuinfo`` (empty where there is none)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            lines = f.read().splitlines()
+    except OSError:
+        lines = []
+
+    def field(name: str) -> str:
+        return next((line.split(":", 1)[1].strip() for line in lines if line.startswith(name)), "")
+
+    return {"model": field("model name"), "flags": frozenset(field("flags").split())}
+
+
+def has_avx2_fma() -> bool:
+    """An x86-64 CPU with AVX2 and FMA: the ones whose numeric kernels :func:`_pin_numeric_kernels` pins."""
+    return _platform.machine() in ("x86_64", "AMD64") and {"avx2", "fma"} <= cpu_info()["flags"]
+
+
 def _pin_numeric_kernels() -> None:
     """The same floating-point kernels on every x86-64 machine with AVX2, so that demos can hash alike across them
     (not verified across machines yet: this project's machine has no AVX-512).
@@ -15,14 +34,7 @@ def _pin_numeric_kernels() -> None:
     when numpy loads: a variable the user set wins, and a process that loaded numpy before importing vla4d_data
     keeps its kernels (its spawned workers get the pin). ``pipeline_manifest.platform_info`` records what ran.
     """
-    if _platform.machine() not in ("x86_64", "AMD64"):
-        return
-    try:
-        with open("/proc/cpuinfo") as f:
-            flags = next((line.split(":", 1)[1].split() for line in f if line.startswith("flags")), [])
-    except OSError:
-        return
-    if {"avx2", "fma"} <= set(flags):  # Haswell kernels need both; older CPUs keep their own
+    if has_avx2_fma():  # Haswell kernels need both; older CPUs keep their own
         _os.environ.setdefault("OPENBLAS_CORETYPE", "Haswell")
         # numpy 2.2's dispatched AVX-512 targets (naming one it does not dispatch is an ImportWarning)
         _os.environ.setdefault("NPY_DISABLE_CPU_FEATURES", "AVX512F AVX512CD AVX512_KNL AVX512_KNM AVX512_SKX "

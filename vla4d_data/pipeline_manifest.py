@@ -199,8 +199,9 @@ def platform_info() -> dict[str, Any]:
 
     import numpy
 
-    cpu = next((line.split(":", 1)[1].strip() for line in _read_lines("/proc/cpuinfo")
-                if line.startswith("model name")), platform.processor())
+    import vla4d_data
+
+    cpu = vla4d_data.cpu_info()["model"] or platform.processor()
     try:
         from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
 
@@ -214,13 +215,6 @@ def platform_info() -> dict[str, Any]:
             fn.restype = ctypes.c_char_p
             core = fn().decode()
     return {"machine": platform.machine(), "cpu": cpu, "numpy_simd": simd, "openblas_core": core}
-
-
-def _read_lines(path: str) -> list[str]:
-    try:
-        return Path(path).read_text().splitlines()
-    except OSError:
-        return []
 
 
 def diff(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[str, Any]) -> list[str]:
@@ -255,9 +249,10 @@ def diff(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[st
                              + (" (the input demos differ)" if k == "source_hash" else ""))
     if lines and expected.get("versions") != package_versions():
         lines.append(f"note: versions differ: manifest {expected.get('versions')}, here {package_versions()}")
-    if any(not x.startswith("config.") for x in lines) and expected.get("platform") != platform_info():
+    here = platform_info() if any(not x.startswith("config.") for x in lines) else None
+    if here is not None and expected.get("platform") != here:
         lines.append(f"note: the manifest was made on another platform ({expected.get('platform')}; here "
-                     f"{platform_info()}): demos generated there differ in the last bits (and their frame "
+                     f"{here}): demos generated there differ in the last bits (and their frame "
                      "counts by a few), and so does what is rendered from them (README, 'Reproducing the manifest')")
     return lines
 
