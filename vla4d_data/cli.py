@@ -390,6 +390,38 @@ def build(
                                                          else "") + _manifest_check_line(summary), highlight=False)
 
 
+manifest_app = typer.Typer(help="Per-task manifests of `vla4d build` outputs.", no_args_is_help=True)
+app.add_typer(manifest_app, name="manifest")
+
+
+@manifest_app.command("combine")
+def manifest_combine(
+    parts: Annotated[list[Path], typer.Argument(help="Manifests of builds of different tasks (vla4d build)")],
+    out: Annotated[Path, typer.Option(help="Write the combined manifest here")],
+    base: Annotated[Path | None, typer.Option(
+        help="An older manifest whose entries are kept for the tasks no part covers (frames and hashes set to "
+             "null when it was made with other versions or on another platform)")] = None,
+    scope: Annotated[str | None, typer.Option(help="What the combined manifest covers (default: a summary)")] = None,
+) -> None:
+    """One manifest from the builds of a dataset made in pieces (e.g. task by task into one --work-dir).
+
+    The parts must share config, versions and platform. `make render` writes the whole manifest itself; this is
+    for the checked-in manifest while a full build is still under way, or for datasets built as pieces.
+    """
+    from vla4d_data import pipeline_manifest as pm
+
+    try:
+        combined = pm.combine(parts, base=base, scope=scope)
+    except ValueError as err:
+        _fail(err)
+    pm.write_json(combined, out)
+    full = sum(all(e.get(k) is not None for k in pm.COMPARED) for e in combined["tasks"].values())
+    t = combined["totals"]
+    console.print(f"[green]{out}[/green]: {t['tasks']} tasks ({full} with every field), {t['episodes']} episodes, "
+                  + (f"{t['frames']} frames" if t["frames"] is not None else "frames not known for every task"),
+                  highlight=False)
+
+
 def _manifest_check_line(summary: dict) -> str:
     if summary.get("manifest_check") != "passed":
         return ""

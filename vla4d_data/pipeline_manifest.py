@@ -164,15 +164,99 @@ def write(cfg: BuildConfig, entries: dict[str, dict[str, Any]], path: Path) -> P
         "config": _config(cfg),
         "versions": package_versions(),
         "platform": platform_info(),
-        "totals": {"tasks": len(entries), "episodes": sum(e["episodes"] for e in entries.values()),
-                   "frames": sum(e["frames"] for e in entries.values())},
+        "totals": _totals(entries),
         "tasks": entries,
     }
+    return write_json(payload, path)
+
+
+def write_json(payload: dict[str, Any], path: Path) -> Path:
+    """Deterministic JSON (the same manifest gives the same bytes), replaced atomically."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(payload, indent=1) + "\n")
     tmp.replace(path)
     return path
+
+
+PLATFORM_DEPENDENT = ("frames", "content_hash", "source_hash")  # what other demos (another CPU) change
+
+
+def _totals(tasks: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    frames = [e.get("frames") for e in tasks.values()]
+    return {"tasks": len(tasks), "episodes": sum(e["episodes"] for e in tasks.values()),
+            "frames": None if any(f is None for f in frames) else sum(frames)}
+
+
+def combine(parts: list[Path], base: Path | None = None, scope: str | None = None) -> dict[str, Any]:
+    """One manifest from the manifests of builds that rendered different tasks (e.g. one task at a time into
+    the same work folder, over several sessions), optionally on top of an older ``base`` manifest.
+
+    The parts must agree on ``config``, ``versions`` and ``platform`` (they describe one dataset made on one
+    kind of machine); a task in several parts must have the same entry in each. The base's entries for tasks
+    that no part covers are kept; when the base was made with other versions or on another platform, their
+    platform-dependent fields (``frames`` and the hashes) become ``null``, since nothing here measured them (a
+    check then compares the rest, see :func:`partial_entries`). Tasks come out in suite and task order.
+
+    Raises:
+        ValueError: naming the file and field, for a part or base that does not fit.
+    """
+    from vla4d_data import sim
+
+    if not parts:
+        raise ValueError("no manifests to combine")
+    loaded = []
+    for path in parts:
+        try:
+            m = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f"{path}: not a readable manifest ({exc})") from None
+        missing = [k for k in ("config", "versions", "platform", "tasks") if k not in m]
+        if missing:
+            raise ValueError(f"{path}: not a vla4d build manifest (missing {', '.join(missing)})")
+        loaded.append((Path(path), m))
+    first_path, first = loaded[0]
+    for path, m in loaded[1:]:
+        for key in ("config", "versions", "platform"):
+            if m[key] != first[key]:
+                raise ValueError(f"{path}: its {key} differs from {first_path}'s ({m[key]} vs {first[key]}): "
+                                 "a combined manifest describes one dataset made with one setup on one platform")
+    tasks: dict[str, dict[str, Any]] = {}
+    origin: dict[str, Path] = {}
+    for path, m in loaded:
+        for task, entry in m["tasks"].items():
+            if task in tasks and tasks[task] != entry:
+                raise ValueError(f"{path}: task '{task}' has another entry in {origin[task]}")
+            tasks[task], origin[task] = entry, path
+    kept = nulled = 0
+    if base is not None:
+        try:
+            b = json.loads(Path(base).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f"{base}: not a readable manifest ({exc})") from None
+        if b.get("config") != first["config"]:
+            raise ValueError(f"{base}: its config differs from {first_path}'s ({b.get('config')} vs "
+                             f"{first['config']}): its entries describe another dataset")
+        same_platform = b.get("versions") == first["versions"] and b.get("platform") == first["platform"]
+        for task, entry in b.get("tasks", {}).items():
+            if task in tasks:
+                continue
+            kept += 1
+            if not same_platform and any(entry.get(k) is not None for k in PLATFORM_DEPENDENT):
+                entry, nulled = {**entry, **dict.fromkeys(PLATFORM_DEPENDENT)}, nulled + 1
+            tasks[task] = entry
+    order = sorted(tasks, key=lambda t: (sim.SUITES.index(tasks[t]["suite"]) if tasks[t]["suite"] in sim.SUITES
+                                         else len(sim.SUITES), tasks[t]["suite"], tasks[t]["task_index"]))
+    tasks = {t: tasks[t] for t in order}
+    full = sum(all(e.get(k) is not None for k in COMPARED) for e in tasks.values())
+    auto = (f"combined (vla4d manifest combine) from {len(parts)} build manifest(s): {full} of {len(tasks)} tasks"
+            " with every field, measured on the recorded platform")
+    if base is not None:
+        auto += (f"; {kept} kept from {Path(base).name}" + (f", {nulled} of them with frames and hashes null (made"
+                                                             " with other versions or on another platform)"
+                                                             if nulled else ""))
+    return {"version": MANIFEST_VERSION, "scope": scope or auto, "config": first["config"],
+            "versions": first["versions"], "platform": first["platform"], "totals": _totals(tasks), "tasks": tasks}
 
 
 def outside_selection(cfg: BuildConfig, expected: dict[str, Any]) -> list[str]:

@@ -1,0 +1,94 @@
+"""`vla4d manifest combine`: one manifest from builds of different tasks (no simulator)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from vla4d_data import pipeline_manifest as pm
+from vla4d_data.cli import app
+
+CONFIG = {"demos_per_task": 50, "fps": 20, "depth": True}
+VERSIONS = {"mujoco": "3.3.2", "robosuite": "1.4.0"}
+HERE = {"machine": "x86_64", "cpu": "cpu A", "numpy_simd": ["AVX2"], "openblas_core": "Haswell"}
+THERE = {**HERE, "cpu": "cpu B", "numpy_simd": ["AVX2", "AVX512F"], "openblas_core": "SkylakeX"}
+
+
+def entry(suite: str, index: int, frames: int, tag: str) -> dict:
+    return {"suite": suite, "task_index": index, "task": f"{suite}_{index}", "episodes": 50, "frames": frames,
+            "demos_in": 50, "dropped": 0, "content_hash": f"c-{tag}", "source_hash": f"s-{tag}"}
+
+
+def manifest(tasks: list[dict], platform: dict = HERE, config: dict = CONFIG) -> dict:
+    return {"version": 1, "scope": "test", "config": config, "versions": VERSIONS, "platform": platform,
+            "totals": {}, "tasks": {f"do {e['suite']} {e['task_index']}": e for e in tasks}}
+
+
+def write(tmp_path, name: str, payload: dict):
+    path = tmp_path / name
+    path.write_text(json.dumps(payload))
+    return path
+
+
+def test_parts_replace_base_entries_and_the_rest_lose_what_another_platform_measured(tmp_path):
+    base = write(tmp_path, "base.json", manifest(
+        [entry("libero_spatial", 0, 100, "old0"), entry("libero_spatial", 1, 110, "old1"),
+         entry("libero_10", 4, 300, "old4")], platform=THERE))
+    # Parts in any order, each a build of other tasks; libero_10 4 replaces the base's entry.
+    p1 = write(tmp_path, "a.json", manifest([entry("libero_10", 4, 301, "new4")]))
+    p2 = write(tmp_path, "b.json", manifest([entry("libero_spatial", 1, 111, "new1")]))
+    out = pm.combine([p1, p2], base=base)
+    assert list(out["tasks"]) == ["do libero_spatial 0", "do libero_spatial 1", "do libero_10 4"]
+    assert out["tasks"]["do libero_10 4"]["content_hash"] == "c-new4"
+    assert out["tasks"]["do libero_spatial 1"]["frames"] == 111
+    kept = out["tasks"]["do libero_spatial 0"]
+    assert (kept["episodes"], kept["demos_in"], kept["dropped"]) == (50, 50, 0)
+    assert kept["frames"] is None and kept["content_hash"] is None and kept["source_hash"] is None
+    assert out["platform"] == HERE and out["config"] == CONFIG
+    assert out["totals"] == {"tasks": 3, "episodes": 150, "frames": None}
+    assert "2 of 3 tasks with every field" in out["scope"] and "1 kept from base.json" in out["scope"]
+    # Deterministic: the same inputs give the same bytes.
+    a, b = tmp_path / "x.json", tmp_path / "y.json"
+    pm.write_json(out, a)
+    pm.write_json(pm.combine([p1, p2], base=base), b)
+    assert a.read_bytes() == b.read_bytes()
+
+
+def test_a_base_from_the_same_platform_keeps_its_entries_whole(tmp_path):
+    base = write(tmp_path, "base.json", manifest([entry("libero_goal", 3, 200, "g3")]))
+    part = write(tmp_path, "a.json", manifest([entry("libero_object", 2, 150, "o2")]))
+    out = pm.combine([part], base=base)
+    assert out["tasks"]["do libero_goal 3"]["content_hash"] == "c-g3"
+    assert out["totals"] == {"tasks": 2, "episodes": 100, "frames": 350}
+
+
+def test_parts_that_do_not_describe_one_dataset_are_refused_naming_the_file(tmp_path):
+    a = write(tmp_path, "a.json", manifest([entry("libero_10", 0, 10, "a")]))
+    other_cpu = write(tmp_path, "b.json", manifest([entry("libero_10", 1, 10, "b")], platform=THERE))
+    with pytest.raises(ValueError, match=r"b\.json: its platform differs from .*a\.json"):
+        pm.combine([a, other_cpu])
+    other_fps = write(tmp_path, "c.json", manifest([entry("libero_10", 1, 10, "b")], config={**CONFIG, "fps": 10}))
+    with pytest.raises(ValueError, match=r"c\.json: its config differs"):
+        pm.combine([a, other_fps])
+    clash = write(tmp_path, "d.json", manifest([entry("libero_10", 0, 11, "a2")]))
+    with pytest.raises(ValueError, match=r"d\.json: task 'do libero_10 0' has another entry in .*a\.json"):
+        pm.combine([a, clash])
+    with pytest.raises(ValueError, match=r"base\.json: its config differs"):
+        pm.combine([a], base=write(tmp_path, "base.json", manifest([], config={**CONFIG, "depth": False})))
+    not_manifest = write(tmp_path, "e.json", {"tasks": {}})
+    with pytest.raises(ValueError, match=r"e\.json: not a vla4d build manifest \(missing config, versions, platform"):
+        pm.combine([not_manifest])
+
+
+def test_cli_writes_the_combined_manifest_and_reports_bad_input(tmp_path):
+    a = write(tmp_path, "a.json", manifest([entry("libero_10", 0, 10, "a")]))
+    b = write(tmp_path, "b.json", manifest([entry("libero_10", 1, 12, "b")]))
+    out = tmp_path / "out" / "dataset.json"
+    res = CliRunner().invoke(app, ["manifest", "combine", str(a), str(b), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "2 tasks (2 with every field), 100 episodes, 22 frames" in " ".join(res.output.split())  # rich wraps
+    assert json.loads(out.read_text())["totals"] == {"tasks": 2, "episodes": 100, "frames": 22}
+    res = CliRunner().invoke(app, ["manifest", "combine", str(tmp_path / "missing.json"), "--out", str(out)])
+    assert res.exit_code == 2 and "missing.json: not a readable manifest" in " ".join(res.output.split())
