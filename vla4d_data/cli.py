@@ -415,7 +415,7 @@ def manifest_combine(
     except ValueError as err:
         _fail(err)
     pm.write_json(combined, out)
-    full = sum(all(e.get(k) is not None for k in pm.COMPARED) for e in combined["tasks"].values())
+    full = sum(map(pm.is_full, combined["tasks"].values()))
     t = combined["totals"]
     console.print(f"[green]{out}[/green]: {t['tasks']} tasks ({full} with every field), {t['episodes']} episodes, "
                   + (f"{t['frames']} frames" if t["frames"] is not None else "frames not known for every task"),

@@ -179,6 +179,11 @@ def write_json(payload: dict[str, Any], path: Path) -> Path:
     return path
 
 
+def is_full(entry: dict[str, Any]) -> bool:
+    """Whether a manifest entry holds every compared field (none left ``null``)."""
+    return all(entry.get(k) is not None for k in COMPARED)
+
+
 PLATFORM_DEPENDENT = ("frames", "content_hash", "source_hash")  # what other demos (another CPU) change
 
 
@@ -248,7 +253,7 @@ def combine(parts: list[Path], base: Path | None = None, scope: str | None = Non
     order = sorted(tasks, key=lambda t: (sim.SUITES.index(tasks[t]["suite"]) if tasks[t]["suite"] in sim.SUITES
                                          else len(sim.SUITES), tasks[t]["suite"], tasks[t]["task_index"]))
     tasks = {t: tasks[t] for t in order}
-    full = sum(all(e.get(k) is not None for k in COMPARED) for e in tasks.values())
+    full = sum(map(is_full, tasks.values()))
     auto = (f"combined (vla4d manifest combine) from {len(parts)} build manifest(s): {full} of {len(tasks)} tasks"
             " with every field, measured on the recorded platform")
     if base is not None:
@@ -273,7 +278,7 @@ def partial_entries(cfg: BuildConfig, expected: dict[str, Any]) -> list[str]:
     """The manifest's tasks in this run's selection whose entry lacks a field (compared on the rest)."""
     skipped = set(outside_selection(cfg, expected))
     return [t for t, w in expected.get("tasks", {}).items()
-            if t not in skipped and any(w.get(k) is None for k in COMPARED)]
+            if t not in skipped and not is_full(w)]
 
 
 def platform_info() -> dict[str, Any]:
