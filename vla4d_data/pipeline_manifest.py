@@ -164,7 +164,7 @@ def write(cfg: BuildConfig, entries: dict[str, dict[str, Any]], path: Path) -> P
         "config": _config(cfg),
         "versions": package_versions(),
         "platform": platform_info(),
-        "totals": _totals(entries),
+        "totals": task_totals(entries),
         "tasks": entries,
     }
     return write_json(payload, path)
@@ -187,7 +187,8 @@ def is_full(entry: dict[str, Any]) -> bool:
 PLATFORM_DEPENDENT = ("frames", "content_hash", "source_hash")  # what other demos (another CPU) change
 
 
-def _totals(tasks: dict[str, dict[str, Any]]) -> dict[str, Any]:
+def task_totals(tasks: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The manifest's ``totals``: tasks, episodes and frames (``null`` when a task's frames are)."""
     frames = [e.get("frames") for e in tasks.values()]
     return {"tasks": len(tasks), "episodes": sum(e["episodes"] for e in tasks.values()),
             "frames": None if any(f is None for f in frames) else sum(frames)}
@@ -261,7 +262,7 @@ def combine(parts: list[Path], base: Path | None = None, scope: str | None = Non
                                                              " with other versions or on another platform)"
                                                              if nulled else ""))
     return {"version": MANIFEST_VERSION, "scope": scope or auto, "config": first["config"],
-            "versions": first["versions"], "platform": first["platform"], "totals": _totals(tasks), "tasks": tasks}
+            "versions": first["versions"], "platform": first["platform"], "totals": task_totals(tasks), "tasks": tasks}
 
 
 def outside_selection(cfg: BuildConfig, expected: dict[str, Any]) -> list[str]:

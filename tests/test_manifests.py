@@ -1,19 +1,46 @@
-"""`vla4d manifest combine`: one manifest from builds of different tasks (no simulator)."""
+"""The checked-in manifests agree with what `make render` would write; `vla4d manifest combine` (no simulator)."""
 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
 
 from vla4d_data import pipeline_manifest as pm
 from vla4d_data.cli import app
+from vla4d_data.pipeline import BuildConfig, package_versions
+
+MANIFESTS = Path(__file__).resolve().parents[1] / "manifests"
 
 CONFIG = {"demos_per_task": 50, "fps": 20, "depth": True}
 VERSIONS = {"mujoco": "3.3.2", "robosuite": "1.4.0"}
 HERE = {"machine": "x86_64", "cpu": "cpu A", "numpy_simd": ["AVX2"], "openblas_core": "Haswell"}
 THERE = {**HERE, "cpu": "cpu B", "numpy_simd": ["AVX2", "AVX512F"], "openblas_core": "SkylakeX"}
+
+
+@pytest.mark.parametrize(("name", "demos_per_task", "suites"), [
+    ("dataset.json", 50, ("libero_spatial", "libero_object", "libero_goal", "libero_10")),
+    ("quick.json", 2, ("libero_spatial",)),
+])
+def test_checked_in_manifest_matches_the_current_build(name, demos_per_task, suites):
+    """A change of render options, encoder settings or pinned versions must come with regenerated manifests
+    (or entries whose changed fields are null, `vla4d manifest combine --base`), never a stale one."""
+    m = json.loads((MANIFESTS / name).read_text())
+    assert m["config"] == {"demos_per_task": demos_per_task, **BuildConfig().render_options()}, (
+        f"manifests/{name} was made with other render options: regenerate it (README, 'What make render produces')")
+    assert m["versions"] == package_versions(), f"manifests/{name} was made with other package versions"
+    assert set(m["platform"]) == {"machine", "cpu", "numpy_simd", "openblas_core"}
+    tasks = json.loads((MANIFESTS / "tasks.json").read_text())["tasks"]
+    want = [t for t in tasks if t["suite"] in suites]
+    if name == "quick.json":
+        want = [t for t in want if t["index"] == 0]
+    assert [(e["suite"], e["task_index"], e["task"], lang) for lang, e in m["tasks"].items()] == [
+        (t["suite"], t["index"], t["name"], t["language"]) for t in want]  # every task once, in build order
+    for lang, e in m["tasks"].items():
+        assert e["demos_in"] == demos_per_task and e["episodes"] + e["dropped"] == e["demos_in"], lang
+    assert m["totals"] == pm.task_totals(m["tasks"])
 
 
 def entry(suite: str, index: int, frames: int, tag: str) -> dict:
