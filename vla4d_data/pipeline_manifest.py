@@ -194,6 +194,13 @@ def task_totals(tasks: dict[str, dict[str, Any]]) -> dict[str, Any]:
             "frames": None if any(f is None for f in frames) else sum(frames)}
 
 
+def _read_manifest(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: not a readable manifest ({exc})") from None
+
+
 def combine(parts: list[Path], base: Path | None = None, scope: str | None = None) -> dict[str, Any]:
     """One manifest from the manifests of builds that rendered different tasks (e.g. one task at a time into
     the same work folder, over several sessions), optionally on top of an older ``base`` manifest.
@@ -213,10 +220,7 @@ def combine(parts: list[Path], base: Path | None = None, scope: str | None = Non
         raise ValueError("no manifests to combine")
     loaded = []
     for path in parts:
-        try:
-            m = json.loads(Path(path).read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ValueError(f"{path}: not a readable manifest ({exc})") from None
+        m = _read_manifest(path)
         missing = [k for k in ("config", "versions", "platform", "tasks") if k not in m]
         if missing:
             raise ValueError(f"{path}: not a vla4d build manifest (missing {', '.join(missing)})")
@@ -236,10 +240,7 @@ def combine(parts: list[Path], base: Path | None = None, scope: str | None = Non
             tasks[task], origin[task] = entry, path
     kept = nulled = 0
     if base is not None:
-        try:
-            b = json.loads(Path(base).read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ValueError(f"{base}: not a readable manifest ({exc})") from None
+        b = _read_manifest(base)
         if b.get("config") != first["config"]:
             raise ValueError(f"{base}: its config differs from {first_path}'s ({b.get('config')} vs "
                              f"{first['config']}): its entries describe another dataset")
