@@ -119,3 +119,20 @@ def test_cli_writes_the_combined_manifest_and_reports_bad_input(tmp_path):
     assert json.loads(out.read_text())["totals"] == {"tasks": 2, "episodes": 100, "frames": 22}
     res = CliRunner().invoke(app, ["manifest", "combine", str(tmp_path / "missing.json"), "--out", str(out)])
     assert res.exit_code == 2 and "missing.json: not a readable manifest" in " ".join(res.output.split())
+
+
+def test_every_reader_names_the_manifest_file_it_cannot_read(tmp_path):
+    """`read_manifest` backs combine, `vla4d build --check-manifest` and `vla4d validate --manifest`."""
+    with pytest.raises(FileNotFoundError, match=r"nothere\.json: not a readable manifest \(no such file\)"):
+        pm.read_manifest(tmp_path / "nothere.json")
+    (tmp_path / "cut.json").write_text('{"tasks": {"a": {"episodes": 5')  # a copy cut short
+    with pytest.raises(ValueError, match=r"cut\.json: not a readable manifest \(invalid JSON"):
+        pm.read_manifest(tmp_path / "cut.json")
+    (tmp_path / "list.json").write_text("[]")
+    with pytest.raises(ValueError, match=r"list\.json: not a manifest \(a JSON list, not an object\)"):
+        pm.read_manifest(tmp_path / "list.json")
+    (tmp_path / "tasks.json").write_text('{"tasks": ["a"]}')
+    with pytest.raises(ValueError, match=r"tasks\.json: not a manifest \('tasks' is a list"):
+        pm.combine([tmp_path / "tasks.json"])
+    good = write(tmp_path, "good.json", manifest([entry("libero_10", 0, 10, "a")]))
+    assert pm.read_manifest(good) == json.loads(good.read_text())

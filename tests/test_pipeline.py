@@ -242,6 +242,13 @@ def test_manifest_check_passes_on_a_rerun_and_fails_with_a_readable_diff(referen
     partial["tasks"][language].update(frames=None, content_hash=None, source_hash=None)
     partial_path = tmp_path / "partial.json"
     partial_path.write_text(json.dumps(partial))
+    # A manifest cut short is refused naming the file, before any work (the output is left as it was).
+    cut = tmp_path / "cut.json"
+    cut.write_text(partial_path.read_text()[:100])
+    before = tree(out)
+    with pytest.raises(ValueError, match=r"cut\.json: not a readable manifest \(invalid JSON"):
+        pipeline.run(_cfg(demos, out, manifest_out=None, check_manifest=cut))
+    assert tree(out) == before
     summary = pipeline.run(_cfg(demos, out, manifest_out=None, check_manifest=partial_path))
     assert summary["manifest_check"] == "passed" and summary["manifest_tasks_partial"] == 1
     partial["tasks"][language]["episodes"] += 1

@@ -159,6 +159,31 @@ def test_unfinished_build_output_is_not_valid(dataset, tmp_path):
     assert ".partial folder" in _messages(val.run(val.ValidateConfig(partial, sample_frames=0)))
 
 
+def test_counts_against_a_manifest_and_unreadable_metadata_are_reported(dataset, tmp_path):
+    meta = val.run(val.ValidateConfig(dataset, sample_frames=0))
+    assert meta == []
+    task = sim.get_task("libero_spatial", 0).language
+    lengths = [int(n) for n in pq.read_table(next((dataset / "meta" / "episodes").glob("*/*.parquet")))["length"]]
+    right = tmp_path / "right.json"
+    right.write_text(json.dumps({"tasks": {task: {"episodes": 2, "frames": sum(lengths)}}}))
+    assert val.run(val.ValidateConfig(dataset, manifest=right, sample_frames=0)) == []
+    wrong = tmp_path / "wrong.json"
+    wrong.write_text(json.dumps({"tasks": {task: {"episodes": 3, "frames": None}}}))  # null: not compared
+    (p,) = val.run(val.ValidateConfig(dataset, manifest=wrong, sample_frames=0))
+    assert p.where == str(wrong) and p.message == f"task '{task}': 2 episodes, manifest says 3"
+    cut = tmp_path / "cut.json"
+    cut.write_text(right.read_text()[:20])
+    (p,) = val.run(val.ValidateConfig(dataset, manifest=cut, sample_frames=0))  # reported, the rest still checked
+    assert p.where == str(cut) and p.message.startswith("not a readable manifest (invalid JSON")
+    result = CliRunner().invoke(app, ["validate", str(dataset), "--manifest", str(cut)])
+    assert result.exit_code == 1 and "cut.json" in result.output
+    ds = _copy(dataset, tmp_path)
+    info = ds / "meta" / "info.json"
+    info.write_text(info.read_text()[:50])
+    (p,) = val.run(val.ValidateConfig(ds))
+    assert p.where == "meta/info.json" and "not readable JSON" in p.message
+
+
 def _snippet(text, marker):
     """The python block right after ``<!-- marker -->`` in a markdown text."""
     m = re.search(rf"<!-- {marker} -->\n```python\n(.*?)```", text, re.DOTALL)

@@ -412,7 +412,7 @@ def manifest_combine(
 
     try:
         combined = pm.combine(parts, base=base, scope=scope)
-    except ValueError as err:
+    except (ValueError, FileNotFoundError) as err:
         _fail(err)
     pm.write_json(combined, out)
     full = sum(map(pm.is_full, combined["tasks"].values()))

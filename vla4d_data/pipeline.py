@@ -452,7 +452,8 @@ def run(cfg: BuildConfig) -> dict[str, Any]:
         The run summary (also written to ``<work>/build_summary.json``).
 
     Raises:
-        FileNotFoundError: inputs are missing (nothing is written).
+        FileNotFoundError: inputs or ``check_manifest`` are missing (nothing is written).
+        ValueError: ``check_manifest`` is not a readable manifest (naming it; nothing is written).
         lerobot_io.OutputExistsError: ``output`` holds something else (see ``overwrite``).
         BuildError: shards failed (nothing merged; rerun to retry them) or demos failed with errors (the
             dataset is complete and its report lists them).
@@ -464,7 +465,7 @@ def run(cfg: BuildConfig) -> dict[str, Any]:
 
     t0 = time.perf_counter()
     # Read first: it may be the file this run writes, and a missing one should fail before hours of work.
-    expected = json.loads(cfg.check_manifest.read_text()) if cfg.check_manifest is not None else None
+    expected = pipeline_manifest.read_manifest(cfg.check_manifest) if cfg.check_manifest is not None else None
     the_plan = plan(cfg)
     if not the_plan.shards:
         raise FileNotFoundError(f"no demos to render in {cfg.input} for the selected tasks")

@@ -194,11 +194,30 @@ def task_totals(tasks: dict[str, dict[str, Any]]) -> dict[str, Any]:
             "frames": None if any(f is None for f in frames) else sum(frames)}
 
 
-def _read_manifest(path: Path) -> dict[str, Any]:
+def read_manifest(path: Path) -> dict[str, Any]:
+    """A manifest file as a dict, for every reader (``combine``, ``vla4d build --check-manifest``, ``validate``).
+
+    Raises:
+        FileNotFoundError: no such file (naming it).
+        ValueError: naming the file: unreadable, not JSON, not a JSON object, or a ``tasks`` that is not an object.
+    """
+    path = Path(path)
     try:
-        return json.loads(Path(path).read_text())
-    except (OSError, json.JSONDecodeError) as exc:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: not a readable manifest (no such file)") from None
+    except (OSError, UnicodeDecodeError) as exc:
         raise ValueError(f"{path}: not a readable manifest ({exc})") from None
+    try:
+        m = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not a readable manifest (invalid JSON: {exc})") from None
+    bad = (f"a JSON {type(m).__name__}, not an object" if not isinstance(m, dict) else
+           f"'tasks' is a {type(m['tasks']).__name__}, not an object" if not isinstance(m.get("tasks", {}), dict) else
+           None)
+    if bad is not None:
+        raise ValueError(f"{path}: not a manifest ({bad})")
+    return m
 
 
 def combine(parts: list[Path], base: Path | None = None, scope: str | None = None) -> dict[str, Any]:
@@ -220,7 +239,7 @@ def combine(parts: list[Path], base: Path | None = None, scope: str | None = Non
         raise ValueError("no manifests to combine")
     loaded = []
     for path in parts:
-        m = _read_manifest(path)
+        m = read_manifest(path)
         missing = [k for k in ("config", "versions", "platform", "tasks") if k not in m]
         if missing:
             raise ValueError(f"{path}: not a vla4d build manifest (missing {', '.join(missing)})")
@@ -240,7 +259,7 @@ def combine(parts: list[Path], base: Path | None = None, scope: str | None = Non
             tasks[task], origin[task] = entry, path
     kept = nulled = 0
     if base is not None:
-        b = _read_manifest(base)
+        b = read_manifest(base)
         if b.get("config") != first["config"]:
             raise ValueError(f"{base}: its config differs from {first_path}'s ({b.get('config')} vs "
                              f"{first['config']}): its entries describe another dataset")

@@ -235,7 +235,13 @@ def _check_decoded(root: Path, info: dict, cfg: ValidateConfig, broken: set[int]
 
 
 def _check_manifest(path: Path, eps_df, rep: _Report) -> None:
-    want = json.loads(Path(path).read_text()).get("tasks", {})
+    from vla4d_data.pipeline_manifest import read_manifest
+
+    try:
+        want = read_manifest(path).get("tasks", {})
+    except (FileNotFoundError, ValueError) as err:  # the message names the file
+        rep.add(str(path), None, None, str(err).removeprefix(f"{path}: "))
+        return
     got: dict[str, dict[str, int]] = {}
     for _, row in eps_df.iterrows():
         for t in row["tasks"]:
@@ -274,7 +280,10 @@ def run(cfg: ValidateConfig) -> list[Problem]:
     info_path = root / "meta" / "info.json"
     if not info_path.exists():
         return [Problem(str(root), None, None, "not a LeRobot dataset: meta/info.json is missing")]
-    info = json.loads(info_path.read_text())
+    try:
+        info = json.loads(info_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        return [Problem("meta/info.json", None, None, f"not readable JSON ({type(err).__name__}: {err})")]
     _check_complete(root, rep)
     _check_schema(info, rep)
     try:
