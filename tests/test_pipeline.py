@@ -138,10 +138,17 @@ def test_uninterrupted_build_opens_validates_and_reports_drops(reference):
     assert info.returncode == 0, info.stderr[-2000:]
     assert "Total episode: 4" in info.stdout and f"Total frame(Actual Count): {len(ds)}" in info.stdout
     manifest = out.parent / "manifest.json"
-    assert val.run(val.ValidateConfig(dataset=out, manifest=manifest, sample_frames=2)) == []
+    assert val.run(val.ValidateConfig(dataset=out, manifest=manifest, sample_frames=2)) == []  # hashes compared
     tasks = json.loads(manifest.read_text())["tasks"]
-    t0 = tasks[sim.get_task("libero_spatial", 0).language]
+    language = sim.get_task("libero_spatial", 0).language
+    t0 = tasks[language]
     assert (t0["episodes"], t0["frames"], t0["dropped"]) == (3, FRAMES[0], 0)
+    # The content hash is checked from the dataset alone: a manifest whose hash differs is reported.
+    other = json.loads(manifest.read_text())
+    other["tasks"][language]["content_hash"] = "0" * 64
+    (out.parent / "other.json").write_text(json.dumps(other))
+    (p,) = val.run(val.ValidateConfig(dataset=out, manifest=out.parent / "other.json", sample_frames=0))
+    assert p.message.startswith(f"task '{language}': content differs from the manifest's content_hash")
 
 
 def test_killed_build_with_two_workers_resumes_to_the_same_bytes(reference, demos, tmp_path):

@@ -119,28 +119,40 @@ def episode_hashes(root: Path) -> dict[int, str]:
     return ep_hash
 
 
+def content_hashes(root: Path) -> dict[str, str]:
+    """Per task string: the manifest's ``content_hash`` of the vla4d dataset at ``root``, from the dataset alone
+    (its episodes' hashes in dataset order, as listed by its report); what ``vla4d validate --manifest``
+    compares, so a downloaded dataset can be checked against a checked-in manifest without re-rendering it."""
+    ep_hash = episode_hashes(root)
+    report = json.loads((root / C.REPORT_FILE).read_text())
+    per_task: dict[str, list[str]] = {}
+    for e in report["episodes"]:
+        per_task.setdefault(e["task"], []).append(ep_hash[e["index"]])
+    return {task: hashlib.sha256("\n".join(h).encode()).hexdigest() for task, h in per_task.items()}
+
+
 def task_entries(root: Path, plan: Plan) -> dict[str, dict[str, Any]]:
     """Per task (keyed by its LeRobot task string, in plan order): counts and content hashes."""
-    ep_hash = episode_hashes(root)
+    hashes = content_hashes(root)
     report = json.loads((root / C.REPORT_FILE).read_text())
     entries: dict[str, dict[str, Any]] = {}
     for s in plan.shards:
         e = entries.setdefault(s.language, {"suite": s.suite, "task_index": s.task_index, "task": s.task,
                                             "episodes": 0, "frames": 0, "demos_in": 0, "dropped": 0,
-                                            "_eps": [], "_src": []})
+                                            "_src": []})
         e["demos_in"] += len(s.demo_keys)
         e["_src"].extend(s.source_hashes)
     for e in report["episodes"]:
         entry = entries[e["task"]]
         entry["episodes"] += 1
         entry["frames"] += e["frames"]
-        entry["_eps"].append(ep_hash[e["index"]])
     by_shard = {s.id: s.language for s in plan.shards}
     for d in report["dropped"]:
         if d.get("shard") in by_shard:
             entries[by_shard[d["shard"]]]["dropped"] += 1
-    for e in entries.values():
-        e["content_hash"] = hashlib.sha256("\n".join(e.pop("_eps")).encode()).hexdigest()
+    empty = hashlib.sha256(b"").hexdigest()  # a task whose demos were all dropped
+    for language, e in entries.items():
+        e["content_hash"] = hashes.get(language, empty)
         e["source_hash"] = hashlib.sha256("\n".join(e.pop("_src")).encode()).hexdigest()
     return entries
 

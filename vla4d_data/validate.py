@@ -11,7 +11,9 @@ at the first one, so one run lists everything. Checks:
   episode length; sampled frames decode, RGB is not blank and depth lies in range (0.01-10 m, not saturated);
 * ``annotate chunk`` labels when present: chunks partition each episode, dt = length / fps, time left counts
   down;
-* counts against a manifest (``--manifest``: JSON ``{"tasks": {task: {"episodes": n, "frames": m}}}``).
+* counts against a manifest (``--manifest``: JSON ``{"tasks": {task: {"episodes": n, "frames": m}}}``), and the
+  content hashes of the tasks the dataset holds where the manifest has them (``vla4d build`` manifests, e.g.
+  ``manifests/dataset.json``: rows and video packets, computed from the dataset alone).
 """
 
 from __future__ import annotations
@@ -234,7 +236,7 @@ def _check_decoded(root: Path, info: dict, cfg: ValidateConfig, broken: set[int]
                                 f"range limits: not metric depth in metres?", "depth range")
 
 
-def _check_manifest(path: Path, eps_df, rep: _Report) -> None:
+def _check_manifest(path: Path, root: Path, eps_df, rep: _Report) -> None:
     from vla4d_data.pipeline_manifest import read_manifest
 
     try:
@@ -253,6 +255,27 @@ def _check_manifest(path: Path, eps_df, rep: _Report) -> None:
         for k in ("episodes", "frames"):
             if counts.get(k) is not None and counts[k] != have[k]:  # null: not measured (see the manifest)
                 rep.add(str(path), None, None, f"task '{task}': {have[k]} {k}, manifest says {counts[k]}")
+    hashed = [t for t, e in want.items() if e.get("content_hash") and t in got]
+    if hashed:
+        _check_content_hashes(path, root, {t: want[t]["content_hash"] for t in hashed}, rep)
+
+
+def _check_content_hashes(path: Path, root: Path, want: dict[str, str], rep: _Report) -> None:
+    """The manifest's content hashes (``vla4d build`` manifests) of the tasks the dataset holds."""
+    from vla4d_data.pipeline_manifest import content_hashes
+
+    if not (root / C.REPORT_FILE).is_file():
+        rep.add(C.REPORT_FILE, None, None, f"missing: cannot compare content hashes with {path}")
+        return
+    try:
+        have = content_hashes(root)
+    except Exception as err:  # noqa: BLE001 - an unreadable file is the finding; the other checks name it
+        rep.add(str(path), None, None, f"content hashes not computable ({type(err).__name__}: {err})")
+        return
+    for task, h in want.items():
+        if have.get(task) != h:
+            rep.add(str(path), None, None, f"task '{task}': content differs from the manifest's content_hash (rows "
+                    "or video packets; a dataset rendered from demos generated on another platform differs too)")
 
 
 def _check_complete(root: Path, rep: _Report) -> None:
@@ -324,5 +347,5 @@ def run(cfg: ValidateConfig) -> list[Problem]:
     elif cfg.sample_frames:
         _check_decoded(root, info, cfg, broken, rep)
     if cfg.manifest is not None:
-        _check_manifest(cfg.manifest, eps_df, rep)
+        _check_manifest(cfg.manifest, root, eps_df, rep)
     return rep.problems
