@@ -119,12 +119,13 @@ def episode_hashes(root: Path) -> dict[int, str]:
     return ep_hash
 
 
-def content_hashes(root: Path) -> dict[str, str]:
+def content_hashes(root: Path, report: dict[str, Any] | None = None) -> dict[str, str]:
     """Per task string: the manifest's ``content_hash`` of the vla4d dataset at ``root``, from the dataset alone
     (its episodes' hashes in dataset order, as listed by its report); what ``vla4d validate --manifest``
     compares, so a downloaded dataset can be checked against a checked-in manifest without re-rendering it."""
     ep_hash = episode_hashes(root)
-    report = json.loads((root / C.REPORT_FILE).read_text())
+    if report is None:
+        report = json.loads((root / C.REPORT_FILE).read_text())
     per_task: dict[str, list[str]] = {}
     for e in report["episodes"]:
         per_task.setdefault(e["task"], []).append(ep_hash[e["index"]])
@@ -133,8 +134,8 @@ def content_hashes(root: Path) -> dict[str, str]:
 
 def task_entries(root: Path, plan: Plan) -> dict[str, dict[str, Any]]:
     """Per task (keyed by its LeRobot task string, in plan order): counts and content hashes."""
-    hashes = content_hashes(root)
     report = json.loads((root / C.REPORT_FILE).read_text())
+    hashes = content_hashes(root, report)
     entries: dict[str, dict[str, Any]] = {}
     for s in plan.shards:
         e = entries.setdefault(s.language, {"suite": s.suite, "task_index": s.task_index, "task": s.task,
@@ -224,12 +225,13 @@ def read_manifest(path: Path) -> dict[str, Any]:
         m = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: not a readable manifest (invalid JSON: {exc})") from None
-    bad = (f"a JSON {type(m).__name__}, not an object" if not isinstance(m, dict) else
-           f"'tasks' is a {type(m['tasks']).__name__}, not an object" if not isinstance(m.get("tasks", {}), dict) else
-           None)
-    if bad is not None:
-        raise ValueError(f"{path}: not a manifest ({bad})")
-    return m
+    if not isinstance(m, dict):
+        bad = f"a JSON {type(m).__name__}, not an object"
+    elif not isinstance(m.get("tasks", {}), dict):
+        bad = f"'tasks' is a {type(m['tasks']).__name__}, not an object"
+    else:
+        return m
+    raise ValueError(f"{path}: not a manifest ({bad})")
 
 
 def combine(parts: list[Path], base: Path | None = None, scope: str | None = None) -> dict[str, Any]:
