@@ -171,6 +171,20 @@ def test_counts_against_a_manifest_and_unreadable_metadata_are_reported(dataset,
     wrong.write_text(json.dumps({"tasks": {task: {"episodes": 3, "frames": None}}}))  # null: not compared
     (p,) = val.run(val.ValidateConfig(dataset, manifest=wrong, sample_frames=0))
     assert p.where == str(wrong) and p.message == f"task '{task}': 2 episodes, manifest says 3"
+    wider = tmp_path / "wider.json"  # the whole dataset's manifest against a download of one task
+    wider.write_text(json.dumps({"tasks": {task: {"episodes": 2, "frames": sum(lengths)},
+                                           "another task": {"episodes": 50, "frames": None}}}))
+    (p,) = val.run(val.ValidateConfig(dataset, manifest=wider, sample_frames=0))
+    assert p.message == "task 'another task': 0 episodes, manifest says 50"
+    assert val.run(val.ValidateConfig(dataset, manifest=wider, sample_frames=0, held_tasks_only=True)) == []
+    result = CliRunner().invoke(app, ["validate", str(dataset), "--manifest", str(wider), "--held-tasks-only",
+                                      "--sample-frames", "0"])
+    assert result.exit_code == 0, result.output
+    assert CliRunner().invoke(app, ["validate", str(dataset), "--held-tasks-only"]).exit_code == 2
+    other = tmp_path / "other.json"  # a task the manifest does not list is reported, subset or not
+    other.write_text(json.dumps({"tasks": {"another task": {"episodes": 50, "frames": 9000}}}))
+    (p,) = val.run(val.ValidateConfig(dataset, manifest=other, sample_frames=0, held_tasks_only=True))
+    assert p.where == str(other) and p.message == f"task '{task}': 2 episodes in the dataset, not in the manifest"
     cut = tmp_path / "cut.json"
     cut.write_text(right.read_text()[:20])
     (p,) = val.run(val.ValidateConfig(dataset, manifest=cut, sample_frames=0))  # reported, the rest still checked

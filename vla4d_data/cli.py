@@ -183,11 +183,17 @@ def validate(
     dataset: Annotated[Path, typer.Argument(help="Local LeRobot dataset root")],
     manifest: Annotated[Path | None, typer.Option(help="JSON of expected per-task episode/frame counts")] = None,
     sample_frames: Annotated[int, typer.Option(help="Frames decoded per episode (0 = skip decoding)")] = 3,
+    held_tasks_only: Annotated[bool, typer.Option(
+        help="Compare only the manifest's tasks that the dataset holds (checking one suite or a few tasks)")] = False,
 ) -> None:
     """Check schema, units, counts, videos, camera matrices, timestamps and dt labels; exit 1 on problems."""
     from vla4d_data import validate as val
 
-    problems = val.run(val.ValidateConfig(dataset=dataset, manifest=manifest, sample_frames=sample_frames))
+    cfg = val.ValidateConfig(dataset=dataset, manifest=manifest, sample_frames=sample_frames,
+                             held_tasks_only=held_tasks_only)
+    if held_tasks_only and manifest is None:
+        _fail(ValueError("--held-tasks-only compares against a manifest: give --manifest"))
+    problems = val.run(cfg)
     if not problems:
         console.print(f"[green]{dataset}: valid[/green]")
         return

@@ -13,7 +13,8 @@ at the first one, so one run lists everything. Checks:
   down;
 * counts against a manifest (``--manifest``: JSON ``{"tasks": {task: {"episodes": n, "frames": m}}}``), and the
   content hashes of the tasks the dataset holds where the manifest has them (``vla4d build`` manifests, e.g.
-  ``manifests/dataset.json``: rows and video packets, computed from the dataset alone).
+  ``manifests/dataset.json``: rows and video packets, computed from the dataset alone); ``--held-tasks-only``
+  checks a subset (one suite, a few tasks) without listing every other task of the manifest as missing.
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ class ValidateConfig:
 
     dataset: Path  # root of a local LeRobot dataset
     manifest: Path | None = None  # optional counts to compare against
+    held_tasks_only: bool = False  # compare only the manifest's tasks the dataset holds (a one-suite download)
     sample_frames: int = 3  # frames decoded per episode (first, ..., last); 0 = skip decoding
     max_problems_per_check: int = 20  # keep the report readable when one error repeats on every frame
 
@@ -236,7 +238,9 @@ def _check_decoded(root: Path, info: dict, cfg: ValidateConfig, broken: set[int]
                                 f"range limits: not metric depth in metres?", "depth range")
 
 
-def _check_manifest(path: Path, root: Path, eps_df, rep: _Report) -> None:
+def _check_manifest(path: Path, root: Path, eps_df, rep: _Report, held_only: bool = False) -> None:
+    """Per-task counts (and content hashes) against a manifest. A task of the dataset that the manifest lacks is a
+    problem; a task of the manifest that the dataset lacks is one too, unless ``held_only`` (checking a subset)."""
     from vla4d_data.pipeline_manifest import read_manifest
 
     try:
@@ -250,7 +254,12 @@ def _check_manifest(path: Path, root: Path, eps_df, rep: _Report) -> None:
             g = got.setdefault(str(t), {"episodes": 0, "frames": 0})
             g["episodes"] += 1
             g["frames"] += int(row["length"])
+    for task in sorted(set(got) - set(want)):
+        rep.add(str(path), None, None, f"task '{task}': {got[task]['episodes']} episodes in the dataset, not in the "
+                "manifest")
     for task, counts in want.items():
+        if held_only and task not in got:
+            continue
         have = got.get(task, {"episodes": 0, "frames": 0})
         for k in ("episodes", "frames"):
             if counts.get(k) is not None and counts[k] != have[k]:  # null: not measured (see the manifest)
@@ -347,5 +356,5 @@ def run(cfg: ValidateConfig) -> list[Problem]:
     elif cfg.sample_frames:
         _check_decoded(root, info, cfg, broken, rep)
     if cfg.manifest is not None:
-        _check_manifest(cfg.manifest, root, eps_df, rep)
+        _check_manifest(cfg.manifest, root, eps_df, rep, cfg.held_tasks_only)
     return rep.problems
