@@ -180,6 +180,7 @@ def test_counts_against_a_manifest_and_unreadable_metadata_are_reported(dataset,
     result = CliRunner().invoke(app, ["validate", str(dataset), "--manifest", str(wider), "--held-tasks-only",
                                       "--sample-frames", "0"])
     assert result.exit_code == 0, result.output
+    assert "valid (1 of the manifest's 2 tasks compared" in " ".join(result.output.split())
     assert CliRunner().invoke(app, ["validate", str(dataset), "--held-tasks-only"]).exit_code == 2
     other = tmp_path / "other.json"  # a task the manifest does not list is reported, subset or not
     other.write_text(json.dumps({"tasks": {"another task": {"episodes": 50, "frames": 9000}}}))

@@ -195,7 +195,7 @@ def validate(
         _fail(ValueError("--held-tasks-only compares against a manifest: give --manifest"))
     problems = val.run(cfg)
     if not problems:
-        console.print(f"[green]{dataset}: valid[/green]")
+        console.print(f"[green]{dataset}: valid[/green]{val.held_tasks_note(cfg)}")
         return
     console.print(f"[red]{dataset}: {len(problems)} problem(s)[/red]")
     for p in problems:

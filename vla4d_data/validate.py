@@ -269,6 +269,19 @@ def _check_manifest(path: Path, root: Path, eps_df, rep: _Report, held_only: boo
         _check_content_hashes(path, root, {t: want[t]["content_hash"] for t in hashed}, rep)
 
 
+def held_tasks_note(cfg: ValidateConfig) -> str:
+    """With ``held_tasks_only``, how much of the manifest was compared (for the CLI's verdict), else ''."""
+    import pyarrow.parquet as pq
+
+    from vla4d_data.pipeline_manifest import read_manifest
+
+    if not (cfg.held_tasks_only and cfg.manifest is not None):
+        return ""
+    held = set(pq.read_table(cfg.dataset / "meta" / "tasks.parquet").to_pandas().index)
+    want = read_manifest(cfg.manifest).get("tasks", {})
+    return f" ({len(held & set(want))} of the manifest's {len(want)} tasks compared; the others not held)"
+
+
 def _check_content_hashes(path: Path, root: Path, want: dict[str, str], rep: _Report) -> None:
     """The manifest's content hashes (``vla4d build`` manifests) of the tasks the dataset holds."""
     from vla4d_data.pipeline_manifest import content_hashes
