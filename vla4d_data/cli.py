@@ -189,10 +189,11 @@ def validate(
     """Check schema, units, counts, videos, camera matrices, timestamps and dt labels; exit 1 on problems."""
     from vla4d_data import validate as val
 
-    cfg = val.ValidateConfig(dataset=dataset, manifest=manifest, sample_frames=sample_frames,
-                             held_tasks_only=held_tasks_only)
-    if held_tasks_only and manifest is None:
-        _fail(ValueError("--held-tasks-only compares against a manifest: give --manifest"))
+    try:
+        cfg = val.ValidateConfig(dataset=dataset, manifest=manifest, sample_frames=sample_frames,
+                                 held_tasks_only=held_tasks_only)
+    except ValueError as err:  # bad options (negative --sample-frames, --held-tasks-only without --manifest)
+        _fail(err)
     problems = val.run(cfg)
     if not problems:
         console.print(f"[green]{dataset}: valid[/green]{val.held_tasks_note(cfg)}")

@@ -59,6 +59,8 @@ class ValidateConfig:
     def __post_init__(self) -> None:
         if self.sample_frames < 0:
             raise ValueError(f"sample_frames must be >= 0, got {self.sample_frames}")
+        if self.held_tasks_only and self.manifest is None:
+            raise ValueError("held_tasks_only (--held-tasks-only) compares against a manifest: give --manifest")
 
 
 class _Report:
@@ -275,7 +277,7 @@ def held_tasks_note(cfg: ValidateConfig) -> str:
 
     from vla4d_data.pipeline_manifest import read_manifest
 
-    if not (cfg.held_tasks_only and cfg.manifest is not None):
+    if not cfg.held_tasks_only:  # (held_tasks_only implies a manifest: ValidateConfig checks it)
         return ""
     held = set(pq.read_table(cfg.dataset / "meta" / "tasks.parquet").to_pandas().index)
     want = read_manifest(cfg.manifest).get("tasks", {})
