@@ -32,6 +32,8 @@ def test_checked_in_manifest_matches_the_current_build(name, demos_per_task, sui
         f"manifests/{name} was made with other render options: regenerate it (README, 'What make render produces')")
     assert m["versions"] == package_versions(), f"manifests/{name} was made with other package versions"
     assert set(m["platform"]) == {"machine", "cpu", "numpy_simd", "openblas_core"}
+    for lang, e in m["tasks"].items():  # an entry measured on another machine than the manifest's says which
+        assert set(e.get("platform", m["platform"])) == set(m["platform"]) and e.get("platform") != m["platform"], lang
     tasks = json.loads((MANIFESTS / "tasks.json").read_text())["tasks"]
     want = [t for t in tasks if t["suite"] in suites]
     if name == "quick.json":
@@ -59,10 +61,10 @@ def write(tmp_path, name: str, payload: dict):
     return path
 
 
-def test_parts_replace_base_entries_and_the_rest_lose_what_another_platform_measured(tmp_path):
-    base = write(tmp_path, "base.json", manifest(
+def test_parts_replace_base_entries_and_the_rest_lose_what_other_versions_measured(tmp_path):
+    base = write(tmp_path, "base.json", {**manifest(
         [entry("libero_spatial", 0, 100, "old0"), entry("libero_spatial", 1, 110, "old1"),
-         entry("libero_10", 4, 300, "old4")], platform=THERE))
+         entry("libero_10", 4, 300, "old4")]), "versions": {**VERSIONS, "mujoco": "3.1.0"}})
     # Parts in any order, each a build of other tasks; libero_10 4 replaces the base's entry.
     p1 = write(tmp_path, "a.json", manifest([entry("libero_10", 4, 301, "new4")]))
     p2 = write(tmp_path, "b.json", manifest([entry("libero_spatial", 1, 111, "new1")]))
@@ -73,9 +75,10 @@ def test_parts_replace_base_entries_and_the_rest_lose_what_another_platform_meas
     kept = out["tasks"]["do libero_spatial 0"]
     assert (kept["episodes"], kept["demos_in"], kept["dropped"]) == (50, 50, 0)
     assert kept["frames"] is None and kept["content_hash"] is None and kept["source_hash"] is None
-    assert out["platform"] == HERE and out["config"] == CONFIG
+    assert out["platform"] == HERE and out["config"] == CONFIG and out["versions"] == VERSIONS
     assert out["totals"] == {"tasks": 3, "episodes": 150, "frames": None}
     assert "2 of 3 tasks with every field" in out["scope"] and "1 kept from base.json" in out["scope"]
+    assert not any("platform" in e for e in out["tasks"].values())
     # Deterministic: the same inputs give the same bytes.
     a, b = tmp_path / "x.json", tmp_path / "y.json"
     pm.write_json(out, a)
@@ -91,11 +94,55 @@ def test_a_base_from_the_same_platform_keeps_its_entries_whole(tmp_path):
     assert out["totals"] == {"tasks": 2, "episodes": 100, "frames": 350}
 
 
+def test_pieces_built_on_other_machines_keep_their_hashes_with_the_platform_that_made_them(tmp_path):
+    """A dataset rendered pair by pair over several sessions, whose machines differ: nothing measured is lost,
+    and each entry says where it was measured, so a check knows which hashes it can expect to reproduce."""
+    base = write(tmp_path, "base.json", manifest([entry("libero_goal", 0, 200, "g0"), entry("libero_goal", 1, 210,
+                                                                                          "g1")], platform=THERE))
+    part = write(tmp_path, "a.json", manifest([entry("libero_10", 0, 300, "t0"), entry("libero_goal", 1, 211, "g1b")]))
+    out = pm.combine([part], base=base)
+    assert out["platform"] == THERE  # the base's: its entries stay as they were
+    assert out["tasks"]["do libero_goal 0"] == entry("libero_goal", 0, 200, "g0")
+    assert out["tasks"]["do libero_10 0"] == {**entry("libero_10", 0, 300, "t0"), "platform": HERE}
+    assert out["tasks"]["do libero_goal 1"] == {**entry("libero_goal", 1, 211, "g1b"), "platform": HERE}
+    assert [pm.entry_platform(out, e) for e in out["tasks"].values()] == [THERE, HERE, HERE]
+    assert out["totals"] == {"tasks": 3, "episodes": 150, "frames": 711}
+    assert "2 on the one in their entry" in out["scope"]
+    # Combined again (the result as the base of the next piece, or as a part): entries keep their platforms, and
+    # an entry whose platform becomes the manifest's drops its own.
+    nxt = write(tmp_path, "b.json", manifest([entry("libero_10", 1, 310, "t1")]))
+    again = pm.combine([nxt], base=write(tmp_path, "out.json", out))
+    assert again["tasks"]["do libero_10 0"]["platform"] == HERE and "platform" not in again["tasks"]["do libero_goal 0"]
+    assert again["tasks"]["do libero_10 1"]["platform"] == HERE
+    flipped = pm.combine([write(tmp_path, "out.json", out), nxt])  # no base: the first part's platform (THERE)
+    assert flipped["platform"] == THERE and flipped["tasks"]["do libero_10 1"]["platform"] == HERE
+    assert pm.combine([nxt, write(tmp_path, "out.json", out)])["tasks"]["do libero_goal 0"]["platform"] == THERE
+    assert "platform" not in pm.combine([nxt, write(tmp_path, "out.json", out)])["tasks"]["do libero_10 0"]
+
+
+def test_a_diff_names_the_platform_of_the_entries_that_differ():
+    from vla4d_data import sim
+
+    cfg = BuildConfig(suites=("libero_10",), tasks=("0", "1"))
+    here = pm.platform_info()
+    tasks = [sim.get_task("libero_10", i) for i in (0, 1)]
+    have = {t.language: {**entry("libero_10", t.index, 10, "x"), "task": t.name} for t in tasks}
+    want = {"config": pm._config(cfg), "versions": package_versions(), "platform": here,
+            "tasks": {lang: dict(e) for lang, e in have.items()}}
+    assert pm.diff(cfg, have, want) == []
+    want["tasks"][tasks[1].language]["content_hash"] = "c-y"  # measured here, yet different: no platform note
+    assert len(pm.diff(cfg, have, want)) == 1
+    want["tasks"][tasks[1].language]["platform"] = THERE
+    lines = pm.diff(cfg, have, want)
+    assert lines[0].startswith("libero_10/1 ") and "content_hash manifest 'c-y', regenerated 'c-x'" in lines[0]
+    assert lines[1].startswith("note: the manifest was made on another platform") and "cpu B" in lines[1]
+
+
 def test_parts_that_do_not_describe_one_dataset_are_refused_naming_the_file(tmp_path):
     a = write(tmp_path, "a.json", manifest([entry("libero_10", 0, 10, "a")]))
-    other_cpu = write(tmp_path, "b.json", manifest([entry("libero_10", 1, 10, "b")], platform=THERE))
-    with pytest.raises(ValueError, match=r"b\.json: its platform differs from .*a\.json"):
-        pm.combine([a, other_cpu])
+    other_versions = write(tmp_path, "b.json", {**manifest([entry("libero_10", 1, 10, "b")]), "versions": {}})
+    with pytest.raises(ValueError, match=r"b\.json: its versions differ from .*a\.json"):
+        pm.combine([a, other_versions])
     other_fps = write(tmp_path, "c.json", manifest([entry("libero_10", 1, 10, "b")], config={**CONFIG, "fps": 10}))
     with pytest.raises(ValueError, match=r"c\.json: its config differs"):
         pm.combine([a, other_fps])

@@ -240,7 +240,7 @@ def test_manifest_check_passes_on_a_rerun_and_fails_with_a_readable_diff(referen
     # A hash made on another platform differs, and the diff says that the platform differs.
     other = json.loads(manifest.read_text())
     other["tasks"][language]["source_hash"] = "0" * 64
-    other["platform"] = {**other["platform"], "openblas_core": "SkylakeX"}
+    other["platform"] = {**other["platform"], "cpu": "another CPU"}  # whatever this machine is
     assert pipeline_manifest.diff(_cfg(demos, out), pipeline_manifest.task_entries(out, pipeline.plan(_cfg(demos, out))),
                                   other)[-1].startswith("note: the manifest was made on another platform")
     # A partial entry (frames and hashes not measured on the manifest's platform, null) is still checked on the

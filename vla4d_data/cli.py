@@ -407,13 +407,14 @@ def manifest_combine(
     out: Annotated[Path, typer.Option(help="Write the combined manifest here")],
     base: Annotated[Path | None, typer.Option(
         help="An older manifest whose entries are kept for the tasks no part covers (frames and hashes set to "
-             "null when it was made with other versions or on another platform)")] = None,
+             "null when it was made with other versions)")] = None,
     scope: Annotated[str | None, typer.Option(help="What the combined manifest covers (default: a summary)")] = None,
 ) -> None:
     """One manifest from the builds of a dataset made in pieces (e.g. task by task into one --work-dir).
 
-    The parts must share config, versions and platform. `make render` writes the whole manifest itself; this is
-    for the checked-in manifest while a full build is still under way, or for datasets built as pieces.
+    The parts must share config and versions; an entry measured on another machine than the combined manifest's
+    platform (the base's, else the first part's) records its own. `make render` writes the whole manifest itself;
+    this is for the checked-in manifest while a full build is still under way, or for datasets built as pieces.
     """
     from vla4d_data import pipeline_manifest as pm
 

@@ -14,8 +14,10 @@ paths and OpenBLAS's kernel, because the physics of demo generation (robosuite's
 differs in the last bits between them (measured: OpenBLAS's Sandybridge kernels instead of Haswell give other
 demos, the same lengths; across machines, frame counts after cleaning were seen to differ by a few frames
 too), and with it everything rendered from those demos. A diff made on another platform says so. A manifest
-entry may hold ``null`` for a field not measured on the manifest's platform and encoding (see ``scope``): a
-check compares its other fields and counts it in ``manifest_tasks_partial``. The manifest's ``tasks`` block is
+made in pieces on several machines (``combine``) records, per entry measured on another platform than the
+manifest's, that entry's own ``platform``. A manifest entry may hold ``null`` for a field not measured with the
+manifest's versions and encoding (see ``scope``): a check compares its other fields and counts it in
+``manifest_tasks_partial``. The manifest's ``tasks`` block is
 also what ``vla4d validate --manifest`` reads (``{task string: {"episodes", "frames"}}``).
 """
 
@@ -200,6 +202,12 @@ def is_full(entry: dict[str, Any]) -> bool:
 PLATFORM_DEPENDENT = ("frames", "content_hash", "source_hash")  # what other demos (another CPU) change
 
 
+def entry_platform(manifest: dict[str, Any], entry: dict[str, Any]) -> Any:
+    """The platform an entry was measured on: its own ``platform`` (a manifest combined from builds on several
+    machines) or else the manifest's."""
+    return entry.get("platform", manifest.get("platform"))
+
+
 def task_totals(tasks: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """The manifest's ``totals``: tasks, episodes and frames (``null`` when a task's frames are)."""
     frames = [e.get("frames") for e in tasks.values()]
@@ -238,11 +246,14 @@ def combine(parts: list[Path], base: Path | None = None, scope: str | None = Non
     """One manifest from the manifests of builds that rendered different tasks (e.g. one task at a time into
     the same work folder, over several sessions), optionally on top of an older ``base`` manifest.
 
-    The parts must agree on ``config``, ``versions`` and ``platform`` (they describe one dataset made on one
-    kind of machine); a task in several parts must have the same entry in each. The base's entries for tasks
-    that no part covers are kept; when the base was made with other versions or on another platform, their
-    platform-dependent fields (``frames`` and the hashes) become ``null``, since nothing here measured them (a
-    check then compares the rest, see :func:`partial_entries`). Tasks come out in suite and task order.
+    The parts must agree on ``config`` and ``versions`` (they describe one dataset made with one setup); a task
+    in several parts must have the same entry in each. They may come from several machines (builds over several
+    sessions): the combined manifest's ``platform`` is the base's (else the first part's), and an entry measured
+    on another platform keeps that one as its own ``platform`` (:func:`entry_platform`), so a check knows where
+    each hash was made. The base's entries for tasks that no part covers are kept; when the base was made with
+    other versions, their platform-dependent fields (``frames`` and the hashes) become ``null``, since nothing
+    with these versions measured them (a check then compares the rest, see :func:`partial_entries`). Tasks come
+    out in suite and task order.
 
     Raises:
         ValueError: naming the file and field, for a part or base that does not fit.
@@ -260,43 +271,56 @@ def combine(parts: list[Path], base: Path | None = None, scope: str | None = Non
         loaded.append((Path(path), m))
     first_path, first = loaded[0]
     for path, m in loaded[1:]:
-        for key in ("config", "versions", "platform"):
+        for key in ("config", "versions"):
             if m[key] != first[key]:
-                raise ValueError(f"{path}: its {key} differs from {first_path}'s ({m[key]} vs {first[key]}): "
-                                 "a combined manifest describes one dataset made with one setup on one platform")
+                raise ValueError(f"{path}: its {key} {'differ' if key == 'versions' else 'differs'} from {first_path}'s ({m[key]} vs {first[key]}): "
+                                 "a combined manifest describes one dataset made with one setup")
+    b = read_manifest(base) if base is not None else None
+    if b is not None and b.get("config") != first["config"]:
+        raise ValueError(f"{base}: its config differs from {first_path}'s ({b.get('config')} vs "
+                         f"{first['config']}): its entries describe another dataset")
+    same_versions = b is not None and b.get("versions") == first["versions"]
+    platform = b["platform"] if same_versions and "platform" in b else first["platform"]
+
+    def placed(m: dict[str, Any], entry: dict[str, Any]) -> dict[str, Any]:
+        """The entry with its own ``platform`` where it was measured on another than the combined manifest's."""
+        where = entry_platform(m, entry)
+        entry = {k: v for k, v in entry.items() if k != "platform"}
+        return entry if where == platform else {**entry, "platform": where}
+
     tasks: dict[str, dict[str, Any]] = {}
     origin: dict[str, Path] = {}
     for path, m in loaded:
         for task, entry in m["tasks"].items():
+            entry = placed(m, entry)
             if task in tasks and tasks[task] != entry:
                 raise ValueError(f"{path}: task '{task}' has another entry in {origin[task]}")
             tasks[task], origin[task] = entry, path
     kept = nulled = 0
-    if base is not None:
-        b = read_manifest(base)
-        if b.get("config") != first["config"]:
-            raise ValueError(f"{base}: its config differs from {first_path}'s ({b.get('config')} vs "
-                             f"{first['config']}): its entries describe another dataset")
-        same_platform = b.get("versions") == first["versions"] and b.get("platform") == first["platform"]
+    if b is not None:
         for task, entry in b.get("tasks", {}).items():
             if task in tasks:
                 continue
             kept += 1
-            if not same_platform and any(entry.get(k) is not None for k in PLATFORM_DEPENDENT):
+            if same_versions:
+                entry = placed(b, entry)
+            elif any(entry.get(k) is not None for k in PLATFORM_DEPENDENT):
+                entry = {k: v for k, v in entry.items() if k != "platform"}
                 entry, nulled = {**entry, **dict.fromkeys(PLATFORM_DEPENDENT)}, nulled + 1
             tasks[task] = entry
     order = sorted(tasks, key=lambda t: (sim.SUITES.index(tasks[t]["suite"]) if tasks[t]["suite"] in sim.SUITES
                                          else len(sim.SUITES), tasks[t]["suite"], tasks[t]["task_index"]))
     tasks = {t: tasks[t] for t in order}
     full = sum(map(is_full, tasks.values()))
+    elsewhere = sum("platform" in e for e in tasks.values())
     auto = (f"combined (vla4d manifest combine) from {len(parts)} build manifest(s): {full} of {len(tasks)} tasks"
-            " with every field, measured on the recorded platform")
+            " with every field, measured on the recorded platform"
+            + (f" ({elsewhere} on the one in their entry)" if elsewhere else ""))
     if base is not None:
         auto += (f"; {kept} kept from {Path(base).name}" + (f", {nulled} of them with frames and hashes null (made"
-                                                             " with other versions or on another platform)"
-                                                             if nulled else ""))
+                                                             " with other versions)" if nulled else ""))
     return {"version": MANIFEST_VERSION, "scope": scope or auto, "config": first["config"],
-            "versions": first["versions"], "platform": first["platform"], "totals": task_totals(tasks), "tasks": tasks}
+            "versions": first["versions"], "platform": platform, "totals": task_totals(tasks), "tasks": tasks}
 
 
 def outside_selection(cfg: BuildConfig, expected: dict[str, Any]) -> list[str]:
@@ -356,6 +380,7 @@ def diff(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[st
             lines.append(f"config.{k}: manifest {want_cfg.get(k)!r}, regenerated {have_cfg.get(k)!r}")
     skipped = set(outside_selection(cfg, expected))
     want = {t: w for t, w in expected.get("tasks", {}).items() if t not in skipped}
+    made_on = []  # platforms of the manifest's entries that differ
     for task in [*want, *(t for t in entries if t not in want)]:
         w, h = want.get(task), entries.get(task)
         label = f"{(w or h)['suite']}/{(w or h)['task_index']} '{task}'"
@@ -371,13 +396,16 @@ def diff(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[st
             if w.get(k) != h.get(k):
                 lines.append(f"{label}: {k} manifest {w.get(k)!r}, regenerated {h.get(k)!r}"
                              + (" (the input demos differ)" if k == "source_hash" else ""))
+                made_on.append(entry_platform(expected, w))
     if lines and expected.get("versions") != package_versions():
         lines.append(f"note: versions differ: manifest {expected.get('versions')}, here {package_versions()}")
-    here = platform_info() if any(not x.startswith("config.") for x in lines) else None
-    if here is not None and expected.get("platform") != here:
-        lines.append(f"note: the manifest was made on another platform ({expected.get('platform')}; here "
-                     f"{here}): demos generated there differ in the last bits (and their frame "
-                     "counts by a few), and so does what is rendered from them (README, 'Reproducing the manifest')")
+    here = platform_info() if made_on else None
+    elsewhere = [p for i, p in enumerate(made_on) if p != here and p not in made_on[:i]]
+    if elsewhere:
+        lines.append(f"note: the manifest was made on another platform ({'; '.join(map(str, elsewhere))}; here "
+                     f"{here}) for the differing entries: demos generated there may differ in the last bits (and "
+                     "their frame counts by a few), and so does what is rendered from them (README, 'Reproducing "
+                     "the manifest')")
     return lines
 
 
