@@ -25,7 +25,8 @@ def has_avx2_fma() -> bool:
 
 def _pin_numeric_kernels() -> None:
     """The same floating-point kernels on every x86-64 machine with AVX2, so that demos can hash alike across them
-    (not verified across machines yet: this project's machine has no AVX-512).
+    (checked on two: libero_goal task 0's 50 demos, and the dataset rendered from them, hash alike on an AMD EPYC
+    with AVX2 and an Intel Xeon with AVX-512).
 
     robosuite's controller runs on numpy and OpenBLAS, which pick kernels by CPU at load time; another kernel
     gives other demos in the last bits (measured: OpenBLAS's Sandybridge kernels instead of Haswell change the
