@@ -208,6 +208,10 @@ def entry_platform(manifest: dict[str, Any], entry: dict[str, Any]) -> Any:
     return entry.get("platform", manifest.get("platform"))
 
 
+def _without_platform(entry: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in entry.items() if k != "platform"}
+
+
 def task_totals(tasks: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """The manifest's ``totals``: tasks, episodes and frames (``null`` when a task's frames are)."""
     frames = [e.get("frames") for e in tasks.values()]
@@ -273,7 +277,8 @@ def combine(parts: list[Path], base: Path | None = None, scope: str | None = Non
     for path, m in loaded[1:]:
         for key in ("config", "versions"):
             if m[key] != first[key]:
-                raise ValueError(f"{path}: its {key} {'differ' if key == 'versions' else 'differs'} from {first_path}'s ({m[key]} vs {first[key]}): "
+                verb = "differ" if key == "versions" else "differs"
+                raise ValueError(f"{path}: its {key} {verb} from {first_path}'s ({m[key]} vs {first[key]}): "
                                  "a combined manifest describes one dataset made with one setup")
     b = read_manifest(base) if base is not None else None
     if b is not None and b.get("config") != first["config"]:
@@ -284,8 +289,7 @@ def combine(parts: list[Path], base: Path | None = None, scope: str | None = Non
 
     def placed(m: dict[str, Any], entry: dict[str, Any]) -> dict[str, Any]:
         """The entry with its own ``platform`` where it was measured on another than the combined manifest's."""
-        where = entry_platform(m, entry)
-        entry = {k: v for k, v in entry.items() if k != "platform"}
+        where, entry = entry_platform(m, entry), _without_platform(entry)
         return entry if where == platform else {**entry, "platform": where}
 
     tasks: dict[str, dict[str, Any]] = {}
@@ -304,9 +308,10 @@ def combine(parts: list[Path], base: Path | None = None, scope: str | None = Non
             kept += 1
             if same_versions:
                 entry = placed(b, entry)
-            elif any(entry.get(k) is not None for k in PLATFORM_DEPENDENT):
-                entry = {k: v for k, v in entry.items() if k != "platform"}
-                entry, nulled = {**entry, **dict.fromkeys(PLATFORM_DEPENDENT)}, nulled + 1
+            else:  # nothing of it was measured with these versions: where it was measured no longer matters
+                entry = _without_platform(entry)
+                if any(entry.get(k) is not None for k in PLATFORM_DEPENDENT):
+                    entry, nulled = {**entry, **dict.fromkeys(PLATFORM_DEPENDENT)}, nulled + 1
             tasks[task] = entry
     order = sorted(tasks, key=lambda t: (sim.SUITES.index(tasks[t]["suite"]) if tasks[t]["suite"] in sim.SUITES
                                          else len(sim.SUITES), tasks[t]["suite"], tasks[t]["task_index"]))
