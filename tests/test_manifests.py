@@ -138,6 +138,31 @@ def test_a_diff_names_the_platform_of_the_entries_that_differ():
     assert lines[1].startswith("note: the manifest was made on another platform") and "cpu B" in lines[1]
 
 
+def test_a_build_records_the_platform_its_workers_rendered_on():
+    """The entries of a build name where their shards were rendered; the manifest takes the platform most of them
+    share, and only the others keep their own (a list where one task's shards ran on several)."""
+    a, b, c = (entry("libero_10", i, 10, str(i)) for i in range(3))
+    top, tasks = pm.hoist_platform({"a": {**a, "platform": THERE}, "b": {**b, "platform": HERE},
+                                    "c": {**c, "platform": THERE}})
+    assert top == THERE and tasks == {"a": a, "b": {**b, "platform": HERE}, "c": c}
+    top, tasks = pm.hoist_platform({"a": {**a, "platform": HERE}, "b": {**b, "platform": [HERE, THERE]}})
+    assert top == HERE and tasks == {"a": a, "b": {**b, "platform": [HERE, THERE]}}
+    assert pm.hoist_platform({"a": {**a, "platform": THERE}, "b": {**b, "platform": HERE}})[0] == THERE  # first
+    assert pm.hoist_platform({"a": a}) == (pm.platform_info(), {"a": a})  # nothing named: this process's
+    # A check by workers on the manifest's platform adds no platform note, whatever this process runs.
+    cfg = BuildConfig(suites=("libero_10",), tasks=("0",))
+    from vla4d_data import sim
+
+    t = sim.get_task("libero_10", 0)
+    want = {"config": pm._config(cfg), "versions": package_versions(), "platform": THERE,
+            "tasks": {t.language: {**a, "task": t.name, "frames": 11}}}
+    lines = pm.diff(cfg, {t.language: {**a, "task": t.name, "platform": THERE}}, want)
+    assert lines == [f"libero_10/0 '{t.language}': frames manifest 11, regenerated 10"]
+    lines = pm.diff(cfg, {t.language: {**a, "task": t.name, "platform": HERE}}, want)
+    assert lines[1].startswith("note: the manifest was made on another platform") and "cpu B" in lines[1]
+    assert "here {'machine': 'x86_64', 'cpu': 'cpu A'" in lines[1]
+
+
 def test_parts_that_do_not_describe_one_dataset_are_refused_naming_the_file(tmp_path):
     a = write(tmp_path, "a.json", manifest([entry("libero_10", 0, 10, "a")]))
     other_versions = write(tmp_path, "b.json", {**manifest([entry("libero_10", 1, 10, "b")]), "versions": {}})

@@ -393,6 +393,7 @@ def render_shard(cfg: BuildConfig, shard: Shard) -> dict[str, Any]:
     """
     from vla4d_data import render
     from vla4d_data.lerobot_io import partial_path
+    from vla4d_data.pipeline_manifest import platform_info
 
     procs.set_gl_threads(cfg.gl_threads)  # before this worker's first GL context
     cpu0 = time.process_time()  # all of this process's threads (the video encoders' included)
@@ -421,6 +422,7 @@ def render_shard(cfg: BuildConfig, shard: Shard) -> dict[str, Any]:
         "cpu_s": round(time.process_time() - cpu0, 2),
         "gl_threads": os.environ.get("LP_NUM_THREADS"),  # what the times above were measured with
         "pid": os.getpid(),
+        "platform": platform_info(),  # this worker's (the manifest records where its shards were rendered)
     }
     tmp = root / (SHARD_MARKER + ".tmp")
     tmp.write_text(json.dumps(marker, indent=1) + "\n")
@@ -527,7 +529,7 @@ def run(cfg: BuildConfig) -> dict[str, Any]:
         report = json.loads((cfg.output / C.REPORT_FILE).read_text())
         summary |= {k: report[k] for k in ("episodes_in", "episodes_out", "frames_out", "errors")}
         summary["dropped"] = len(report["dropped"])
-        entries = pipeline_manifest.task_entries(cfg.output, the_plan)
+        entries = pipeline_manifest.task_entries(cfg.output, the_plan, done)
         if cfg.manifest_out is not None:
             pipeline_manifest.write(cfg, entries, cfg.manifest_out)
             summary["manifest"] = str(cfg.manifest_out)

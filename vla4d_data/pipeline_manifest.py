@@ -14,8 +14,10 @@ paths and OpenBLAS's kernel, because the physics of demo generation (robosuite's
 differs in the last bits between them (measured: OpenBLAS's Sandybridge kernels instead of Haswell give other
 demos, the same lengths; across machines, frame counts after cleaning were seen to differ by a few frames
 too), and with it everything rendered from those demos. A diff made on another platform says so. A manifest
-made in pieces on several machines (``combine``) records, per entry measured on another platform than the
-manifest's, that entry's own ``platform``. A manifest entry may hold ``null`` for a field not measured with the
+made in pieces on several machines (``combine``), or rendered by workers on several (a Ray cluster, a work folder
+resumed on another machine), records, per entry measured on another platform than the manifest's, that entry's
+own ``platform`` (a list where one task's shards ran on several). What a build records is what its render
+workers report, not the process that started them. A manifest entry may hold ``null`` for a field not measured with the
 manifest's versions and encoding (see ``scope``): a check compares its other fields and counts it in
 ``manifest_tasks_partial``. The manifest's ``tasks`` block is
 also what ``vla4d validate --manifest`` reads (``{task string: {"episodes", "frames"}}``).
@@ -134,17 +136,32 @@ def content_hashes(root: Path, report: dict[str, Any] | None = None) -> dict[str
     return {task: hashlib.sha256("\n".join(h).encode()).hexdigest() for task, h in per_task.items()}
 
 
-def task_entries(root: Path, plan: Plan) -> dict[str, dict[str, Any]]:
-    """Per task (keyed by its LeRobot task string, in plan order): counts and content hashes."""
+def task_entries(root: Path, plan: Plan, markers: dict[str, dict[str, Any]] | None = None
+                 ) -> dict[str, dict[str, Any]]:
+    """Per task (keyed by its LeRobot task string, in plan order): counts, content hashes and the ``platform``
+    its shards were rendered on.
+
+    ``markers`` are the shards' completion markers by shard id: each names the platform of the worker that
+    rendered it (a Ray worker on another machine, a shard rendered by an earlier run elsewhere into the same work
+    folder, or a worker pinned where this process, having loaded numpy before vla4d_data, is not). A shard
+    without one counts as rendered here. A task whose shards ran on several platforms gets the list of them.
+    """
     report = json.loads((root / C.REPORT_FILE).read_text())
     hashes = content_hashes(root, report)
     entries: dict[str, dict[str, Any]] = {}
+    here: list[Any] = []  # this process's platform, read once if a shard does not name its own
     for s in plan.shards:
         e = entries.setdefault(s.language, {"suite": s.suite, "task_index": s.task_index, "task": s.task,
                                             "episodes": 0, "frames": 0, "demos_in": 0, "dropped": 0,
-                                            "_src": []})
+                                            "_src": [], "_on": []})
         e["demos_in"] += len(s.demo_keys)
         e["_src"].extend(s.source_hashes)
+        on = (markers or {}).get(s.id, {}).get("platform")
+        if on is None:
+            here = here or [platform_info()]
+            on = here[0]
+        if on not in e["_on"]:
+            e["_on"].append(on)
     for e in report["episodes"]:
         entry = entries[e["task"]]
         entry["episodes"] += 1
@@ -157,7 +174,21 @@ def task_entries(root: Path, plan: Plan) -> dict[str, dict[str, Any]]:
     for language, e in entries.items():
         e["content_hash"] = hashes.get(language, empty)
         e["source_hash"] = hashlib.sha256("\n".join(e.pop("_src")).encode()).hexdigest()
+        on = e.pop("_on")
+        e["platform"] = on[0] if len(on) == 1 else on
     return entries
+
+
+def hoist_platform(entries: dict[str, dict[str, Any]]) -> tuple[Any, dict[str, dict[str, Any]]]:
+    """The manifest's ``platform`` (the one most tasks were rendered on, the first of them on a tie; this process's
+    where no entry names one) and the entries with their own ``platform`` only where it is another."""
+    counts: dict[str, int] = {}
+    for e in entries.values():
+        if isinstance(e.get("platform"), dict):
+            key = json.dumps(e["platform"], sort_keys=True)
+            counts[key] = counts.get(key, 0) + 1
+    top = json.loads(max(counts, key=counts.__getitem__)) if counts else platform_info()
+    return top, {t: e if e.get("platform", top) != top else _without_platform(e) for t, e in entries.items()}
 
 
 def _config(cfg: BuildConfig) -> dict[str, Any]:
@@ -173,14 +204,15 @@ def write(cfg: BuildConfig, entries: dict[str, dict[str, Any]], path: Path) -> P
     """Writes the manifest (deterministic JSON: the same build gives the same bytes)."""
     from vla4d_data.pipeline import package_versions
 
+    platform, tasks = hoist_platform(entries)
     payload = {
         "version": MANIFEST_VERSION,
         "scope": cfg.scope or default_scope(cfg, entries),
         "config": _config(cfg),
         "versions": package_versions(),
-        "platform": platform_info(),
-        "totals": task_totals(entries),
-        "tasks": entries,
+        "platform": platform,
+        "totals": task_totals(tasks),
+        "tasks": tasks,
     }
     return write_json(payload, path)
 
@@ -385,7 +417,7 @@ def diff(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[st
             lines.append(f"config.{k}: manifest {want_cfg.get(k)!r}, regenerated {have_cfg.get(k)!r}")
     skipped = set(outside_selection(cfg, expected))
     want = {t: w for t, w in expected.get("tasks", {}).items() if t not in skipped}
-    made_on = []  # platforms of the manifest's entries that differ
+    made_on = []  # (the manifest's platform, the regeneration's) of the entries that differ
     for task in [*want, *(t for t in entries if t not in want)]:
         w, h = want.get(task), entries.get(task)
         label = f"{(w or h)['suite']}/{(w or h)['task_index']} '{task}'"
@@ -401,17 +433,27 @@ def diff(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[st
             if w.get(k) != h.get(k):
                 lines.append(f"{label}: {k} manifest {w.get(k)!r}, regenerated {h.get(k)!r}"
                              + (" (the input demos differ)" if k == "source_hash" else ""))
-                made_on.append(entry_platform(expected, w))
+                made_on.append((entry_platform(expected, w), h.get("platform")))
     if lines and expected.get("versions") != package_versions():
         lines.append(f"note: versions differ: manifest {expected.get('versions')}, here {package_versions()}")
-    here = platform_info() if made_on else None
-    elsewhere = [p for i, p in enumerate(made_on) if p != here and p not in made_on[:i]]
+    local = platform_info() if any(h is None for _, h in made_on) else None
+    moved = [(there, local if h is None else h) for there, h in made_on]
+    moved = [p for i, p in enumerate(moved) if p[0] != p[1] and p not in moved[:i]]
+    elsewhere, here = _distinct(p[0] for p in moved), _distinct(p[1] for p in moved)
     if elsewhere:
         lines.append(f"note: the manifest was made on another platform ({'; '.join(map(str, elsewhere))}; here "
-                     f"{here}) for the differing entries: demos generated there may differ in the last bits (and "
+                     f"{'; '.join(map(str, here))}) for the differing entries: demos generated there may differ in the last bits (and "
                      "their frame counts by a few), and so does what is rendered from them (README, 'Reproducing "
                      "the manifest')")
     return lines
+
+
+def _distinct(items: Any) -> list[Any]:
+    out: list[Any] = []
+    for x in items:
+        if x not in out:
+            out.append(x)
+    return out
 
 
 def check(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[str, Any], path: Path) -> None:
