@@ -71,6 +71,7 @@ class TaskReport:
     seconds: float = 0.0
     file: str = ""
     content_hash: str = ""
+    platform: dict = field(default_factory=dict)  # where the demos were simulated (the hashes depend on it)
 
     @property
     def success_rate(self) -> float:
@@ -128,10 +129,12 @@ def _env_args(task: sim.TaskSpec) -> dict:
 def generate_task(task: sim.TaskSpec, cfg: DemosConfig, progress=None) -> TaskReport:
     """Runs expert attempts for one task until ``cfg.num`` succeed; writes the shard; returns its report."""
     from vla4d_data.expert import rollout  # the expert is only needed here (workers import it)
+    from vla4d_data.pipeline_manifest import platform_info
 
     h5_path, report_path = shard_paths(cfg.out, task)
     h5_path.parent.mkdir(parents=True, exist_ok=True)
-    report = TaskReport(suite=task.suite, task=task.name, index=task.index, file=h5_path.name)
+    report = TaskReport(suite=task.suite, task=task.name, index=task.index, file=h5_path.name,
+                        platform=platform_info())
     t0 = time.perf_counter()
     env = sim.LiberoSim(task, sim.SimConfig(render=False))
     kept = []
