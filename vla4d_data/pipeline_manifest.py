@@ -16,11 +16,11 @@ demos, the same lengths; across machines, frame counts after cleaning were seen 
 too), and with it everything rendered from those demos. A diff made on another platform says so. A manifest
 made in pieces on several machines (``combine``), or rendered by workers on several (a Ray cluster, a work folder
 resumed on another machine), records, per entry measured on another platform than the manifest's, that entry's
-own ``platform`` (a list where one task's shards ran on several). What a build records is what its render
-workers report, not the process that started them. A manifest entry may hold ``null`` for a field not measured with the
+own ``platform`` (a list where one task's shards ran on several). A build records what its render workers
+report, not the process that started them. A manifest entry may hold ``null`` for a field not measured with the
 manifest's versions and encoding (see ``scope``): a check compares its other fields and counts it in
-``manifest_tasks_partial``. The manifest's ``tasks`` block is
-also what ``vla4d validate --manifest`` reads (``{task string: {"episodes", "frames"}}``).
+``manifest_tasks_partial``. The manifest's ``tasks`` block is also what ``vla4d validate --manifest`` reads
+(``{task string: {"episodes", "frames"}}``).
 """
 
 from __future__ import annotations
@@ -149,7 +149,7 @@ def task_entries(root: Path, plan: Plan, markers: dict[str, dict[str, Any]] | No
     report = json.loads((root / C.REPORT_FILE).read_text())
     hashes = content_hashes(root, report)
     entries: dict[str, dict[str, Any]] = {}
-    here: list[Any] = []  # this process's platform, read once if a shard does not name its own
+    local = None  # this process's platform, read once if a shard does not name its own
     for s in plan.shards:
         e = entries.setdefault(s.language, {"suite": s.suite, "task_index": s.task_index, "task": s.task,
                                             "episodes": 0, "frames": 0, "demos_in": 0, "dropped": 0,
@@ -158,8 +158,7 @@ def task_entries(root: Path, plan: Plan, markers: dict[str, dict[str, Any]] | No
         e["_src"].extend(s.source_hashes)
         on = (markers or {}).get(s.id, {}).get("platform")
         if on is None:
-            here = here or [platform_info()]
-            on = here[0]
+            local = on = local or platform_info()
         if on not in e["_on"]:
             e["_on"].append(on)
     for e in report["episodes"]:
@@ -442,9 +441,9 @@ def diff(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[st
     elsewhere, here = _distinct(p[0] for p in moved), _distinct(p[1] for p in moved)
     if elsewhere:
         lines.append(f"note: the manifest was made on another platform ({'; '.join(map(str, elsewhere))}; here "
-                     f"{'; '.join(map(str, here))}) for the differing entries: demos generated there may differ in the last bits (and "
-                     "their frame counts by a few), and so does what is rendered from them (README, 'Reproducing "
-                     "the manifest')")
+                     f"{'; '.join(map(str, here))}) for the differing entries: demos generated there may differ in "
+                     "the last bits (and their frame counts by a few), and so does what is rendered from them "
+                     "(README, 'Reproducing the manifest')")
     return lines
 
 
