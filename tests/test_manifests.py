@@ -33,7 +33,9 @@ def test_checked_in_manifest_matches_the_current_build(name, demos_per_task, sui
     assert m["versions"] == package_versions(), f"manifests/{name} was made with other package versions"
     assert set(m["platform"]) == {"machine", "cpu", "numpy_simd", "openblas_core"}
     for lang, e in m["tasks"].items():  # an entry measured on another machine than the manifest's says which
-        assert set(e.get("platform", m["platform"])) == set(m["platform"]) and e.get("platform") != m["platform"], lang
+        own = e.get("platform", [])  # one platform, or a list where the task's shards ran on several
+        assert own != m["platform"] and own != [m["platform"]], lang
+        assert all(set(p) == set(m["platform"]) for p in (own if isinstance(own, list) else [own])), lang
     tasks = json.loads((MANIFESTS / "tasks.json").read_text())["tasks"]
     want = [t for t in tasks if t["suite"] in suites]
     if name == "quick.json":
