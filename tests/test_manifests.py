@@ -147,6 +147,7 @@ def test_a_build_records_the_platform_its_workers_rendered_on():
     top, tasks = pm.hoist_platform({"a": {**a, "platform": THERE}, "b": {**b, "platform": HERE},
                                     "c": {**c, "platform": THERE}})
     assert top == THERE and tasks == {"a": a, "b": {**b, "platform": HERE}, "c": c}
+    assert list(top) == list(THERE)  # as recorded, key order too
     top, tasks = pm.hoist_platform({"a": {**a, "platform": HERE}, "b": {**b, "platform": [HERE, THERE]}})
     assert top == HERE and tasks == {"a": a, "b": {**b, "platform": [HERE, THERE]}}
     assert pm.hoist_platform({"a": {**a, "platform": THERE}, "b": {**b, "platform": HERE}})[0] == THERE  # first

@@ -182,11 +182,13 @@ def hoist_platform(entries: dict[str, dict[str, Any]]) -> tuple[Any, dict[str, d
     """The manifest's ``platform`` (the one most tasks were rendered on, the first of them on a tie; this process's
     where no entry names one) and the entries with their own ``platform`` only where it is another."""
     counts: dict[str, int] = {}
+    named: dict[str, dict[str, Any]] = {}  # as recorded (key order too: the manifest's bytes)
     for e in entries.values():
         if isinstance(e.get("platform"), dict):
             key = json.dumps(e["platform"], sort_keys=True)
             counts[key] = counts.get(key, 0) + 1
-    top = json.loads(max(counts, key=counts.__getitem__)) if counts else platform_info()
+            named.setdefault(key, e["platform"])
+    top = named[max(counts, key=counts.__getitem__)] if counts else platform_info()
     return top, {t: e if e.get("platform", top) != top else _without_platform(e) for t, e in entries.items()}
 
 
