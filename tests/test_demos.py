@@ -53,11 +53,7 @@ def test_generate_resume_and_worker_independence(tmp_path):
     hashes = lambda s: {(r["suite"], r["task"]): r["content_hash"] for r in s["tasks"]}
     assert hashes(one) == hashes(two)  # same bytes whatever the number of workers
     # Each task's report names the platform its worker simulated on (kernel-pinned, as a fresh process is).
-    record = ("import json, vla4d_data; from vla4d_data.pipeline_manifest import platform_info as p; "
-              "print(json.dumps(p()))")
-    pinned = json.loads(subprocess.run([sys.executable, "-c", record], capture_output=True, text=True,
-                                       check=True).stdout)
-    assert [r["platform"] for r in one["tasks"]] == [pinned] * 2
+    assert [r["platform"] for r in one["tasks"]] == [procs_util.worker_platform()] * 2
     for r in one["tasks"]:
         path = tmp_path / "w1" / r["suite"] / r["file"]
         row = tasks_manifest.lookup(r["suite"], r["task"])

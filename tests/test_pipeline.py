@@ -134,10 +134,7 @@ def test_uninterrupted_build_opens_validates_and_reports_drops(reference):
     assert len(markers) == 3 and {m["gl_threads"] for m in markers} == {"1"}
     # The manifest records the platform its workers rendered on: a process that imports vla4d_data first (as
     # they do) is kernel-pinned, where this pytest process, which loaded numpy before, may not be.
-    record = ("import json, vla4d_data; from vla4d_data.pipeline_manifest import platform_info as p; "
-              "print(json.dumps(p()))")
-    pinned = subprocess.run([sys.executable, "-c", record], capture_output=True, text=True, check=True)
-    assert [m["platform"] for m in markers] == [json.loads(pinned.stdout)] * 3
+    assert [m["platform"] for m in markers] == [procs_util.worker_platform()] * 3
     assert json.loads((out.parent / "manifest.json").read_text())["platform"] == markers[0]["platform"]
     info = subprocess.run([str(Path(sys.executable).parent / "lerobot-edit-dataset"), "--repo_id", "test/pipeline",
                            "--root", str(out), "--operation.type", "info"], capture_output=True, text=True,

@@ -159,8 +159,7 @@ def task_entries(root: Path, plan: Plan, markers: dict[str, dict[str, Any]] | No
         on = (markers or {}).get(s.id, {}).get("platform")
         if on is None:
             local = on = local or platform_info()
-        if on not in e["_on"]:
-            e["_on"].append(on)
+        e["_on"].append(on)
     for e in report["episodes"]:
         entry = entries[e["task"]]
         entry["episodes"] += 1
@@ -173,7 +172,7 @@ def task_entries(root: Path, plan: Plan, markers: dict[str, dict[str, Any]] | No
     for language, e in entries.items():
         e["content_hash"] = hashes.get(language, empty)
         e["source_hash"] = hashlib.sha256("\n".join(e.pop("_src")).encode()).hexdigest()
-        on = e.pop("_on")
+        on = _distinct(e.pop("_on"))
         e["platform"] = on[0] if len(on) == 1 else on
     return entries
 
@@ -181,14 +180,8 @@ def task_entries(root: Path, plan: Plan, markers: dict[str, dict[str, Any]] | No
 def hoist_platform(entries: dict[str, dict[str, Any]]) -> tuple[Any, dict[str, dict[str, Any]]]:
     """The manifest's ``platform`` (the one most tasks were rendered on, the first of them on a tie; this process's
     where no entry names one) and the entries with their own ``platform`` only where it is another."""
-    counts: dict[str, int] = {}
-    named: dict[str, dict[str, Any]] = {}  # as recorded (key order too: the manifest's bytes)
-    for e in entries.values():
-        if isinstance(e.get("platform"), dict):
-            key = json.dumps(e["platform"], sort_keys=True)
-            counts[key] = counts.get(key, 0) + 1
-            named.setdefault(key, e["platform"])
-    top = named[max(counts, key=counts.__getitem__)] if counts else platform_info()
+    named = [e["platform"] for e in entries.values() if isinstance(e.get("platform"), dict)]
+    top = max(_distinct(named), key=named.count) if named else platform_info()  # as recorded, key order too
     return top, {t: e if e.get("platform", top) != top else _without_platform(e) for t, e in entries.items()}
 
 
@@ -243,6 +236,15 @@ def entry_platform(manifest: dict[str, Any], entry: dict[str, Any]) -> Any:
 
 def _without_platform(entry: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in entry.items() if k != "platform"}
+
+
+def _distinct(items: Any) -> list[Any]:
+    """The items in first-seen order, each once (by ``==``: platforms are dicts, not hashable)."""
+    out: list[Any] = []
+    for x in items:
+        if x not in out:
+            out.append(x)
+    return out
 
 
 def task_totals(tasks: dict[str, dict[str, Any]]) -> dict[str, Any]:
@@ -439,7 +441,7 @@ def diff(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[st
         lines.append(f"note: versions differ: manifest {expected.get('versions')}, here {package_versions()}")
     local = platform_info() if any(h is None for _, h in made_on) else None
     moved = [(there, local if h is None else h) for there, h in made_on]
-    moved = [p for i, p in enumerate(moved) if p[0] != p[1] and p not in moved[:i]]
+    moved = [(there, h) for there, h in moved if there != h]
     elsewhere, here = _distinct(p[0] for p in moved), _distinct(p[1] for p in moved)
     if elsewhere:
         lines.append(f"note: the manifest was made on another platform ({'; '.join(map(str, elsewhere))}; here "
@@ -447,14 +449,6 @@ def diff(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[st
                      "the last bits (and their frame counts by a few), and so does what is rendered from them "
                      "(README, 'Reproducing the manifest')")
     return lines
-
-
-def _distinct(items: Any) -> list[Any]:
-    out: list[Any] = []
-    for x in items:
-        if x not in out:
-            out.append(x)
-    return out
 
 
 def check(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[str, Any], path: Path) -> None:
