@@ -20,6 +20,7 @@ $(STAMP): $(REQS)
 # The whole suite, slow simulator checks included (what CI runs).
 test: setup
 	$(PY) -m ruff check .
+	$(VENV)/bin/lint-imports
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 # Unit tests only (no simulator): seconds.
@@ -120,6 +121,7 @@ tasks-manifest: setup
 
 lint: setup
 	$(PY) -m ruff check .
+	$(VENV)/bin/lint-imports
 
 clean:
 	rm -rf .vla4d out .pytest_cache

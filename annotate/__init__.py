@@ -1,18 +1,24 @@
 """Chunking of robot demonstrations into variable-duration action chunks (VLA-4D's dt labels).
 
-Pure algorithms on numpy arrays, no simulator and no I/O. A partition of a T-step episode is a sorted
-int64 array `starts` (starts[0] == 0, all < T); see `annotate.labels`.
-
-Methods: `trend` (VLA-4D's consistent-trend merge, the default), `awe` (AWE waypoints) and `keyframe`
-(PerAct keyframes), reachable by name through `compute_starts`.
+* :mod:`annotate.chunking`: the methods, pure numpy (re-exported here);
+* :mod:`annotate.dataset`, :mod:`annotate.run`, :mod:`annotate.review`, :mod:`annotate.stats`: reading and
+  writing chunked LeRobot datasets, the review tools and statistics (the ``annotate`` CLI, :mod:`annotate.cli`);
+* :mod:`annotate.executability`: a check in the simulator that held chunk commands retrace the demos.
 """
 
-from annotate.awe import AweConfig, awe_starts, awe_waypoints
-from annotate.inputs import gripper_change_indices
-from annotate.keyframe import KeyframeConfig, keyframe_starts, keyframes
-from annotate.labels import ChunkLabels, chunk_actions, chunk_lengths, labels_from_starts, validate_partition
-from annotate.methods import DEFAULT_METHOD, METHODS, ChunkConfig, compute_starts
-from annotate.trend import TrendConfig, trend_starts
+
+from annotate.chunking.awe import AweConfig, awe_starts, awe_waypoints
+from annotate.chunking.inputs import gripper_change_indices
+from annotate.chunking.keyframe import KeyframeConfig, keyframe_starts, keyframes
+from annotate.chunking.labels import (
+    ChunkLabels,
+    chunk_actions,
+    chunk_lengths,
+    labels_from_starts,
+    validate_partition,
+)
+from annotate.chunking.methods import DEFAULT_METHOD, METHODS, ChunkConfig, compute_starts
+from annotate.chunking.trend import TrendConfig, trend_starts
 
 __all__ = [
     "DEFAULT_METHOD",

@@ -7,7 +7,7 @@ Usage::
     annotate apply OUT REVIEW_DIR_OR_FILES... --out EDITED      # validated edits -> relabelled copy
     annotate stats OUT [--json stats.json] [--hist dt.png]
 
-Labels and sidecars are described in `annotate.keys`; user errors print one line and exit with code 2.
+Labels and sidecars are described in `vla4d_data.schema`; user errors print one line and exit with code 2.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from annotate.methods import DEFAULT_METHOD, METHODS, ChunkConfig
+from annotate.chunking.methods import DEFAULT_METHOD, METHODS, ChunkConfig
 
 app = typer.Typer(
     help="annotate: dt-labelled action chunks on LeRobot datasets (VLA-4D), with human review.",
@@ -133,7 +133,7 @@ def chunk(
     """Merge consistent-trend action steps into chunks and write a dt-labelled copy of DATASET."""
     args = dict(locals())  # the method options, before any other local exists
     opts = {k: v for k, v in args.items() if k not in {"dataset", "out", "method", "overwrite"}}
-    from annotate.run import ChunkRunConfig, run_chunk
+    from annotate.run import ChunkRunConfig, run_chunk  # lazy: fast CLI start
 
     try:
         cfg = ChunkRunConfig(dataset, out, method, method_config(method, opts), overwrite)
@@ -153,7 +153,7 @@ def review(
     plots: Annotated[bool, typer.Option(help="Write the PNGs.")] = True,
 ) -> None:
     """Write a plot and an editable chunk file per episode; edit the files, then run `annotate apply`."""
-    from annotate.run import ReviewConfig, run_review
+    from annotate.run import ReviewConfig, run_review  # lazy: fast CLI start
 
     try:
         written = run_review(ReviewConfig(dataset, out, tuple(episode or ()), plots))
@@ -170,7 +170,7 @@ def apply(
     overwrite: Annotated[bool, typer.Option(help="Replace an existing --out folder.")] = False,
 ) -> None:
     """Apply a person's chunk edits (validated) and write a relabelled copy with edited_by_hand: true."""
-    from annotate.run import ApplyConfig, run_apply
+    from annotate.run import ApplyConfig, run_apply  # lazy: fast CLI start
 
     try:
         summary = run_apply(ApplyConfig(dataset, tuple(edits), out, overwrite))
@@ -186,8 +186,8 @@ def stats(
     hist: Annotated[Path | None, typer.Option(help="Also write a dt histogram PNG.")] = None,
 ) -> None:
     """Compression, dt distribution and constant-action deviation, per task and overall."""
-    from annotate.run import StatsConfig, run_stats
-    from annotate.stats import stats_table
+    from annotate.run import StatsConfig, run_stats  # lazy: fast CLI start
+    from annotate.stats import stats_table  # lazy: fast CLI start
 
     try:
         result = run_stats(StatsConfig(dataset, json_path, hist))

@@ -7,7 +7,6 @@ once complete, so a failed run never leaves a half-written dataset under the out
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -19,8 +18,10 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from annotate.inputs import ACTION_DIM
-from annotate.keys import (
+from annotate.chunking.inputs import ACTION_DIM
+from annotate.chunking.labels import chunk_actions, labels_from_starts, validate_partition
+from vla4d_data.schema import (
+    ACTION,
     ANNOTATION_FILE,
     CHUNK_DT,
     CHUNK_FEATURES,
@@ -29,9 +30,10 @@ from annotate.keys import (
     CHUNK_START,
     CHUNK_TIME_LEFT,
     CHUNKS_FILE,
+    OBS_JOINT_POS,
+    OBS_STATE,
+    STATE_DIM,
 )
-from annotate.labels import chunk_actions, labels_from_starts, validate_partition
-from vla4d_data.constants import ACTION, OBS_JOINT_POS, OBS_STATE, STATE_DIM
 
 INFO_FILE = "meta/info.json"
 DATA_DIR = "data"
@@ -196,20 +198,8 @@ def load_dataset(
     return LoadedDataset(root, ds, float(ds.meta.fps), episodes)
 
 
-def data_hash(root: Path) -> str:
-    """sha256 over the dataset's data parquet files (relative path + bytes, sorted); videos are not hashed."""
-    root = Path(root)
-    h = hashlib.sha256()
-    for p in sorted((root / DATA_DIR).rglob("*.parquet")):
-        h.update(p.relative_to(root).as_posix().encode() + b"\0")
-        with p.open("rb") as f:
-            for block in iter(lambda: f.read(1 << 20), b""):
-                h.update(block)
-    return "sha256:" + h.hexdigest()
-
-
 def chunk_table(episodes: list[Episode], partitions: dict[int, np.ndarray], fps: float) -> pd.DataFrame:
-    """One row per chunk (the chunk-level samples): see `annotate.keys.CHUNK_COLUMNS`."""
+    """One row per chunk (the chunk-level samples): see `vla4d_data.schema.CHUNK_COLUMNS`."""
     rows = []
     for ep in episodes:
         starts = partitions[ep.index]

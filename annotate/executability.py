@@ -5,7 +5,7 @@ A measurement, not one of the pure chunking algorithms: it drives the simulator 
 
 1. Replay the recorded states (set_state per step) to read the recorded end-effector path and the
    joint velocities the chunking methods need.
-2. Drop no-op steps with OpenVLA's rule, as the renderer does (`vla4d_data.render_actions.noop_mask`);
+2. Drop no-op steps with OpenVLA's rule, as the renderer does (`vla4d_data.render.actions.noop_mask`);
    the chunking runs on the K kept steps at 20 Hz (fps 20: one kept step per frame).
 3. For each method, chunk the kept steps, then restore states[0] from the demo's own model and execute
    open loop, for every chunk, its single constant command (`annotate.chunk_actions`: mean spatial delta
@@ -31,12 +31,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from annotate.labels import chunk_actions, chunk_lengths
-from annotate.methods import METHODS, ChunkConfig, compute_starts
+from annotate.chunking.labels import chunk_actions, chunk_lengths
+from annotate.chunking.methods import METHODS, ChunkConfig, compute_starts
 from vla4d_data import sim
-from vla4d_data.render_actions import noop_mask
+from vla4d_data.render.actions import noop_mask
+from vla4d_data.schema import CONTROL_FREQ_HZ
 
-FPS = 20.0  # LIBERO's control rate: with no-ops removed, each kept step is one frame
+FPS = float(CONTROL_FREQ_HZ)  # with no-ops removed, each kept step is one frame
 BASELINES: tuple[str, ...] = ("recorded", "kept")
 
 
@@ -159,7 +160,7 @@ def execute(
 ) -> Execution:
     """Restores states[0] from the demo's model, runs `plan` open loop, scores it against `rec`."""
     # reset_from_xml also zeroes robosuite's gripper command level, as when the demo was recorded (the
-    # expert and vla4d_data.scripted record in the model rebuilt from its XML), so "recorded" is exact.
+    # expert and vla4d_data.sources.scripted record in the model rebuilt from its XML), so "recorded" is exact.
     env.reset_from_xml(model_xml, state0)
     N = len(plan.actions)
     pos = np.empty((N, 3))

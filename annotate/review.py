@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from annotate.inputs import gripper_closed
-from annotate.labels import chunk_actions, chunk_lengths
-from vla4d_data.constants import ACTION_NAMES
+from annotate.chunking.inputs import gripper_closed
+from annotate.chunking.labels import chunk_actions, chunk_lengths
+from vla4d_data.schema import ACTION_NAMES
 
 CHUNK_FILE_PATTERN = "episode_{index}_chunks.csv"
 _CHUNK_FILE_RE = re.compile(r"^episode_(\d+)_chunks\.csv$")

@@ -12,17 +12,15 @@ from pathlib import Path
 
 import numpy as np
 
-from annotate import keys
+from annotate.chunking.methods import DEFAULT_METHOD, METHODS, ChunkConfig, compute_starts
 from annotate.dataset import (
     LoadedDataset,
     check_is_dataset,
     check_output,
-    data_hash,
     load_dataset,
     read_annotation,
     write_annotated,
 )
-from annotate.methods import DEFAULT_METHOD, METHODS, ChunkConfig, compute_starts
 from annotate.review import (
     CHUNK_FILE_PATTERN,
     PLOT_FILE_PATTERN,
@@ -33,7 +31,9 @@ from annotate.review import (
     write_chunk_file,
 )
 from annotate.stats import EpisodeChunks, chunk_stats, plot_dt_histogram
-from vla4d_data.constants import ACTION, OBS_JOINT_POS, OBS_STATE
+from vla4d_data import schema as keys
+from vla4d_data.render.lerobot_io import dataset_fingerprint
+from vla4d_data.schema import ACTION, OBS_JOINT_POS, OBS_STATE
 
 
 def _progress(items, description: str, enabled: bool):
@@ -81,7 +81,7 @@ def _annotation(loaded: LoadedDataset, method: str, params: dict, partitions: di
         keys.ANN_NUM_EPISODES: len(loaded.episodes),
         keys.ANN_NUM_FRAMES: sum(ep.num_frames for ep in loaded.episodes),
         keys.ANN_NUM_SAMPLES: sum(int(p.size) for p in partitions.values()),
-        keys.ANN_INPUT: {"path": str(loaded.root), "data_hash": data_hash(loaded.root)},
+        keys.ANN_INPUT: {"path": str(loaded.root), "data_hash": dataset_fingerprint(loaded.root)},
         keys.ANN_EDITED: False,
         keys.ANN_EDITED_EPISODES: [],
         keys.ANN_PREVIOUS: read_annotation(loaded.root),

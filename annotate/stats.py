@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from annotate.labels import chunk_actions, chunk_lengths
+from annotate.chunking.labels import chunk_actions, chunk_lengths
 
 PERCENTILES = (10, 25, 50, 75, 90)
 

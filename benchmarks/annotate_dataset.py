@@ -28,11 +28,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from annotate.run import ChunkRunConfig, run_chunk
-from vla4d_data import constants as C
-from vla4d_data import lerobot_io
-from vla4d_data.libero_hdf5 import open_demo_file
-from vla4d_data.render_actions import noop_mask
-from vla4d_data.render_config import RenderConfig
+from vla4d_data import schema as C
+from vla4d_data.render import lerobot_io
+from vla4d_data.render.actions import noop_mask
+from vla4d_data.render.config import RenderConfig
+from vla4d_data.sources.libero_hdf5 import open_demo_file
 
 
 def tabular_features() -> dict:

@@ -17,9 +17,10 @@ from collections.abc import Callable
 import numpy as np
 
 from annotate import AweConfig, awe_starts, keyframe_starts, trend_starts
+from vla4d_data.schema import CONTROL_FREQ_HZ
 
 TARGET_STEPS_PER_S = 1_000_000
-FPS = 20.0
+FPS = float(CONTROL_FREQ_HZ)
 
 
 def synthetic_stream(n_steps: int, seed: int) -> dict[str, np.ndarray]:

@@ -25,8 +25,8 @@ import numpy as np
 from annotate import AweConfig, KeyframeConfig, TrendConfig
 from annotate.executability import BASELINES, ExecConfig, Variant, measure_demo
 from vla4d_data import sim
-from vla4d_data.libero_hdf5 import open_demo_file
-from vla4d_data.render import task_for
+from vla4d_data.render.renderer import task_for
+from vla4d_data.sources.libero_hdf5 import open_demo_file
 
 
 def default_variants(methods: list[str]) -> list[Variant]:

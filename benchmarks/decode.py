@@ -1,5 +1,5 @@
 """Reading a vla4d dataset back for training: frame by frame (``LeRobotDataset[i]``) vs a whole episode at once
-(``vla4d_data.lerobot_io.read_episode``), and the model's feature-cache rate that follows.
+(``vla4d_data.render.lerobot_io.read_episode``), and the model's feature-cache rate that follows.
 
 Each ``LeRobotDataset[i]`` seeks each of the frame's four videos (two RGB, two depth) back to a keyframe and
 decodes forward to its frame; ``read_episode`` decodes each video once over the episode, with the same values
@@ -34,8 +34,8 @@ def main() -> None:
     torch.set_num_threads(1)
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from vla4d_data import constants as C
-    from vla4d_data.lerobot_io import read_episode
+    from vla4d_data import schema as C
+    from vla4d_data.render.lerobot_io import read_episode
     from vla4d_model.config import ModelConfig
     from vla4d_model.data import EpisodeFeatures
     from vla4d_model.features import view_inputs

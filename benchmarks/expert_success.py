@@ -1,4 +1,4 @@
-"""Success rate of the scripted expert (vla4d_data.expert) per task, physics only, single process.
+"""Success rate of the scripted expert (vla4d_data.sources.expert) per task, physics only, single process.
 
     .venv/bin/python benchmarks/expert_success.py --suites libero_spatial libero_object --seeds 20 \
         --out benchmarks/results/expert_success.json
@@ -22,7 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from vla4d_data import sim
-from vla4d_data.expert import rollout
+from vla4d_data.sources.expert import rollout
 
 
 def goal_objects(env) -> list[str]:

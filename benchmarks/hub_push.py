@@ -38,7 +38,7 @@ def main() -> None:
                            "HF_HUB_DISABLE_PROGRESS_BARS": "1"})
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-        from vla4d_data import hub
+        from vla4d_data.publish import hub
 
         repo_id = f"bench/{args.dataset.name}"
         t0 = time.perf_counter()

@@ -24,7 +24,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from vla4d_data import pipeline_manifest, pipeline_merge
+from vla4d_data.build import manifest as pipeline_manifest
+from vla4d_data.build import merge as pipeline_merge
 
 
 def _digests(root: Path, parts: tuple[str, ...]) -> dict[str, str]:

@@ -25,7 +25,7 @@ barrier before rendering) for each Mesa llvmpipe rasteriser thread count ``LP_NU
 naive replay (``env.reset()`` + ``reset_from_xml_string`` + first state per demo, ``env.step`` with camera
 observations), total wall and CPU, each pass from scratch; ``--task-fast`` adds ``reflection=False``.
 
-LIBERO is reached only through ``vla4d_data.sim`` (``sim._libero()`` for the naive path's env class).
+LIBERO is reached only through ``vla4d_data.sim`` (``sim.libero_modules()`` for the naive path's env class).
 
 ``cull``: where a frame's time goes, per camera (CPU ms of update + render + readback) with the reflection on
 and off, and whether view-frustum culling (hiding geoms outside the camera's view before ``mjr_render``) pays:
@@ -76,10 +76,10 @@ from typing import Any, Self
 import numpy as np
 
 from vla4d_data import sim
-from vla4d_data.libero_hdf5 import open_demo_file
-from vla4d_data.render import render_demo, restore, run
-from vla4d_data.render_config import RenderConfig
-from vla4d_data.scripted import record_states, write_demo_file
+from vla4d_data.render.config import RenderConfig
+from vla4d_data.render.renderer import render_demo, restore, run
+from vla4d_data.sources.libero_hdf5 import open_demo_file
+from vla4d_data.sources.scripted import record_states, write_demo_file
 
 TASK = ("libero_spatial", 0)
 CAMERAS = ("agentview", "robot0_eye_in_hand")
@@ -164,7 +164,7 @@ def floor(demo, size: int) -> tuple[Cost, np.ndarray]:
 
 def naive(demo, size: int) -> Cost:
     """Per-frame cost of LIBERO's env.step observation path (physics + robosuite rendering)."""
-    _, _, OffScreenRenderEnv, _ = sim._libero()
+    _, _, OffScreenRenderEnv, _ = sim.libero_modules()
     task = sim.get_task(*TASK)
     env = OffScreenRenderEnv(
         bddl_file_name=str(task.bddl_path),
@@ -381,7 +381,7 @@ def threads_bench(path: Path, keys: list[str], size: int, repeats: int, lps: lis
 def naive_task(path: Path, size: int) -> dict[str, float]:
     """LIBERO's replay path over every demo of a file: env built once, then per demo env.reset(),
     reset_from_xml_string(model_xml), set the first state, env.step each action with camera observations."""
-    _, _, OffScreenRenderEnv, _ = sim._libero()
+    _, _, OffScreenRenderEnv, _ = sim.libero_modules()
     task = sim.get_task(*TASK)
     frames = 0
     with open_demo_file(path) as f, Clock() as c:

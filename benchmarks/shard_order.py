@@ -22,7 +22,7 @@ import json
 import statistics
 from pathlib import Path
 
-from vla4d_data import pipeline
+from vla4d_data.build import plan as build_plan
 
 
 def makespan(durations: list[float], workers: int) -> float:
@@ -45,13 +45,13 @@ def main() -> None:
     from vla4d_data import sim
 
     built = {p.name.rsplit("-", 3)[0] for p in (args.work_dir / "shards").glob("*-*-*-*")}
-    cfg = pipeline.BuildConfig(input=args.input, work_dir=args.work_dir, demos_per_task=args.demos_per_task,
+    cfg = build_plan.BuildConfig(input=args.input, work_dir=args.work_dir, demos_per_task=args.demos_per_task,
                                shard_size=args.shard_size, progress=False,
                                suites=tuple(s for s in sim.SUITES if s in built))  # only suites with shards
-    plan = pipeline.plan(cfg, allow_missing=True)
+    plan = build_plan.plan(cfg, allow_missing=True)
     timed = []  # (shard, wall_s) for the finished shards whose fingerprint matches the plan's
     for s in plan.shards:
-        marker = pipeline.complete_marker(cfg.work, s)
+        marker = build_plan.complete_marker(cfg.work, s)
         if marker is not None:
             timed.append((s, float(marker["wall_s"])))
     if not timed:

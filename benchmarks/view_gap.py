@@ -1,5 +1,5 @@
 """How well a dataset's views agree in 3D: per sampled frame, the median distance from the wrist camera's
-back-projected depth pixels to the nearest agentview point (``vla4d_data.preview.view_agreement``, the "gap"
+back-projected depth pixels to the nearest agentview point (``vla4d_data.inspect.preview.view_agreement``, the "gap"
 that ``vla4d preview`` prints on its point-cloud figure), from the stored dataset alone.
 
 With right camera matrices the gap is about the agentview's point spacing (a few mm at 128 px); frames where the
@@ -31,8 +31,8 @@ def main() -> None:
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm import tqdm
 
-    from vla4d_data import constants as C
-    from vla4d_data.preview import camera_matrices, view_agreement
+    from vla4d_data import schema as C
+    from vla4d_data.inspect.preview import camera_matrices, view_agreement
     from vla4d_data.sim import backproject
 
     ds = LeRobotDataset(f"local/{args.dataset.name}", root=args.dataset, depth_output_unit="m")

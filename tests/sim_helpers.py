@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from vla4d_data import scripted, sim
-from vla4d_data.scripted import write_demo_file
+from vla4d_data import sim
+from vla4d_data.sources import scripted
+from vla4d_data.sources.scripted import write_demo_file
 
 __all__ = ["record_states", "smooth_actions", "write_demo_file"]
 
@@ -25,5 +26,5 @@ def smooth_actions(num_steps: int = 30) -> np.ndarray:
 
 
 def record_states(task: sim.TaskSpec, actions: np.ndarray, seed: int) -> tuple[np.ndarray, str]:
-    """One seeded episode of ``actions``: (states before each action, model XML); see vla4d_data.scripted."""
+    """One seeded episode of ``actions``: (states before each action, model XML); see vla4d_data.sources.scripted."""
     return scripted.record_states(task, actions, [seed])[0]

@@ -16,15 +16,6 @@ import pandas as pd
 import pytest
 
 from annotate import TrendConfig, chunk_actions, labels_from_starts
-from annotate.keys import (
-    ANNOTATION_FILE,
-    CHUNK_DT,
-    CHUNK_INDEX,
-    CHUNK_KEYS,
-    CHUNK_START,
-    CHUNK_TIME_LEFT,
-    CHUNKS_FILE,
-)
 from annotate.run import (
     ApplyConfig,
     ChunkRunConfig,
@@ -36,7 +27,19 @@ from annotate.run import (
     run_stats,
 )
 from annotate.stats import EpisodeChunks, chunk_stats
-from vla4d_data.constants import ACTION, OBS_JOINT_POS, OBS_STATE, RUN_FILE
+from vla4d_data.schema import (
+    ACTION,
+    ANNOTATION_FILE,
+    CHUNK_DT,
+    CHUNK_INDEX,
+    CHUNK_KEYS,
+    CHUNK_START,
+    CHUNK_TIME_LEFT,
+    CHUNKS_FILE,
+    OBS_JOINT_POS,
+    OBS_STATE,
+    RUN_FILE,
+)
 
 TREND_1S = TrendConfig(max_duration_s=1.0)
 
@@ -165,7 +168,7 @@ def test_chunk_labels_partition_and_match_known_structure(chunked, source):
 
 
 def test_chunk_sidecars(chunked, source):
-    from annotate.dataset import data_hash
+    from vla4d_data.render.lerobot_io import dataset_fingerprint
 
     out, _, _ = chunked
     ann = json.loads((out / ANNOTATION_FILE).read_text())
@@ -174,7 +177,7 @@ def test_chunk_sidecars(chunked, source):
     )
     assert (ann["num_samples"], ann["num_episodes"], ann["num_frames"], ann["fps"]) == (10, 3, 120, FPS)
     assert ann["edited_by_hand"] is False and ann["edited_episodes"] == []
-    assert ann["input_dataset"] == {"path": str(source.resolve()), "data_hash": data_hash(source)}
+    assert ann["input_dataset"] == {"path": str(source.resolve()), "data_hash": dataset_fingerprint(source)}
     table = pd.read_parquet(out / CHUNKS_FILE)
     assert len(table) == ann["num_samples"]
     e1 = table[table.episode_index == 1]

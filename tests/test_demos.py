@@ -12,7 +12,9 @@ import time
 import procs_util
 import pytest
 
-from vla4d_data import demos, libero_hdf5, sim, tasks_manifest
+from vla4d_data import sim
+from vla4d_data.sim import catalog as tasks_manifest
+from vla4d_data.sources import demos, libero_hdf5
 
 
 def test_attempt_seeds_are_stable_and_distinct():

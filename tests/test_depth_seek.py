@@ -11,11 +11,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vla4d_data import constants as C
-from vla4d_data import lerobot_io
-from vla4d_data import validate as val
-from vla4d_data.render import CameraTrack, RenderedEpisode
-from vla4d_data.render_config import RenderConfig
+from vla4d_data import schema as C
+from vla4d_data.inspect import validate as val
+from vla4d_data.render import lerobot_io
+from vla4d_data.render.config import RenderConfig
+from vla4d_data.render.episode import CameraTrack, RenderedEpisode
 
 SIZE = 32
 # 259 = 256 + 3: the length after which the default encoding loses the next first frame; then an episode of
@@ -93,8 +93,8 @@ def test_validate_reports_the_frame_that_lerobot_default_encoding_loses(tmp_path
 def test_an_episode_too_short_for_depth_video_is_dropped_with_its_reason(tmp_path):
     """2 frames would break LeRobot's depth mp4 (or the next episode's first frame): dropped before rendering.
     (The written dataset above holds an episode of MIN_DEPTH_FRAMES = 3, which reads back whole.)"""
-    from vla4d_data.libero_hdf5 import Demo
-    from vla4d_data.render import DemoDropped, render_demo
+    from vla4d_data.render.renderer import DemoDropped, render_demo
+    from vla4d_data.sources.libero_hdf5 import Demo
 
     steps = 40  # at 1 fps (every 20th control step): 2 frames
     actions = np.tile(np.array([0.5, 0, 0, 0, 0, 0, -1.0], np.float32), (steps, 1))

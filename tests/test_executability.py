@@ -8,7 +8,7 @@ from sim_helpers import record_states, smooth_actions, write_demo_file
 
 from annotate.executability import RecordedPath, Variant, chunk_plan, measure_demo
 from vla4d_data import sim
-from vla4d_data.libero_hdf5 import open_demo_file
+from vla4d_data.sources.libero_hdf5 import open_demo_file
 
 
 def test_chunk_plan_holds_each_chunks_mean_over_the_kept_steps():

@@ -19,7 +19,7 @@ def spatial_env():
 
 @pytest.fixture(scope="module")
 def spatial_demo(spatial_env):
-    from vla4d_data.expert import rollout
+    from vla4d_data.sources.expert import rollout
 
     return rollout(spatial_env, seed=7)
 
@@ -43,7 +43,7 @@ def test_actions_bounded_and_smooth(spatial_demo):
 
 
 def test_rollout_is_deterministic(spatial_env, spatial_demo):
-    from vla4d_data.expert import rollout
+    from vla4d_data.sources.expert import rollout
 
     again = rollout(spatial_env, seed=7)
     np.testing.assert_array_equal(again.actions, spatial_demo.actions)
@@ -65,7 +65,7 @@ def test_open_loop_replay_reaches_success(spatial_env, spatial_demo):
 
 def test_object_layout_perturbation_varies_target():
     from vla4d_data import sim
-    from vla4d_data.expert.layout import prepare_layout
+    from vla4d_data.sources.expert.layout import prepare_layout
 
     env = sim.LiberoSim(sim.get_task("libero_object", 0), sim.SimConfig(render=False))
     try:
@@ -82,7 +82,7 @@ def test_object_layout_perturbation_varies_target():
 
 
 def test_plan_orders_steps_and_gives_slots_on_a_shared_region():
-    from vla4d_data.expert.goals import plan_from_goal
+    from vla4d_data.sources.expert.goals import plan_from_goal
 
     class FakeEnv:
         def object_bodies(self):
@@ -106,9 +106,9 @@ def test_microwave_cavity_is_entered_from_its_open_side():
     """The microwave's heating region is a roofed cavity open toward -y, too low for a top-down hand holding the
     mug: the planner picks a side insertion holding the mug's handle, with the mug ending inside the region."""
     from vla4d_data import sim
-    from vla4d_data.expert import inserting
-    from vla4d_data.expert import primitives as P
-    from vla4d_data.expert.layout import prepare_layout
+    from vla4d_data.sources.expert import inserting
+    from vla4d_data.sources.expert import primitives as P
+    from vla4d_data.sources.expert.layout import prepare_layout
 
     env = sim.LiberoSim(sim.get_task("libero_10", 9), sim.SimConfig(render=False))
     try:

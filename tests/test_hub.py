@@ -20,9 +20,9 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from vla4d_data import card, hub
-from vla4d_data import constants as C
+from vla4d_data import schema as C
 from vla4d_data.cli import app
+from vla4d_data.publish import card, hub
 
 sys.path.insert(0, str(Path(__file__).parent))
 from hub_server import HubServer, closed_port

@@ -1,4 +1,4 @@
-"""Tests for vla4d_data.libero_hdf5 on tiny synthetic files (no simulator needed)."""
+"""Tests for vla4d_data.sources.libero_hdf5 on tiny synthetic files (no simulator needed)."""
 
 import dataclasses
 import hashlib
@@ -15,7 +15,7 @@ import h5py
 import numpy as np
 import pytest
 
-from vla4d_data.libero_hdf5 import (
+from vla4d_data.sources.libero_hdf5 import (
     Demo,
     DemoFormatError,
     DemoWriter,
@@ -343,7 +343,7 @@ def test_one_bad_demo_among_good_ones(demo_path: Path, caplog: pytest.LogCapture
     mutate(demo_path, set_element("data/demo_1/actions", (3, 0), np.nan))
     with open_demo_file(demo_path) as demo_file:
         results = dict(demo_file.iter_results())
-        with caplog.at_level(logging.WARNING, logger="vla4d_data.libero_hdf5"):
+        with caplog.at_level(logging.WARNING, logger="vla4d_data.sources.libero_hdf5"):
             skipped = [demo.key for demo in demo_file.iter_demos(on_error="skip")]
         errors = demo_file.find_errors()
         with pytest.raises(DemoFormatError):

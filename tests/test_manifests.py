@@ -8,9 +8,11 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from vla4d_data import pipeline_manifest as pm
+from vla4d_data import provenance
+from vla4d_data.build import manifest as pm
+from vla4d_data.build.plan import BuildConfig
 from vla4d_data.cli import app
-from vla4d_data.pipeline import BuildConfig, package_versions
+from vla4d_data.provenance import package_versions
 
 MANIFESTS = Path(__file__).resolve().parents[1] / "manifests"
 
@@ -126,7 +128,7 @@ def test_a_diff_names_the_platform_of_the_entries_that_differ():
     from vla4d_data import sim
 
     cfg = BuildConfig(suites=("libero_10",), tasks=("0", "1"))
-    here = pm.platform_info()
+    here = provenance.platform_info()
     tasks = [sim.get_task("libero_10", i) for i in (0, 1)]
     have = {t.language: {**entry("libero_10", t.index, 10, "x"), "task": t.name} for t in tasks}
     want = {"config": pm._config(cfg), "versions": package_versions(), "platform": here,
@@ -151,7 +153,7 @@ def test_a_build_records_the_platform_its_workers_rendered_on():
     top, tasks = pm.hoist_platform({"a": {**a, "platform": HERE}, "b": {**b, "platform": [HERE, THERE]}})
     assert top == HERE and tasks == {"a": a, "b": {**b, "platform": [HERE, THERE]}}
     assert pm.hoist_platform({"a": {**a, "platform": THERE}, "b": {**b, "platform": HERE}})[0] == THERE  # first
-    assert pm.hoist_platform({"a": a}) == (pm.platform_info(), {"a": a})  # nothing named: this process's
+    assert pm.hoist_platform({"a": a}) == (provenance.platform_info(), {"a": a})  # nothing named: this process's
     # A check by workers on the manifest's platform adds no platform note, whatever this process runs.
     cfg = BuildConfig(suites=("libero_10",), tasks=("0",))
     from vla4d_data import sim

@@ -178,8 +178,9 @@ def test_compare_pairs_episodes_and_tests_the_difference(tmp_path):
 def chunked(tmp_path_factory):
     """Two short recorded demos of libero_spatial task 0, rendered (2 views, RGB + depth) and chunked."""
     from annotate.run import ChunkRunConfig, run_chunk
-    from vla4d_data import render, sim
-    from vla4d_data.scripted import write_demo_file
+    from vla4d_data import sim
+    from vla4d_data.render import renderer as render
+    from vla4d_data.sources.scripted import write_demo_file
 
     root = tmp_path_factory.mktemp("model")
     task = sim.get_task("libero_spatial", 0)
@@ -253,8 +254,8 @@ def test_interrupted_cache_build_resumes_to_the_same_arrays(chunked, tmp_path, m
     and those arrays are what LeRobotDataset gives frame by frame."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from vla4d_data import constants as C
-    from vla4d_data.lerobot_io import EpisodeReadError, read_episode
+    from vla4d_data import schema as C
+    from vla4d_data.render.lerobot_io import EpisodeReadError, read_episode
     from vla4d_model import data as data_mod
 
     cfg = ModelConfig(**SMALL)

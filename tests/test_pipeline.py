@@ -24,11 +24,15 @@ import numpy as np
 import procs_util
 import pytest
 
-from vla4d_data import constants as C
-from vla4d_data import pipeline, pipeline_manifest, pipeline_merge, procs, sim
-from vla4d_data import validate as val
-from vla4d_data.pipeline_manifest import ManifestMismatch
-from vla4d_data.scripted import write_demo_file
+from vla4d_data import procs, sim
+from vla4d_data import schema as C
+from vla4d_data.build import manifest as pipeline_manifest
+from vla4d_data.build import merge as pipeline_merge
+from vla4d_data.build import pipeline
+from vla4d_data.build import plan as build_plan
+from vla4d_data.build.manifest import ManifestMismatch
+from vla4d_data.inspect import validate as val
+from vla4d_data.sources.scripted import write_demo_file
 
 pytestmark = pytest.mark.slow
 
@@ -63,19 +67,19 @@ def demos(tmp_path_factory) -> Path:
                     states.append(env.get_state())
                     env.step(a)
                 recorded.append((acts, np.array(states), xml))
-        path = pipeline.demo_file_path(root, task)
+        path = build_plan.demo_file_path(root, task)
         path.parent.mkdir(parents=True, exist_ok=True)
         write_demo_file(path, task, recorded)
-    with h5py.File(pipeline.demo_file_path(root, sim.get_task("libero_spatial", 1)), "r+") as f:
+    with h5py.File(build_plan.demo_file_path(root, sim.get_task("libero_spatial", 1)), "r+") as f:
         f["data/demo_1/actions"][3, 0] = np.nan
     return root
 
 
-def _cfg(demos: Path, out: Path, **kw) -> pipeline.BuildConfig:
+def _cfg(demos: Path, out: Path, **kw) -> build_plan.BuildConfig:
     kw = {"workers": 1, "manifest_out": out.parent / "manifest.json", "suites": ("libero_spatial",),
           "tasks": ("1", "0"), "shard_size": 2, "repo_id": "test/pipeline", "cameras": ("agentview",),
           "progress": False, **kw}
-    return pipeline.BuildConfig(input=demos, output=out, **kw)
+    return build_plan.BuildConfig(input=demos, output=out, **kw)
 
 
 def tree(root: Path) -> dict[str, str]:
@@ -93,13 +97,13 @@ def reference(demos, tmp_path_factory):
 
 
 def test_plan_ids_and_order_are_fixed(demos):
-    plan = pipeline.plan(_cfg(demos, demos.parent / "unused" / "ds"))  # tasks given as ("1", "0")
+    plan = build_plan.plan(_cfg(demos, demos.parent / "unused" / "ds"))  # tasks given as ("1", "0")
     assert [s.id for s in plan.shards] == SHARD_IDS
     assert [s.demo_keys for s in plan.shards] == [("demo_0", "demo_1"), ("demo_2",), ("demo_0", "demo_1")]
-    few = pipeline.plan(_cfg(demos, demos.parent / "unused" / "ds", demos_per_task=1, shard_size=1))
+    few = build_plan.plan(_cfg(demos, demos.parent / "unused" / "ds", demos_per_task=1, shard_size=1))
     assert [s.id for s in few.shards] == ["libero_spatial-00-0000-0000", "libero_spatial-01-0000-0000"]
     with pytest.raises(FileNotFoundError, match="have no demo file"):
-        pipeline.plan(_cfg(demos, demos.parent / "x", tasks=("0", "5")))
+        build_plan.plan(_cfg(demos, demos.parent / "x", tasks=("0", "5")))
     with pytest.raises(ValueError, match="shard_size"):
         _cfg(demos, demos.parent / "x", shard_size=0)
     assert _cfg(demos, demos.parent / "x", workers=0).workers == procs.cpu_count() >= 1  # 0: one per CPU
@@ -130,7 +134,7 @@ def test_uninterrupted_build_opens_validates_and_reports_drops(reference):
     assert "workers" not in run["config"] and "wall_s" not in report  # nothing run-dependent in the dataset
     assert "gl_threads" not in run["config"]
     # One llvmpipe thread per rendering process by default (its workers set LP_NUM_THREADS before any GL).
-    markers = [json.loads(p.read_text()) for p in (out.parent / "ds.work" / "shards").glob(f"*/{pipeline.SHARD_MARKER}")]
+    markers = [json.loads(p.read_text()) for p in (out.parent / "ds.work" / "shards").glob(f"*/{build_plan.SHARD_MARKER}")]
     assert len(markers) == 3 and {m["gl_threads"] for m in markers} == {"1"}
     # The manifest records the platform its workers rendered on: a process that imports vla4d_data first (as
     # they do) is kernel-pinned, where this pytest process, which loaded numpy before, may not be.
@@ -166,14 +170,14 @@ def test_killed_build_with_two_workers_resumes_to_the_same_bytes(reference, demo
     markers = out.with_name("ds.work") / "shards"
     deadline = time.monotonic() + 240
     try:
-        while not list(markers.glob(f"*/{pipeline.SHARD_MARKER}")):
+        while not list(markers.glob(f"*/{build_plan.SHARD_MARKER}")):
             assert proc.poll() is None, "the build ended before any shard completed"
             assert time.monotonic() < deadline, "no shard completed in time"
             time.sleep(0.2)
     finally:
         os.kill(proc.pid, signal.SIGKILL)  # kill -9 of the driver only: its workers must die with it
         proc.wait()
-    done = [json.loads(p.read_text()) for p in markers.glob(f"*/{pipeline.SHARD_MARKER}")]
+    done = [json.loads(p.read_text()) for p in markers.glob(f"*/{build_plan.SHARD_MARKER}")]
     assert procs_util.wait_dead({m["pid"] for m in done}) == set()  # PDEATHSIG: dead within moments
     # Never mistaken for complete: no output folder; validate refuses it.
     assert not out.exists() and not pipeline_merge.is_complete(out.with_name("ds.partial"))
@@ -245,7 +249,7 @@ def test_manifest_check_passes_on_a_rerun_and_fails_with_a_readable_diff(referen
     other = json.loads(manifest.read_text())
     other["tasks"][language]["source_hash"] = "0" * 64
     other["platform"] = {**other["platform"], "cpu": "another CPU"}  # whatever this machine is
-    assert pipeline_manifest.diff(_cfg(demos, out), pipeline_manifest.task_entries(out, pipeline.plan(_cfg(demos, out))),
+    assert pipeline_manifest.diff(_cfg(demos, out), pipeline_manifest.task_entries(out, build_plan.plan(_cfg(demos, out))),
                                   other)[-1].startswith("note: the manifest was made on another platform")
     # A partial entry (frames and hashes not measured on the manifest's platform, null) is still checked on the
     # rest, and counted.
@@ -309,7 +313,7 @@ def test_status_counts_finished_shards_and_their_measured_cost(reference, demos,
     readable_steps = sum(n for specs in DEMOS.values() for n, _ in specs) - DEMOS[1][1][0]  # minus the NaN demo
     assert row["steps_done"] == readable_steps
     assert row["cpu_s_done"] > 0 and row["cpu_s_left_estimate"] == 0 and st["cpu_s_per_step"] > 0
-    assert st["short"] == {str(pipeline.demo_file_path(demos, sim.get_task("libero_spatial", 1))): 2}
+    assert st["short"] == {str(build_plan.demo_file_path(demos, sim.get_task("libero_spatial", 1))): 2}
     text = pipeline.format_status(st)
     assert "3/3" in text and "fewer demos than requested" in text and "output: complete" in text
     # Another work folder has nothing done; a task without a demo file is counted, not an error.
@@ -324,10 +328,10 @@ def test_cost_left_uses_each_suites_measured_cost_and_the_pooled_one_for_others(
     rows = {"libero_spatial": {"cpu_s_done": 270.0, "steps_timed": 1000, "steps_left": 100},
             "libero_object": {"cpu_s_done": 170.0, "steps_timed": 1000, "steps_left": 1000},
             "libero_goal": {"cpu_s_done": 0.0, "steps_timed": 0, "steps_left": 2000}}
-    assert pipeline.estimate_cost_left(rows) == pytest.approx(0.22)  # (270 + 170) / 2000 steps
+    assert build_plan.estimate_cost_left(rows) == pytest.approx(0.22)  # (270 + 170) / 2000 steps
     assert [r["cpu_s_left_estimate"] for r in rows.values()] == [27.0, 170.0, 440.0]
     untimed = {"libero_10": {"cpu_s_done": 0.0, "steps_timed": 0, "steps_left": 10}}
-    assert pipeline.estimate_cost_left(untimed) is None and untimed["libero_10"]["cpu_s_left_estimate"] is None
+    assert build_plan.estimate_cost_left(untimed) is None and untimed["libero_10"]["cpu_s_left_estimate"] is None
 
 
 def test_two_level_merge_holds_the_same_episodes(reference, tmp_path):

@@ -12,7 +12,7 @@ import pytest
 
 from vla4d_data import has_avx2_fma
 
-RECORD = ("import os, json, vla4d_data; from vla4d_data.pipeline_manifest import platform_info; "
+RECORD = ("import os, json, vla4d_data; from vla4d_data.build.manifest import platform_info; "
           "print(json.dumps({**platform_info(), 'env': os.environ.get('OPENBLAS_CORETYPE')}))")
 
 

@@ -13,13 +13,15 @@ import h5py
 import numpy as np
 import pytest
 
-from vla4d_data import constants as C
-from vla4d_data import lerobot_io, sim
-from vla4d_data.libero_hdf5 import open_demo_file
-from vla4d_data.render import RenderError, run
-from vla4d_data.render_actions import compose_actions, noop_mask, plan_frames, plan_substep_frames
-from vla4d_data.render_config import PHYSICS_HZ, SUBSTEP_FPS, SUBSTEPS_PER_CONTROL, RenderConfig
-from vla4d_data.scripted import record_states, write_demo_file
+from vla4d_data import schema as C
+from vla4d_data import sim
+from vla4d_data.render import lerobot_io
+from vla4d_data.render.actions import compose_actions, noop_mask, plan_frames, plan_substep_frames
+from vla4d_data.render.config import SUBSTEP_FPS, RenderConfig
+from vla4d_data.render.renderer import RenderError, run
+from vla4d_data.schema import PHYSICS_HZ, SUBSTEPS_PER_CONTROL
+from vla4d_data.sources.libero_hdf5 import open_demo_file
+from vla4d_data.sources.scripted import record_states, write_demo_file
 
 TABLE_Z = 0.9  # libero_spatial table top, metres (tests/test_sim_geometry.py reads it from the model)
 
@@ -143,7 +145,7 @@ def demo_path(tmp_path_factory):
     task = sim.get_task("libero_spatial", 0)
     actions = _scripted_actions()
     # Recorded in the model rebuilt from its own saved XML, as an actions replay will run it
-    # (vla4d_data.scripted.record_states).
+    # (vla4d_data.sources.scripted.record_states).
     [(states, xml)] = record_states(task, actions, [7])
     path = tmp_path_factory.mktemp("demos") / f"{task.name}_demo.hdf5"
     bad_model = "<mujoco><worldbody><geom type='nope'/></worldbody></mujoco>"
@@ -331,7 +333,7 @@ def test_unknown_camera_fails_the_run_before_anything_is_published(demo_path, tm
 @pytest.fixture(scope="module")
 def expert_demo_path(tmp_path_factory):
     """One successful scripted-expert demo (libero_spatial task 0), so that an actions replay keeps it."""
-    from vla4d_data.expert import rollout
+    from vla4d_data.sources.expert import rollout
 
     task = sim.get_task("libero_spatial", 0)
     with sim.LiberoSim(task, sim.SimConfig(render=False)) as env:

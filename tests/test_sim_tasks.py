@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vla4d_data import sim, tasks_manifest
+from vla4d_data import sim
+from vla4d_data.sim import catalog as tasks_manifest
 
 
 def test_manifest_matches_installed_libero():
@@ -72,7 +73,7 @@ def test_demo_model_from_another_machine_is_relocated_to_local_assets():
         env.reset(seed=1)
         xml, state = env.model_xml(), env.get_state()
         foreign = xml.replace(str(sim.assets_dir()), "/home/alice/LIBERO/libero/libero/assets")
-        foreign = foreign.replace(str(sim._package_dir("robosuite")), "/opt/conda/lib/python3.8/site-packages/robosuite")
+        foreign = foreign.replace(str(sim.package_dir("robosuite")), "/opt/conda/lib/python3.8/site-packages/robosuite")
         assert foreign != xml and "/home/alice/LIBERO" in foreign
         assert sim.relocate_assets(foreign) == xml
         env.reset_from_xml(foreign, state)

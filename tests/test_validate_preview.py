@@ -15,14 +15,15 @@ from sim_helpers import record_states, smooth_actions, write_demo_file
 from typer.testing import CliRunner
 
 from annotate.run import ChunkRunConfig, run_chunk
-from vla4d_data import lerobot_io, sim
-from vla4d_data import validate as val
+from vla4d_data import sim
 from vla4d_data.cli import app
-from vla4d_data.libero_hdf5 import open_demo_file
-from vla4d_data.preview import PreviewConfig, frame_points, load_episode, view_agreement
-from vla4d_data.preview import run as run_preview
-from vla4d_data.render import render_demo, run
-from vla4d_data.render_config import RenderConfig
+from vla4d_data.inspect import validate as val
+from vla4d_data.inspect.preview import PreviewConfig, frame_points, load_episode, view_agreement
+from vla4d_data.inspect.preview import run as run_preview
+from vla4d_data.render import lerobot_io
+from vla4d_data.render.config import RenderConfig
+from vla4d_data.render.renderer import render_demo, run
+from vla4d_data.sources.libero_hdf5 import open_demo_file
 
 pytestmark = pytest.mark.slow
 
@@ -226,7 +227,7 @@ def test_card_point_cloud_recipe_matches_backproject(dataset):
     """The dataset card's numpy-only recipe (for hub users without vla4d) gives sim.backproject's points."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    from vla4d_data import card
+    from vla4d_data.publish import card
 
     code = _snippet(card.build_card(dataset, "me/validate"), "card-snippet: points")
     ds = LeRobotDataset("me/validate", root=dataset)

@@ -11,7 +11,9 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from vla4d_data import sim, tasks_manifest
+from vla4d_data import sim
+from vla4d_data.schema import CONTROL_FREQ_HZ
+from vla4d_data.sim import catalog as tasks_manifest
 
 app = typer.Typer(help="vla4d: spatiotemporal robot-learning data from LIBERO.", no_args_is_help=True)
 console = Console()
@@ -46,7 +48,7 @@ def tasks(
     try:
         suites = tuple(suite) if suite else sim.SUITES
         for s in suites:
-            sim._check_suite(s)
+            sim.check_suite(s)
         rows = tasks_manifest.build_rows(suites)
     except sim.SimError as err:
         _fail(err)
@@ -139,7 +141,7 @@ def demos_generate(
     """Generate demos with the scripted expert, in parallel, resumably; prints and writes a per-task report."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from vla4d_data import demos
+    from vla4d_data.sources import demos  # lazy: fast CLI start
 
     try:
         cfg = demos.DemosConfig(out=out, suites=tuple(suite) if suite else sim.SUITES,
@@ -187,7 +189,7 @@ def validate(
         help="Compare only the manifest's tasks that the dataset holds (checking one suite or a few tasks)")] = False,
 ) -> None:
     """Check schema, units, counts, videos, camera matrices, timestamps and dt labels; exit 1 on problems."""
-    from vla4d_data import validate as val
+    from vla4d_data.inspect import validate as val  # lazy: fast CLI start
 
     try:
         cfg = val.ValidateConfig(dataset=dataset, manifest=manifest, sample_frames=sample_frames,
@@ -212,7 +214,7 @@ def preview(
 ) -> None:
     """Write an MP4 of every view beside its depth, a PNG contact sheet with the end-effector path and, with depth,
     a PNG of the views' depth back-projected into the world frame."""
-    from vla4d_data import preview as pv
+    from vla4d_data.inspect import preview as pv  # lazy: fast CLI start
 
     try:
         paths = pv.run(pv.PreviewConfig(dataset=dataset, episode=episode, out=out))
@@ -236,7 +238,7 @@ def push(
 ) -> None:
     """Publish a dataset (and its generated card) to a Hugging Face Hub. Token: $HF_TOKEN or `hf auth login`.
     A push that stopped part way is resumed by running it again."""
-    from vla4d_data import hub
+    from vla4d_data.publish import hub  # lazy: fast CLI start
 
     try:
         cfg = hub.PushConfig(dataset=dataset, repo_id=repo_id, endpoint=endpoint, revision=revision,
@@ -259,7 +261,7 @@ def pull(
     retries: Annotated[int, typer.Option(help="Attempts per hub step on connection errors / 5xx")] = 4,
 ) -> None:
     """Download a dataset from a Hugging Face Hub and verify every file's hash against the hub's."""
-    from vla4d_data import hub
+    from vla4d_data.publish import hub  # lazy: fast CLI start
 
     try:
         r = hub.pull(hub.PullConfig(repo_id=repo_id, out=out, endpoint=endpoint, revision=revision, retries=retries))
@@ -289,7 +291,7 @@ def render(
     camera: CameraOpt = None,
     height: HeightOpt = 128,
     width: WidthOpt = 128,
-    fps: FpsOpt = 20,
+    fps: FpsOpt = CONTROL_FREQ_HZ,
     replay: ReplayOpt = "states",
     drop_noops: DropNoopsOpt = True,
     max_state_error: MaxStateErrorOpt = None,
@@ -299,9 +301,9 @@ def render(
     overwrite: Annotated[bool, typer.Option(help="Replace a dataset vla4d wrote at --output")] = False,
 ) -> None:
     """Re-render LIBERO demos at a fixed frequency into one LeRobot v3.0 dataset (RGB, depth, cameras)."""
-    from vla4d_data import lerobot_io
-    from vla4d_data import render as rd
-    from vla4d_data.render_config import RenderConfig
+    from vla4d_data.render import lerobot_io  # lazy: fast CLI start
+    from vla4d_data.render import renderer as rd  # lazy: fast CLI start
+    from vla4d_data.render.config import RenderConfig  # lazy: fast CLI start
 
     try:
         cfg = RenderConfig(inputs=tuple(inputs), output=output, repo_id=repo_id, max_demos=max_demos,
@@ -340,7 +342,7 @@ def build(
     camera: CameraOpt = None,
     height: HeightOpt = 128,
     width: WidthOpt = 128,
-    fps: FpsOpt = 20,
+    fps: FpsOpt = CONTROL_FREQ_HZ,
     replay: ReplayOpt = "states",
     drop_noops: DropNoopsOpt = True,
     max_state_error: MaxStateErrorOpt = None,
@@ -360,16 +362,17 @@ def build(
     A killed run resumes with only its unfinished shards; the result has the same bytes for any number of workers.
     Writes a per-task manifest (counts, content hashes); --check-manifest compares against a checked-in one.
     """
-    from vla4d_data import lerobot_io
-    from vla4d_data import pipeline as pl
-    from vla4d_data.pipeline_manifest import ManifestMismatch
+    from vla4d_data.build import pipeline as pl  # lazy: fast CLI start
+    from vla4d_data.build import plan as build_plan  # lazy: fast CLI start
+    from vla4d_data.build.manifest import ManifestMismatch  # lazy: fast CLI start
+    from vla4d_data.render import lerobot_io  # lazy: fast CLI start
 
     if manifest_out is None and check_manifest is None:
         # Beside the output, never the checked-in manifests/dataset.json (only `make render` writes that one): a
         # subset build must not replace the full run's manifest.
         manifest_out = output.with_name(output.name + ".manifest.json")
     try:
-        cfg = pl.BuildConfig(input=input, output=output, work_dir=work_dir, suites=tuple(suite) if suite else sim.SUITES,
+        cfg = build_plan.BuildConfig(input=input, output=output, work_dir=work_dir, suites=tuple(suite) if suite else sim.SUITES,
                              tasks=tuple(task or ()), demos_per_task=demos_per_task, shard_size=shard_size,
                              workers=workers, gl_threads=gl_threads or None, engine=engine, address=address,
                              repo_id=repo_id,
@@ -383,7 +386,7 @@ def build(
         summary = pl.run(cfg)
     except (ValueError, NotImplementedError, FileNotFoundError, lerobot_io.OutputExistsError, sim.SimError) as err:
         _fail(err)
-    except pl.BuildError as err:
+    except build_plan.BuildError as err:
         console.print(pl.format_summary(err.summary), markup=False, highlight=False)
         for sid, tb in err.summary.get("failures", {}).items():
             console.print(f"shard {sid} failed: {tb.splitlines()[-1] if tb else ''}", markup=False, highlight=False)
@@ -416,7 +419,7 @@ def manifest_combine(
     platform (the base's, else the first part's) records its own. `make render` writes the whole manifest itself;
     this is for the checked-in manifest while a full build is still under way, or for datasets built as pieces.
     """
-    from vla4d_data import pipeline_manifest as pm
+    from vla4d_data.build import manifest as pm  # lazy: fast CLI start
 
     try:
         combined = pm.combine(parts, base=base, scope=scope)

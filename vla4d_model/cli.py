@@ -43,10 +43,10 @@ def train(
     """Train on a chunked dataset; writes model.safetensors, policy.json, train_log.json and loss.png.
 
     A killed run started again with the same options continues from its last saved state."""
-    from vla4d_model.config import ModelConfig
-    from vla4d_model.data import DatasetError
-    from vla4d_model.train import TrainConfig
-    from vla4d_model.train import train as run
+    from vla4d_model.config import ModelConfig  # lazy: fast CLI start
+    from vla4d_model.data import DatasetError  # lazy: fast CLI start
+    from vla4d_model.train import TrainConfig  # lazy: fast CLI start
+    from vla4d_model.train import train as run  # lazy: fast CLI start
 
     try:
         model = ModelConfig(image_size=image_size, width=width, layers=layers, history=history, fusion=fusion,
@@ -78,9 +78,9 @@ def evaluate(
                                               "depend on it")] = 1,
 ) -> None:
     """Closed-loop evaluation in LIBERO: success rate and completion time per task."""
-    from vla4d_data import sim
-    from vla4d_model.evaluate import EvalConfig, format_markdown
-    from vla4d_model.evaluate import evaluate as run
+    from vla4d_data import sim  # lazy: fast CLI start
+    from vla4d_model.evaluate import EvalConfig, format_markdown  # lazy: fast CLI start
+    from vla4d_model.evaluate import evaluate as run  # lazy: fast CLI start
 
     try:
         result = run(EvalConfig(checkpoint=checkpoint, suite=suite, tasks=tuple(task or ()), episodes=episodes,
@@ -100,7 +100,7 @@ def compare_runs(
 ) -> None:
     """Ablation table: success rates side by side, and an exact McNemar test of each run against the first on
     the episodes they share (same task and init state)."""
-    from vla4d_model.compare import CompareError, compare, format_markdown, write
+    from vla4d_model.compare import CompareError, compare, format_markdown, write  # lazy: fast CLI start
 
     try:
         result = compare(runs)

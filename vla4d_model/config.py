@@ -1,6 +1,6 @@
 """The compact VLA-4D's configuration: sizes, inputs and the paper's ablation switches, in one frozen dataclass.
 
-Every switch the paper ablates is a field (``../shared/docs/METHODS.md``): the spatial and temporal embeddings
+Every switch the paper ablates is a field (``docs/methods.md``): the spatial and temporal embeddings
 (``spatial``, ``temporal``), the fusion (``fusion``: ``attention`` as in the paper, ``concat``, ``weight``, or
 ``none``: no 4D cues), actions with or without the duration ``dt`` (``use_dt``), and the inputs (``history`` > 1:
 video instead of a single image; ``proprio``).

@@ -1,7 +1,7 @@
 """Training samples from a chunked vla4d dataset (``annotate chunk`` output), through LeRobot's reader.
 
 Decoding four videos per frame is far slower than a training step on a CPU, so the frames are decoded once,
-an episode at a time through ``lerobot.datasets.LeRobotDataset``'s reader (``vla4d_data.lerobot_io.read_episode``:
+an episode at a time through ``lerobot.datasets.LeRobotDataset``'s reader (``vla4d_data.render.lerobot_io.read_episode``:
 the values ``LeRobotDataset[i]`` gives, depth in metres, each video decoded in one pass per episode) and kept
 in a feature cache: per frame the resized images, the per-patch world points (:mod:`vla4d_model.features`),
 proprioception, time and the action targets. The cache is a folder of ``.npy`` arrays (memory-mapped at
@@ -12,14 +12,13 @@ or more past the last checkpoint, the arrays are flushed and ``<cache>.partial/p
 episodes (and frames) are written, and the next build of the same dataset and preprocessing continues from there.
 
 Targets per frame (VLA-4D's A = [dx, dtheta, grip, dt]): the spatial part and gripper are its chunk's command
-(``annotate.labels.chunk_actions``: the mean recorded delta over the chunk, the chunk's gripper command),
+(``annotate.chunking.labels.chunk_actions``: the mean recorded delta over the chunk, the chunk's gripper command),
 which held for the chunk's duration reproduces the chunk's motion; dt is the time left in the chunk
 (``chunk.time_left``, the default) or the chunk's whole duration (``chunk.dt``, ``ModelConfig.dt_label``).
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import re
 import shutil
@@ -30,29 +29,20 @@ from typing import Any
 import numpy as np
 import torch
 
-from annotate import keys as K
-from annotate.labels import chunk_actions
-from vla4d_data import constants as C
-from vla4d_data.lerobot_io import read_episode, write_json
+from annotate.chunking.labels import chunk_actions
+from vla4d_data import schema as C
+from vla4d_data import schema as K
+from vla4d_data.render.lerobot_io import dataset_fingerprint, read_episode, write_json
 from vla4d_model.config import ModelConfig
 from vla4d_model.features import view_inputs
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: the dataset fingerprint covers the videos
 PROGRESS_EVERY = 1000  # frames between two resumable points of a cache build
 ARRAYS = ("images", "points", "state", "timestamp", "episode", "task", "command", "time_left", "chunk_dt")
 
 
 class DatasetError(ValueError):
     """The dataset cannot be used for training (missing keys, no chunk labels, ...); names the file and key."""
-
-
-def dataset_fingerprint(root: Path) -> str:
-    """sha256 over the dataset's info.json and its data parquet files (frames, actions, chunk labels)."""
-    d = hashlib.sha256()
-    for p in [root / "meta" / "info.json", *sorted((root / "data").rglob("*.parquet"))]:
-        d.update(str(p.relative_to(root)).encode())
-        d.update(p.read_bytes())
-    return d.hexdigest()
 
 
 def _cache_key(root: Path, cfg: ModelConfig) -> dict[str, Any]:

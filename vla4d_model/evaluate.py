@@ -1,6 +1,6 @@
 """Closed-loop evaluation of a policy in the real LIBERO environments: success rate and completion time.
 
-LIBERO's protocol (``../shared/docs/METHODS.md``): per task, episodes start from the benchmark's fixed init
+LIBERO's protocol (``docs/methods.md``): per task, episodes start from the benchmark's fixed init
 states; ~10 no-op steps let the objects settle; then the policy runs up to the suite's step limit (spatial 220,
 object 280, goal 300, libero_10 520 control steps at 20 Hz) and an episode succeeds when ``check_success()``
 holds after any step. Completion time (CT) is the simulated time from the policy's first step to success.
@@ -29,11 +29,13 @@ from typing import Any
 import numpy as np
 
 from vla4d_data import procs, sim
-from vla4d_data.lerobot_io import write_json
+from vla4d_data.inspect.preview import write_mp4
+from vla4d_data.render.lerobot_io import write_json
+from vla4d_data.schema import CONTROL_FREQ_HZ
 from vla4d_model.config import differing_keys
 from vla4d_model.policy import Policy
 
-FPS = 20.0  # LIBERO's control rate
+FPS = float(CONTROL_FREQ_HZ)
 SETTLE_STEPS = 10
 NOOP = np.array([0, 0, 0, 0, 0, 0, -1.0])
 
@@ -224,7 +226,6 @@ class Runner:
         ep = run_episode(self.env, self.policy, self.task, init, self.max_steps or self.task.step_limit,
                          self.max_hold, video)
         if video_dir is not None:
-            from vla4d_data.preview import write_mp4
 
             video_dir.mkdir(parents=True, exist_ok=True)
             write_mp4(video, video_dir / f"task{task_index}_init{init}_{'success' if ep.success else 'failure'}.mp4",

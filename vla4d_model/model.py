@@ -1,7 +1,7 @@
 """A compact VLA-4D: visual tokens that know where (3D points) and when (time) they are, fused into a small
 transformer over [visual, proprio, language] tokens, and an action head for A = [dx(3), dtheta(3), grip(1), dt(1)].
 
-The pieces follow the paper (``../shared/docs/METHODS.md``), scaled down to train on a CPU:
+The pieces follow the paper (``docs/methods.md``), scaled down to train on a CPU:
 
 * learnable Fourier features ``psi(x) = 1/sqrt(d) [cos(x Wr^T) || sin(x Wr^T)]`` (:class:`FourierFeatures`);
 * ``f4D = w_p [psi(p3D) || psi(t)]`` mapped by an MLP to the visual width (:class:`SpaceTimeEmbedding`);

@@ -25,10 +25,13 @@ from typing import Any
 import numpy as np
 import torch
 
+from vla4d_data import schema as C
+from vla4d_data.provenance import package_versions
+from vla4d_data.render.lerobot_io import dataset_fingerprint
 from vla4d_model.config import ModelConfig, differing_keys
-from vla4d_model.data import Samples, build_cache, dataset_fingerprint, training_stats
+from vla4d_model.data import Samples, build_cache, training_stats
 from vla4d_model.model import action_loss, count_parameters
-from vla4d_model.policy import Policy
+from vla4d_model.policy import POLICY_FILE, WEIGHTS_FILE, Policy
 
 
 @dataclass(frozen=True)
@@ -125,7 +128,6 @@ def _load_state(path: Path, key: dict[str, Any]) -> dict[str, Any] | None:
 
 def _finished(out: Path, key: dict[str, Any]) -> dict[str, Any] | None:
     """The summary of a complete policy in ``out`` trained with exactly this key (then there is nothing to do)."""
-    from vla4d_model.policy import POLICY_FILE, WEIGHTS_FILE
 
     if not all((out / f).is_file() for f in (POLICY_FILE, WEIGHTS_FILE, "train_log.json")):
         return None
@@ -169,7 +171,6 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     """Trains a policy and saves it in ``cfg.out``; returns the summary (also in ``train_log.json``)."""
     from tqdm import tqdm
 
-    from vla4d_data.pipeline import package_versions
 
     t0 = time.perf_counter()
     if cfg.threads is not None:
@@ -249,7 +250,6 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         "samples_per_s": round(cfg.steps * cfg.batch_size / wall, 1), "resumed_at_step": start,
     }
     info = json.loads((cfg.dataset / "meta" / "info.json").read_text())
-    from vla4d_data import constants as C
 
     policy.provenance = {
         "dataset": str(cfg.dataset), "dataset_fingerprint": dataset_fingerprint(cfg.dataset),
