@@ -2,10 +2,10 @@
 
 * :mod:`annotate.chunking`: the methods, pure numpy (re-exported here);
 * :mod:`annotate.dataset`, :mod:`annotate.run`, :mod:`annotate.review`, :mod:`annotate.stats`: reading and
-  writing chunked LeRobot datasets, the review tools and statistics (the ``annotate`` CLI, :mod:`annotate.cli`);
+  writing chunked LeRobot datasets, the review tools and statistics (the ``annotate`` CLI,
+  :mod:`annotate.cli`);
 * :mod:`annotate.executability`: a check in the simulator that held chunk commands retrace the demos.
 """
-
 
 from annotate.chunking.awe import AweConfig, awe_starts, awe_waypoints
 from annotate.chunking.inputs import gripper_change_indices

@@ -75,7 +75,8 @@ class Episode:
         return None if self.state is None else self.state[:, 3:7]
 
     def joint_vel(self, fps: float) -> np.ndarray | None:
-        """(T, 7) joint velocities in rad/s: central finite differences of joint_pos (one-sided at the ends)."""
+        """(T, 7) joint velocities in rad/s: central finite differences of joint_pos (one-sided at the
+        ends)."""
         if self.joint_pos is None:
             return None
         if self.num_frames < 2:
@@ -94,7 +95,8 @@ class LoadedDataset:
 
 
 def check_is_dataset(root: Path) -> Path:
-    """Returns the resolved root after checking it holds a LeRobot dataset (so LeRobot never tries the Hub)."""
+    """Returns the resolved root after checking it holds a LeRobot dataset (so LeRobot never tries the
+    Hub)."""
     root = Path(root).expanduser().resolve()
     if not (root / INFO_FILE).is_file():
         raise FileNotFoundError(f"{root} is not a LeRobot dataset: {INFO_FILE} not found")
@@ -274,7 +276,8 @@ def _label_stats(labels: dict[str, np.ndarray]) -> dict[str, dict]:
 
 
 def check_output(out: Path, src: Path, overwrite: bool) -> Path:
-    """Checks the output folder: it must not exist (unless `overwrite`) and must not contain or be the input."""
+    """Checks the output folder: it must not exist (unless `overwrite`) and must not contain or be the
+    input."""
     out = Path(out).expanduser().resolve()
     src = Path(src).resolve()
     if out == src or out in src.parents or src in out.parents:

@@ -160,7 +160,8 @@ def execute(
 ) -> Execution:
     """Restores states[0] from the demo's model, runs `plan` open loop, scores it against `rec`."""
     # reset_from_xml also zeroes robosuite's gripper command level, as when the demo was recorded (the
-    # expert and vla4d_data.sources.scripted record in the model rebuilt from its XML), so "recorded" is exact.
+    # expert and vla4d_data.sources.scripted record in the model rebuilt from its XML), so "recorded" is
+    # exact.
     env.reset_from_xml(model_xml, state0)
     N = len(plan.actions)
     pos = np.empty((N, 3))

@@ -117,7 +117,8 @@ def partition_from_rows(rows: np.ndarray, actions: np.ndarray, episode: int) -> 
         e, s_next = rows[k, 1], rows[k + 1, 0]
         if e < s_next:
             raise ValueError(
-                f"episode {episode}: gap between chunk {k} (ends at {e}) and chunk {k + 1} (starts at {s_next}): "
+                f"episode {episode}: gap between chunk {k} (ends at {e}) and chunk {k + 1} (starts at "
+                f"{s_next}): "
                 f"frames {e}..{s_next - 1} belong to no chunk"
             )
         if e > s_next:

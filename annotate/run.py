@@ -97,7 +97,9 @@ METHOD_INPUTS = {
     "awe": {"actions": ACTION, "eef_pos": f"{OBS_STATE}[0:3]", "eef_quat": f"{OBS_STATE}[3:7] (x y z w)"},
     "keyframe": {
         "actions": ACTION,
-        "joint_vel": f"numpy.gradient of {OBS_JOINT_POS} over time (central differences, one-sided at the ends)",
+        "joint_vel": (
+            f"numpy.gradient of {OBS_JOINT_POS} over time (central differences, one-sided at the ends)"
+        ),
     },
 }
 

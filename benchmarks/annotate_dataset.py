@@ -7,7 +7,8 @@ work are the real ones. Videos are the one thing left out: `annotate chunk` copi
 (never re-encodes), so their cost is measured separately as a copy of as many bytes as the full dataset's
 videos would hold (bytes per frame of a rendered reference dataset x frames).
 
-    .venv/bin/python benchmarks/annotate_dataset.py --demos data/demos_exec --reference data/vla4d_libero_quick
+    .venv/bin/python benchmarks/annotate_dataset.py --demos data/demos_exec --reference
+    data/vla4d_libero_quick
 
 Prints the table; writes benchmarks/results/annotate_dataset.{json,md}.
 """
@@ -41,7 +42,8 @@ def tabular_features() -> dict:
 
 
 def task_demos(demos: Path) -> list[tuple[str, list[np.ndarray]]]:
-    """(instruction, kept actions of each demo) per task file under ``demos`` (no-ops removed, as rendered)."""
+    """(instruction, kept actions of each demo) per task file under ``demos`` (no-ops removed, as
+    rendered)."""
     out = []
     for f in sorted(demos.rglob("*_demo.hdf5")):
         with open_demo_file(f) as df:
@@ -63,19 +65,33 @@ def build(root: Path, tasks: list[tuple[str, list[np.ndarray]]], per_task: int) 
             return meta["total_episodes"], meta["total_frames"]
         shutil.rmtree(root)
     feats = tabular_features()
-    ds = LeRobotDataset.create(repo_id="bench/annotate_full", fps=20, features=feats, root=root,
-                               robot_type=C.ROBOT_TYPE, use_videos=False)
+    ds = LeRobotDataset.create(
+        repo_id="bench/annotate_full",
+        fps=20,
+        features=feats,
+        root=root,
+        robot_type=C.ROBOT_TYPE,
+        use_videos=False,
+    )
     # the cameras' matrix columns only give the parquet files their real width: identity values
-    matrices = {k: np.eye(3 if k.endswith(".intrinsics") else 4, dtype=np.float32).reshape(-1)
-                for k in feats if k.endswith((".intrinsics", ".extrinsics"))}
+    matrices = {
+        k: np.eye(3 if k.endswith(".intrinsics") else 4, dtype=np.float32).reshape(-1)
+        for k in feats
+        if k.endswith((".intrinsics", ".extrinsics"))
+    }
     with tqdm(total=want, desc="build stand-in", unit="ep") as bar:
         for text, demos in tasks:
             for e in range(per_task):
                 acts = demos[e % len(demos)].astype(np.float32)
                 for t, a in enumerate(acts):
-                    frame = {C.TASK: text, C.ACTION: a, C.OBS_STATE: np.zeros(C.STATE_DIM, np.float32),
-                             C.OBS_JOINT_POS: np.zeros(7, np.float32),
-                             C.OBS_SIM_TIME: np.array([t / 20.0]), **matrices}
+                    frame = {
+                        C.TASK: text,
+                        C.ACTION: a,
+                        C.OBS_STATE: np.zeros(C.STATE_DIM, np.float32),
+                        C.OBS_JOINT_POS: np.zeros(7, np.float32),
+                        C.OBS_SIM_TIME: np.array([t / 20.0]),
+                        **matrices,
+                    }
                     ds.add_frame(frame)
                 ds.save_episode()
                 bar.update(1)
@@ -103,8 +119,12 @@ def time_copy(nbytes: int, work: Path, repeats: int) -> list[float]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--demos", type=Path, default=Path("data/demos_exec"))
-    ap.add_argument("--reference", type=Path, default=Path("data/vla4d_libero_quick"),
-                    help="a rendered vla4d dataset: its video bytes per frame scale the copy measurement")
+    ap.add_argument(
+        "--reference",
+        type=Path,
+        default=Path("data/vla4d_libero_quick"),
+        help="a rendered vla4d dataset: its video bytes per frame scale the copy measurement",
+    )
     ap.add_argument("--per-task", type=int, default=50)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--work", type=Path, default=Path("/tmp/vla4d_annotate_bench"))
@@ -119,8 +139,9 @@ def main(argv: list[str] | None = None) -> int:
     chunk_s, chunks = [], None
     for _ in range(args.repeats):
         t0 = time.perf_counter()
-        summary = run_chunk(ChunkRunConfig(dataset=root, out=args.work / "chunked", overwrite=True,
-                                           progress=False))
+        summary = run_chunk(
+            ChunkRunConfig(dataset=root, out=args.work / "chunked", overwrite=True, progress=False)
+        )
         chunk_s.append(time.perf_counter() - t0)
         chunks = summary.chunks
     ref_info = json.loads((args.reference / "meta" / "info.json").read_text())
@@ -130,11 +151,16 @@ def main(argv: list[str] | None = None) -> int:
     copy_s = time_copy(video_bytes, args.work, args.repeats)
     result = {
         "command": " ".join([Path(sys.executable).name, *sys.argv]),
-        "tasks": len(tasks), "episodes": episodes, "frames": frames, "chunks": chunks,
+        "tasks": len(tasks),
+        "episodes": episodes,
+        "frames": frames,
+        "chunks": chunks,
         "annotate_chunk_s": [round(x, 3) for x in chunk_s],
         "annotate_chunk_median_s": round(statistics.median(chunk_s), 3),
-        "reference": str(args.reference), "video_bytes_per_frame": round(per_frame, 1),
-        "video_bytes": video_bytes, "video_copy_s": [round(x, 3) for x in copy_s],
+        "reference": str(args.reference),
+        "video_bytes_per_frame": round(per_frame, 1),
+        "video_bytes": video_bytes,
+        "video_copy_s": [round(x, 3) for x in copy_s],
         "video_copy_median_s": round(statistics.median(copy_s), 3),
     }
     result["total_median_s"] = round(result["annotate_chunk_median_s"] + result["video_copy_median_s"], 2)

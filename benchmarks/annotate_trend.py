@@ -102,7 +102,8 @@ def main() -> None:
     data = synthetic_stream(args.steps, args.seed)
     a, pos, quat, jv, bounds = (data[k] for k in ("actions", "eef_pos", "eef_quat", "joint_vel", "bounds"))
     print(
-        f"stream: {a.shape[0]:,} steps, {len(bounds):,} episodes (mean {a.shape[0] / len(bounds):.0f} steps), "
+        f"stream: {a.shape[0]:,} steps, {len(bounds):,} episodes (mean {a.shape[0] / len(bounds):.0f} "
+        "steps), "
         f"generated in {time.perf_counter() - t0:.1f} s"
     )
 

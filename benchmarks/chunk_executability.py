@@ -156,7 +156,8 @@ def markdown(result: dict) -> str:
 PROTOCOL = (
     "Per demo: recorded eef path from set_state on every recorded state; OpenVLA no-op rule drops steps; "
     "each method chunks the K kept steps at 20 Hz; from states[0] (demo's own model, restored with "
-    "reset_from_xml as recorded: the `recorded` baseline is exact) each chunk's mean spatial action + gripper command is held for its step count, "
+    "reset_from_xml as recorded: the `recorded` baseline is exact) each chunk's mean spatial action + "
+    "gripper command is held for its step count, "
     "open loop. Baselines: `recorded` = all T recorded actions, `kept` = the K kept actions unchunked. "
     "Path error = ||executed - recorded|| eef position before each executed step vs the matching recorded "
     "step (kept[i]; t for `recorded`), mm; `err max` is the mean over episodes of each episode's max, "
@@ -193,8 +194,15 @@ def run(args: argparse.Namespace, on_suite=None) -> dict:
             demo = df[key]
             ts = time.time()
             try:
-                results = measure_demo(envs[f], demo.actions, demo.states, demo.model_xml, variants, cfg,
-                                       baselines=() if args.no_baselines else BASELINES)
+                results = measure_demo(
+                    envs[f],
+                    demo.actions,
+                    demo.states,
+                    demo.model_xml,
+                    variants,
+                    cfg,
+                    baselines=() if args.no_baselines else BASELINES,
+                )
             except (ValueError, sim.SimError) as exc:  # recorded in the report; the run exits non-zero
                 failures.append({"suite": suite, "file": f.name, "demo": key, "error": str(exc)})
                 print(f"  {suite} {task.index} {key}: FAILED {exc}")
@@ -263,7 +271,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--sweep-speed", action="store_true", help="add trend speed-band variants")
     p.add_argument(
-        "--sweep-rest", action="store_true", help="add trend rotation-angle, still-norm and rotation-speed variants"
+        "--sweep-rest",
+        action="store_true",
+        help="add trend rotation-angle, still-norm and rotation-speed variants",
     )
     p.add_argument("--no-baselines", action="store_true", help="skip the recorded / kept baselines")
     p.add_argument("--hold-steps", type=int, default=ExecConfig().hold_steps)

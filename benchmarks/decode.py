@@ -1,12 +1,17 @@
-"""Reading a vla4d dataset back for training: frame by frame (``LeRobotDataset[i]``) vs a whole episode at once
+"""Reading a vla4d dataset back for training: frame by frame (``LeRobotDataset[i]``) vs a whole episode at
+once
 (``vla4d_data.render.lerobot_io.read_episode``), and the model's feature-cache rate that follows.
 
 Each ``LeRobotDataset[i]`` seeks each of the frame's four videos (two RGB, two depth) back to a keyframe and
 decodes forward to its frame; ``read_episode`` decodes each video once over the episode, with the same values
-(checked here on every frame read, and in ``tests/test_model.py``). The two run on the same episodes, alternated
-in ``--rounds`` rounds so that both see the same machine load; the medians and their ratio are printed from the
-one run. The ``cache_*`` columns add the model's per-view preprocessing (``vla4d_model.features.view_inputs``):
-``cache_by_episode`` is ``vla4d_model.data.EpisodeFeatures``, what a ``vla4d-model train`` cache build runs per
+(checked here on every frame read, and in ``tests/test_model.py``). The two run on the same episodes,
+alternated
+in ``--rounds`` rounds so that both see the same machine load; the medians and their ratio are printed from
+the
+one run. The ``cache_*`` columns add the model's per-view preprocessing
+(``vla4d_model.features.view_inputs``):
+``cache_by_episode`` is ``vla4d_model.data.EpisodeFeatures``, what a ``vla4d-model train`` cache build runs
+per
 process; ``cache_frame_by_frame`` the same from ``LeRobotDataset[i]`` reads (how the cache was built before).
 
     .venv/bin/python benchmarks/decode.py data/vla4d_libero_spatial_task0_chunked --episodes 0 1 2 --rounds 3
@@ -41,20 +46,31 @@ def main() -> None:
     from vla4d_model.features import view_inputs
 
     ds = LeRobotDataset("vla4d/bench", root=args.dataset, depth_output_unit="m", return_uint8=True)
-    ranges = [(int(ds.meta.episodes[e]["dataset_from_index"]), int(ds.meta.episodes[e]["dataset_to_index"]))
-              for e in args.episodes]
+    ranges = [
+        (int(ds.meta.episodes[e]["dataset_from_index"]), int(ds.meta.episodes[e]["dataset_to_index"]))
+        for e in args.episodes
+    ]
     frames = sum(hi - lo for lo, hi in ranges)
     cfg = ModelConfig()
     feats = EpisodeFeatures(args.dataset, cfg, list(args.episodes))
 
     def preprocess(item: dict) -> None:
         for cam in cfg.cameras:
-            view_inputs(item[C.image_key(cam)].permute(1, 2, 0).numpy(), item[C.depth_key(cam)][0].numpy(),
-                        item[C.intrinsics_key(cam)].numpy(), item[C.extrinsics_key(cam)].numpy(), cfg.image_size,
-                        cfg.grid)
+            view_inputs(
+                item[C.image_key(cam)].permute(1, 2, 0).numpy(),
+                item[C.depth_key(cam)][0].numpy(),
+                item[C.intrinsics_key(cam)].numpy(),
+                item[C.extrinsics_key(cam)].numpy(),
+                cfg.image_size,
+                cfg.grid,
+            )
 
-    times: dict[str, list[float]] = {"frame_by_frame": [], "read_episode": [], "cache_frame_by_frame": [],
-                                     "cache_by_episode": []}
+    times: dict[str, list[float]] = {
+        "frame_by_frame": [],
+        "read_episode": [],
+        "cache_frame_by_frame": [],
+        "cache_by_episode": [],
+    }
     for r in range(args.rounds):
         t = time.perf_counter()
         items = [[ds[i] for i in range(lo, hi)] for lo, hi in ranges]
@@ -77,11 +93,17 @@ def main() -> None:
                     assert all(torch.equal(ep[k][j], v) for k, v in item.items() if k != C.TASK), j
         print(f"round {r + 1}: " + ", ".join(f"{k} {v[-1]:.2f} s" for k, v in times.items()), flush=True)
     med = {k: statistics.median(v) for k, v in times.items()}
-    result = {"dataset": str(args.dataset), "episodes": args.episodes, "frames": frames, "rounds": args.rounds,
-              "cpus": os.cpu_count(), "median_s": {k: round(v, 3) for k, v in med.items()},
-              "frames_per_s": {k: round(frames / v, 1) for k, v in med.items()},
-              "read_episode_speedup": round(med["frame_by_frame"] / med["read_episode"], 2),
-              "cache_speedup": round(med["cache_frame_by_frame"] / med["cache_by_episode"], 2)}
+    result = {
+        "dataset": str(args.dataset),
+        "episodes": args.episodes,
+        "frames": frames,
+        "rounds": args.rounds,
+        "cpus": os.cpu_count(),
+        "median_s": {k: round(v, 3) for k, v in med.items()},
+        "frames_per_s": {k: round(frames / v, 1) for k, v in med.items()},
+        "read_episode_speedup": round(med["frame_by_frame"] / med["read_episode"], 2),
+        "cache_speedup": round(med["cache_frame_by_frame"] / med["cache_by_episode"], 2),
+    }
     print(json.dumps(result, indent=1))
     if args.json:
         args.json.write_text(json.dumps(result, indent=1) + "\n")

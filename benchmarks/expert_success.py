@@ -52,13 +52,25 @@ def run_task(task: sim.TaskSpec, seeds: list[int], max_steps: int | None) -> dic
                 init_xy[name].append(r.init_layout_info["object_positions"][name][:2])
             per_seed.append({"seed": s, "success": r.success, "length": len(r),
                              "stop": r.info.get("stop_reason")})
-        spread = {k: {"std_xy": np.std(np.asarray(v), axis=0).round(4).tolist(),
-                      "range_xy": np.ptp(np.asarray(v), axis=0).round(4).tolist()} for k, v in init_xy.items()}
+        spread = {
+            k: {
+                "std_xy": np.std(np.asarray(v), axis=0).round(4).tolist(),
+                "range_xy": np.ptp(np.asarray(v), axis=0).round(4).tolist(),
+            }
+            for k, v in init_xy.items()
+        }
         return {
-            "suite": task.suite, "index": task.index, "task": task.name, "attempts": len(seeds),
-            "successes": successes, "success_rate": successes / len(seeds),
-            "mean_length": float(np.mean(lengths)), "max_length": int(np.max(lengths)),
-            "failures": dict(failures), "init_spread": spread, "seconds": round(time.time() - t0, 1),
+            "suite": task.suite,
+            "index": task.index,
+            "task": task.name,
+            "attempts": len(seeds),
+            "successes": successes,
+            "success_rate": successes / len(seeds),
+            "mean_length": float(np.mean(lengths)),
+            "max_length": int(np.max(lengths)),
+            "failures": dict(failures),
+            "init_spread": spread,
+            "seconds": round(time.time() - t0, 1),
             "per_seed": per_seed,
         }
     finally:
@@ -82,17 +94,28 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             row = run_task(task, seeds, args.max_steps)
             rows.append(row)
-            print(f"{suite:15s} {task.index:2d} {row['successes']:3d}/{row['attempts']:<3d} "
-                  f"{100 * row['success_rate']:5.1f}%  len mean {row['mean_length']:6.1f} max {row['max_length']:4d}"
-                  f"  {row['seconds']:6.1f}s  {row['failures'] or ''}", flush=True)
+            print(
+                f"{suite:15s} {task.index:2d} {row['successes']:3d}/{row['attempts']:<3d} "
+                f"{100 * row['success_rate']:5.1f}%  len mean {row['mean_length']:6.1f} max "
+                f"{row['max_length']:4d}"
+                f"  {row['seconds']:6.1f}s  {row['failures'] or ''}",
+                flush=True,
+            )
             args.out.parent.mkdir(parents=True, exist_ok=True)
-            report = {"command": " ".join([Path(sys.executable).name, *sys.argv]), "seeds": seeds,
-                      "max_steps": args.max_steps, "versions": sim.versions(), "tasks": rows}
+            report = {
+                "command": " ".join([Path(sys.executable).name, *sys.argv]),
+                "seeds": seeds,
+                "max_steps": args.max_steps,
+                "versions": sim.versions(),
+                "tasks": rows,
+            }
             args.out.write_text(json.dumps(report, indent=1))
     print("\nsuite           task  succ/att   rate   mean   max  name")
     for r in rows:
-        print(f"{r['suite']:15s} {r['index']:4d}  {r['successes']:3d}/{r['attempts']:<3d} "
-              f"{100 * r['success_rate']:6.1f}% {r['mean_length']:6.1f} {r['max_length']:5d}  {r['task'][:60]}")
+        print(
+            f"{r['suite']:15s} {r['index']:4d}  {r['successes']:3d}/{r['attempts']:<3d} "
+            f"{100 * r['success_rate']:6.1f}% {r['mean_length']:6.1f} {r['max_length']:5d}  {r['task'][:60]}"
+        )
     by_suite = collections.defaultdict(list)
     for r in rows:
         by_suite[r["suite"]].append(r)
@@ -100,8 +123,10 @@ def main(argv: list[str] | None = None) -> int:
         att = sum(r["attempts"] for r in rs)
         suc = sum(r["successes"] for r in rs)
         mean = sum(r["mean_length"] * r["attempts"] for r in rs) / att
-        print(f"{s}: {suc}/{att} ({100 * suc / att:.1f}%), mean length {mean:.1f}, "
-              f"max length {max(r['max_length'] for r in rs)}")
+        print(
+            f"{s}: {suc}/{att} ({100 * suc / att:.1f}%), mean length {mean:.1f}, "
+            f"max length {max(r['max_length'] for r in rs)}"
+        )
     return 0
 
 

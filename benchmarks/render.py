@@ -249,7 +249,8 @@ def image_diff(on: list[dict], off: list[dict]) -> dict[str, float]:
     rgb_on = np.stack([f[c].rgb for f in on for c in f]).astype(np.int16)
     rgb_off = np.stack([f[c].rgb for f in off for c in f]).astype(np.int16)
     d = np.abs(rgb_on - rgb_off)
-    dz = np.abs(np.stack([f[c].depth for f in on for c in f]) - np.stack([f[c].depth for f in off for c in f]))
+    depth_on = np.stack([f[c].depth for f in on for c in f])
+    dz = np.abs(depth_on - np.stack([f[c].depth for f in off for c in f]))
     return {
         "rgb_mean_abs": round(float(d.mean()), 3),  # over all pixels and channels, 0-255
         "rgb_frac_pixels_changed": round(float(np.any(d > 0, axis=-1).mean()), 4),
@@ -293,8 +294,10 @@ def reflection_bench(demo, size: int, repeats: int) -> dict[str, Any]:
         "off_fps_cpu": round(1 / off[1], 3),
         "speedup_wall": round(on[0] / off[0], 3),
         "speedup_cpu": round(on[1] / off[1], 3),
-        "passes_cpu_s_per_frame": {"on": [round(c[1], 4) for c in costs[True]],
-                                   "off": [round(c[1], 4) for c in costs[False]]},
+        "passes_cpu_s_per_frame": {
+            "on": [round(c[1], 4) for c in costs[True]],
+            "off": [round(c[1], 4) for c in costs[False]],
+        },
         **image_diff(frames[True], frames[False]),
     }
 
@@ -306,8 +309,14 @@ def reflection_bench(demo, size: int, repeats: int) -> dict[str, Any]:
 
 def worker(spec: dict) -> None:
     """One rendering process of the threads benchmark: build, wait for the others, render its demos."""
-    cfg = RenderConfig(inputs=(Path(spec["file"]),), output=Path(spec["dir"]) / "unused", height=spec["size"],
-                       width=spec["size"], drop_noops=False, progress=False)
+    cfg = RenderConfig(
+        inputs=(Path(spec["file"]),),
+        output=Path(spec["dir"]) / "unused",
+        height=spec["size"],
+        width=spec["size"],
+        drop_noops=False,
+        progress=False,
+    )
     env = sim.LiberoSim(sim.get_task(*TASK), sim.SimConfig(height=spec["size"], width=spec["size"]))
     with open_demo_file(spec["file"]) as f:
         demos = [f[k] for k in spec["keys"]]
@@ -321,14 +330,22 @@ def worker(spec: dict) -> None:
     Path(spec["out"]).write_text(json.dumps({"frames": frames, "t0": t0, "t1": t1, "cpu": c1 - c0}))
 
 
-def threads_run(path: Path, keys: list[str], size: int, procs: int, lp: int, workdir: Path) -> dict[str, float]:
+def threads_run(
+    path: Path, keys: list[str], size: int, procs: int, lp: int, workdir: Path
+) -> dict[str, float]:
     """Total frames per wall second of ``procs`` processes (demos dealt round robin), LP_NUM_THREADS=lp."""
     run_dir = Path(tempfile.mkdtemp(dir=workdir))
     env = dict(os.environ, LP_NUM_THREADS=str(lp))
     children = []
     for r in range(procs):
-        spec = {"file": str(path), "keys": keys[r::procs], "size": size, "dir": str(run_dir), "rank": r,
-                "out": str(run_dir / f"out{r}.json")}
+        spec = {
+            "file": str(path),
+            "keys": keys[r::procs],
+            "size": size,
+            "dir": str(run_dir),
+            "rank": r,
+            "out": str(run_dir / f"out{r}.json"),
+        }
         children.append(subprocess.Popen([sys.executable, __file__, "--worker", json.dumps(spec)], env=env))
     while not all((run_dir / f"ready{r}").exists() for r in range(procs)):
         if any(ch.poll() not in (None, 0) for ch in children):
@@ -342,12 +359,18 @@ def threads_run(path: Path, keys: list[str], size: int, procs: int, lp: int, wor
     frames = sum(o["frames"] for o in outs)
     wall = max(o["t1"] for o in outs) - min(o["t0"] for o in outs)
     cpu = sum(o["cpu"] for o in outs)
-    return {"frames": frames, "wall_s": round(wall, 2), "cpu_s": round(cpu, 2), "fps_wall": frames / wall,
-            "fps_cpu": frames / cpu}
+    return {
+        "frames": frames,
+        "wall_s": round(wall, 2),
+        "cpu_s": round(cpu, 2),
+        "fps_wall": frames / wall,
+        "fps_cpu": frames / cpu,
+    }
 
 
-def threads_bench(path: Path, keys: list[str], size: int, repeats: int, lps: list[int], procs: list[int],
-                  workdir: Path) -> dict[str, Any]:
+def threads_bench(
+    path: Path, keys: list[str], size: int, repeats: int, lps: list[int], procs: list[int], workdir: Path
+) -> dict[str, Any]:
     """Every (LP_NUM_THREADS, processes) pair, ``repeats`` rounds of all pairs in turn; medians."""
     grid = [(lp, p) for lp in lps for p in procs]
     runs: dict[tuple[int, int], list[dict]] = {g: [] for g in grid}
@@ -355,22 +378,33 @@ def threads_bench(path: Path, keys: list[str], size: int, repeats: int, lps: lis
     for _ in range(repeats):
         for lp, p in grid:
             runs[(lp, p)].append(threads_run(path, keys, size, p, lp, workdir))
-            print(f"  LP_NUM_THREADS={lp} processes={p}: {runs[(lp, p)][-1]['fps_wall']:.2f} frames/s wall",
-                  flush=True)
+            print(
+                f"  LP_NUM_THREADS={lp} processes={p}: {runs[(lp, p)][-1]['fps_wall']:.2f} frames/s wall",
+                flush=True,
+            )
         loads.append(load())
     base = statistics.median(r["fps_wall"] for r in runs[(lps[-1], 1)])
     table = []
     for lp, p in grid:
         fw = statistics.median(r["fps_wall"] for r in runs[(lp, p)])
-        table.append({
-            "lp_num_threads": lp, "processes": p,
-            "fps_wall": round(fw, 3),
-            "fps_cpu": round(statistics.median(r["fps_cpu"] for r in runs[(lp, p)]), 3),
-            "vs_default_1proc": round(fw / base, 3),
-            "passes_fps_wall": [round(r["fps_wall"], 3) for r in runs[(lp, p)]],
-        })
-    return {"size": size, "demos": len(keys), "frames_per_round": runs[grid[0]][0]["frames"], "repeats": repeats,
-            "load_average": loads, "table": table}
+        table.append(
+            {
+                "lp_num_threads": lp,
+                "processes": p,
+                "fps_wall": round(fw, 3),
+                "fps_cpu": round(statistics.median(r["fps_cpu"] for r in runs[(lp, p)]), 3),
+                "vs_default_1proc": round(fw / base, 3),
+                "passes_fps_wall": [round(r["fps_wall"], 3) for r in runs[(lp, p)]],
+            }
+        )
+    return {
+        "size": size,
+        "demos": len(keys),
+        "frames_per_round": runs[grid[0]][0]["frames"],
+        "repeats": repeats,
+        "load_average": loads,
+        "table": table,
+    }
 
 
 # --------------------------------------------------------------------------------------------------
@@ -385,8 +419,13 @@ def naive_task(path: Path, size: int) -> dict[str, float]:
     task = sim.get_task(*TASK)
     frames = 0
     with open_demo_file(path) as f, Clock() as c:
-        env = OffScreenRenderEnv(bddl_file_name=str(task.bddl_path), camera_names=list(CAMERAS),
-                                 camera_heights=size, camera_widths=size, camera_depths=True)
+        env = OffScreenRenderEnv(
+            bddl_file_name=str(task.bddl_path),
+            camera_names=list(CAMERAS),
+            camera_heights=size,
+            camera_widths=size,
+            camera_depths=True,
+        )
         try:
             for demo in f.iter_demos():
                 env.reset()
@@ -406,15 +445,30 @@ def naive_task(path: Path, size: int) -> dict[str, float]:
 def ours_task(path: Path, size: int, workdir: Path, reflection: bool = True) -> dict[str, float]:
     """render.run end to end over the same file (env build, restores, render, LeRobot writing, finalize)."""
     out = Path(tempfile.mkdtemp(dir=workdir)) / "ds"
-    cfg = RenderConfig(inputs=(path,), output=out, height=size, width=size, drop_noops=False, progress=False,
-                       repo_id="bench/render", reflection=reflection)
+    cfg = RenderConfig(
+        inputs=(path,),
+        output=out,
+        height=size,
+        width=size,
+        drop_noops=False,
+        progress=False,
+        repo_id="bench/render",
+        reflection=reflection,
+    )
     with Clock() as c:
         r = run(cfg)
-    return {"frames": r.frames_out, "wall_s": c.wall, "cpu_s": c.cpu, "render_s": r.render_s, "write_s": r.write_s}
+    return {
+        "frames": r.frames_out,
+        "wall_s": c.wall,
+        "cpu_s": c.cpu,
+        "render_s": r.render_s,
+        "write_s": r.write_s,
+    }
 
 
-def task_bench(path: Path, demos: int, steps: int, size: int, repeats: int, workdir: Path,
-               fast: bool) -> dict[str, Any]:
+def task_bench(
+    path: Path, demos: int, steps: int, size: int, repeats: int, workdir: Path, fast: bool
+) -> dict[str, Any]:
     """Alternating naive / ours (/ ours with reflection off) passes over the file; medians and ratios."""
     runs: dict[str, list[dict]] = {"naive": [], "ours": []} | ({"ours_fast": []} if fast else {})
     loads = [load()]
@@ -423,11 +477,21 @@ def task_bench(path: Path, demos: int, steps: int, size: int, repeats: int, work
         runs["ours"].append(ours_task(path, size, workdir))
         if fast:
             runs["ours_fast"].append(ours_task(path, size, workdir, reflection=False))
-        print("  " + ", ".join(f"{k} {v[-1]['wall_s']:.1f} s wall / {v[-1]['cpu_s']:.1f} s CPU"
-                               for k, v in runs.items()), flush=True)
+        print(
+            "  "
+            + ", ".join(
+                f"{k} {v[-1]['wall_s']:.1f} s wall / {v[-1]['cpu_s']:.1f} s CPU" for k, v in runs.items()
+            ),
+            flush=True,
+        )
         loads.append(load())
-    res: dict[str, Any] = {"size": size, "demos": demos, "steps_per_demo": steps, "repeats": repeats,
-                           "load_average": loads}
+    res: dict[str, Any] = {
+        "size": size,
+        "demos": demos,
+        "steps_per_demo": steps,
+        "repeats": repeats,
+        "load_average": loads,
+    }
     for k, v in runs.items():
         res[k] = {m: round(statistics.median(r[m] for r in v), 2) for m in v[0]}
         res[k]["passes_wall_s"] = [round(r["wall_s"], 2) for r in v]
@@ -458,12 +522,18 @@ def _cull(m, d, scn, cid: int, aspect: float, mirrors: bool) -> int:
         g = scn.geoms[i]
         if g.reflectance > 0 and g.type in (mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_BOX):
             n = np.array(g.mat).reshape(3, 3)[:, 2]
-            planes.append((n, np.array(g.pos) + (n * g.size[2] if g.type == mujoco.mjtGeom.mjGEOM_BOX else 0)))
+            planes.append(
+                (n, np.array(g.pos) + (n * g.size[2] if g.type == mujoco.mjtGeom.mjGEOM_BOX else 0))
+            )
 
     def inside(c: np.ndarray, r: float) -> bool:
         p = rot.T @ (c - pos)
         z = -p[2]
-        return z >= -r and (abs(p[0]) - tw * z) / np.hypot(1, tw) <= r and (abs(p[1]) - th * z) / np.hypot(1, th) <= r
+        return (
+            z >= -r
+            and (abs(p[0]) - tw * z) / np.hypot(1, tw) <= r
+            and (abs(p[1]) - th * z) / np.hypot(1, th) <= r
+        )
 
     hidden = 0
     for i in range(scn.ngeom):
@@ -505,10 +575,14 @@ def cull_bench(demo, size: int, repeats: int) -> dict[str, Any]:
                         env.set_state(st)
                         pics = {}
                         for mode in modes:
-                            rgb, depth = np.empty((size, size, 3), np.uint8), np.empty((size, size), np.float32)
+                            rgb, depth = (
+                                np.empty((size, size, 3), np.uint8),
+                                np.empty((size, size), np.float32),
+                            )
                             c0 = time.process_time()
-                            mujoco.mjv_updateScene(m, d, ctx.vopt, ctx.pert, ctx.cam, mujoco.mjtCatBit.mjCAT_ALL,
-                                                   scn)
+                            mujoco.mjv_updateScene(
+                                m, d, ctx.vopt, ctx.pert, ctx.cam, mujoco.mjtCatBit.mjCAT_ALL, scn
+                            )
                             if mode != "all":
                                 hidden[mode].append(_cull(m, d, scn, cid, 1.0, mirrors=mode != "culled"))
                             mujoco.mjr_render(rect, scn, con)
@@ -519,10 +593,17 @@ def cull_bench(demo, size: int, repeats: int) -> dict[str, Any]:
                         for mode in modes[1:]:
                             exact[mode] &= all(np.array_equal(a, b) for a, b in zip(pics["all"], pics[mode]))
                 ms = {k: round(1e3 * statistics.median(v), 1) for k, v in cpu.items()}
-                rows.append({"reflection": refl, "camera": cam, "cpu_ms_median": ms,
-                             "speedup": {k: round(ms["all"] / ms[k], 3) for k in modes[1:]},
-                             "bit_identical": exact, "geoms": scn.ngeom,
-                             "hidden_median": {k: statistics.median(v) for k, v in hidden.items()}})
+                rows.append(
+                    {
+                        "reflection": refl,
+                        "camera": cam,
+                        "cpu_ms_median": ms,
+                        "speedup": {k: round(ms["all"] / ms[k], 3) for k in modes[1:]},
+                        "bit_identical": exact,
+                        "geoms": scn.ngeom,
+                        "hidden_median": {k: statistics.median(v) for k, v in hidden.items()},
+                    }
+                )
         scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 1
     return {"size": size, "frames": len(demo.states), "repeats": repeats, "rows": rows}
 
@@ -532,9 +613,14 @@ def save(path: Path | None, key: str, value: Any, command: str) -> None:
     if path is None:
         return
     data = json.loads(path.read_text()) if path.exists() else {}
-    data[key] = {"command": command, "measured": time.strftime("%Y-%m-%d %H:%M"), "cpus": os.cpu_count(),
-                 "MUJOCO_GL": sim.versions()["MUJOCO_GL"], "LP_NUM_THREADS_env": os.environ.get("LP_NUM_THREADS"),
-                 "result": value}
+    data[key] = {
+        "command": command,
+        "measured": time.strftime("%Y-%m-%d %H:%M"),
+        "cpus": os.cpu_count(),
+        "MUJOCO_GL": sim.versions()["MUJOCO_GL"],
+        "LP_NUM_THREADS_env": os.environ.get("LP_NUM_THREADS"),
+        "result": value,
+    }
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(data, indent=1) + "\n")
 
@@ -554,12 +640,14 @@ def frames_main(args, work: Path) -> None:
         same[size] = round(float(np.abs(fl_img.astype(int) - ou_img).mean()), 3)
         rows.append((size, fl, naive(demo, size), ou, rs, *ours_run(path, size, work)))
     print(
-        f"\n2 views RGB + depth, {args.frames}-step libero_spatial demo, MUJOCO_GL={sim.versions()['MUJOCO_GL']}, "
+        f"\n2 views RGB + depth, {args.frames}-step libero_spatial demo, "
+        f"MUJOCO_GL={sim.versions()['MUJOCO_GL']}, "
         f"load average {load0:.1f} -> {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs"
     )
     print(
         f"mean |floor - ours| of the last wrist image, per size (0 = the same picture): {same}\n"
-        "floor = bare MuJoCo loop; naive = LIBERO env.step observations; ours = render_demo per frame (restore"
+        "floor = bare MuJoCo loop; naive = LIBERO env.step observations; ours = render_demo per frame "
+        "(restore"
         " excluded); run = render.run end to end (env build + restore + render + LeRobot write, short demo)"
     )
     for i, unit in enumerate(("wall", "CPU")):
@@ -578,12 +666,21 @@ def frames_main(args, work: Path) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--bench", nargs="+", default=["frames"], choices=["frames", "reflection", "threads", "task", "cull"],
-                    help="sections to run (default: frames, the original table)")
-    ap.add_argument("--frames", type=int, default=20, help="control steps of the scripted demo (frames, reflection)")
+    ap.add_argument(
+        "--bench",
+        nargs="+",
+        default=["frames"],
+        choices=["frames", "reflection", "threads", "task", "cull"],
+        help="sections to run (default: frames, the original table)",
+    )
+    ap.add_argument(
+        "--frames", type=int, default=20, help="control steps of the scripted demo (frames, reflection)"
+    )
     ap.add_argument("--sizes", type=int, nargs="+", default=[128, 256])
     ap.add_argument("--repeats", type=int, default=3, help="passes per configuration (new sections: medians)")
-    ap.add_argument("--threads-demos", type=int, default=4, help="threads: demos in the set (dealt to processes)")
+    ap.add_argument(
+        "--threads-demos", type=int, default=4, help="threads: demos in the set (dealt to processes)"
+    )
     ap.add_argument("--threads-steps", type=int, default=15, help="threads: steps per demo")
     ap.add_argument("--lp", type=int, nargs="+", default=[1, 2], help="threads: LP_NUM_THREADS values")
     ap.add_argument("--procs", type=int, nargs="+", default=[1, 2], help="threads: process counts")
@@ -610,38 +707,60 @@ def main() -> None:
             l0 = load()
             rows = [reflection_bench(demo, size, args.repeats) for size in args.sizes]
             res = {"load_average": [l0, load()], "rows": rows}
-            print(f"\nreflection on vs off: 2 views RGB + depth, {args.frames}-step demo, medians of {args.repeats}"
-                  f" passes, load average {l0} -> {load()}")
-            print(f"{'size':>5} {'on f/CPUs':>10} {'off f/CPUs':>11} {'x CPU':>6} {'on f/s':>7} {'off f/s':>8}"
-                  f" {'x wall':>7} | {'RGB mean|d|':>11} {'px changed':>10} {'>8':>6} {'max':>4} | depth max m")
+            print(
+                f"\nreflection on vs off: 2 views RGB + depth, {args.frames}-step demo, medians of "
+                f"{args.repeats}"
+                f" passes, load average {l0} -> {load()}"
+            )
+            print(
+                f"{'size':>5} {'on f/CPUs':>10} {'off f/CPUs':>11} {'x CPU':>6} {'on f/s':>7} {'off f/s':>8}"
+                f" {'x wall':>7} | {'RGB mean|d|':>11} {'px changed':>10} {'>8':>6} {'max':>4} | depth max m"
+            )
             for r in rows:
-                print(f"{r['size']:>5} {r['on_fps_cpu']:10.2f} {r['off_fps_cpu']:11.2f} {r['speedup_cpu']:6.2f}"
-                      f" {r['on_fps_wall']:7.2f} {r['off_fps_wall']:8.2f} {r['speedup_wall']:7.2f} |"
-                      f" {r['rgb_mean_abs']:11.3f} {r['rgb_frac_pixels_changed']:10.4f}"
-                      f" {r['rgb_frac_pixels_changed_gt8']:6.4f} {r['rgb_max_abs']:4d} | {r['depth_max_abs_m']:.3g}")
+                print(
+                    f"{r['size']:>5} {r['on_fps_cpu']:10.2f} {r['off_fps_cpu']:11.2f} {r['speedup_cpu']:6.2f}"
+                    f" {r['on_fps_wall']:7.2f} {r['off_fps_wall']:8.2f} {r['speedup_wall']:7.2f} |"
+                    f" {r['rgb_mean_abs']:11.3f} {r['rgb_frac_pixels_changed']:10.4f}"
+                    f" {r['rgb_frac_pixels_changed_gt8']:6.4f} {r['rgb_max_abs']:4d} | "
+                    f"{r['depth_max_abs_m']:.3g}"
+                )
             save(args.json, "reflection", res, command)
         if "threads" in args.bench:
             path = work / "threads_demos.hdf5"
             scripted_demos(path, args.threads_steps, list(range(args.threads_demos)))
             keys = [f"demo_{k}" for k in range(args.threads_demos)]
             size = args.sizes[0]
-            print(f"\nLP_NUM_THREADS x processes, {args.threads_demos} demos x {args.threads_steps} steps at {size} px")
+            print(
+                f"\nLP_NUM_THREADS x processes, {args.threads_demos} demos x {args.threads_steps} steps at "
+                f"{size} px"
+            )
             res = threads_bench(path, keys, size, args.repeats, args.lp, args.procs, work)
-            print(f"{'LP_NUM_THREADS':>14} {'processes':>9} {'frames/s wall':>13} {'frames/CPU s':>12} {'vs 1 proc':>9}")
+            print(
+                f"{'LP_NUM_THREADS':>14} {'processes':>9} {'frames/s wall':>13} {'frames/CPU s':>12} "
+                f"{'vs 1 proc':>9}"
+            )
             for r in res["table"]:
-                print(f"{r['lp_num_threads']:>14} {r['processes']:>9} {r['fps_wall']:13.2f} {r['fps_cpu']:12.2f}"
-                      f" {r['vs_default_1proc']:9.2f}")
+                print(
+                    f"{r['lp_num_threads']:>14} {r['processes']:>9} {r['fps_wall']:13.2f} "
+                    f"{r['fps_cpu']:12.2f}"
+                    f" {r['vs_default_1proc']:9.2f}"
+                )
             save(args.json, "threads", res, command)
         if "task" in args.bench:
             path = work / "task_demos.hdf5"
             scripted_demos(path, args.task_steps, list(range(args.task_demos)))
             size = args.sizes[0]
-            print(f"\none task, {args.task_demos} demos x {args.task_steps} steps at {size} px: naive vs render.run")
+            print(
+                f"\none task, {args.task_demos} demos x {args.task_steps} steps at {size} px: naive vs "
+                "render.run"
+            )
             res = task_bench(path, args.task_demos, args.task_steps, size, args.repeats, work, args.task_fast)
             for k in ("naive", "ours", "ours_fast"):
                 if k in res:
-                    print(f"{k:>10}: {res[k]['wall_s']:7.1f} s wall {res[k]['cpu_s']:7.1f} s CPU"
-                          f" ({res[k]['frames'] / res[k]['cpu_s']:.2f} frames/CPU s)")
+                    print(
+                        f"{k:>10}: {res[k]['wall_s']:7.1f} s wall {res[k]['cpu_s']:7.1f} s CPU"
+                        f" ({res[k]['frames'] / res[k]['cpu_s']:.2f} frames/CPU s)"
+                    )
             print({k: v for k, v in res.items() if k.startswith("naive_over")})
             save(args.json, "task", res, command)
         if "cull" in args.bench:
@@ -649,17 +768,24 @@ def main() -> None:
             scripted_demo(path, args.frames)
             with open_demo_file(path) as f:
                 demo = f["demo_0"]
-            res = {"load_average": [load()], "sizes": [cull_bench(demo, size, args.repeats) for size in args.sizes]}
+            res = {
+                "load_average": [load()],
+                "sizes": [cull_bench(demo, size, args.repeats) for size in args.sizes],
+            }
             res["load_average"].append(load())
-            print(f"\nper camera render, CPU ms (median), {args.frames}-step demo: all geoms / frustum-culled /"
-                  " culled keeping mirror images; speed-up; bit-identical to all geoms")
+            print(
+                f"\nper camera render, CPU ms (median), {args.frames}-step demo: all geoms / frustum-culled /"
+                " culled keeping mirror images; speed-up; bit-identical to all geoms"
+            )
             for sz in res["sizes"]:
                 for r in sz["rows"]:
                     ms, sp, ex = r["cpu_ms_median"], r["speedup"], r["bit_identical"]
-                    print(f"{sz['size']:>4} px refl={int(r['reflection'])} {r['camera']:>18}: {ms['all']:6.1f}"
-                          f" / {ms['culled']:6.1f} ({sp['culled']:.2f}x, exact {ex['culled']}) /"
-                          f" {ms['culled_mirror_aware']:6.1f} ({sp['culled_mirror_aware']:.2f}x,"
-                          f" exact {ex['culled_mirror_aware']}); hidden {r['hidden_median']} of {r['geoms']}")
+                    print(
+                        f"{sz['size']:>4} px refl={int(r['reflection'])} {r['camera']:>18}: {ms['all']:6.1f}"
+                        f" / {ms['culled']:6.1f} ({sp['culled']:.2f}x, exact {ex['culled']}) /"
+                        f" {ms['culled_mirror_aware']:6.1f} ({sp['culled_mirror_aware']:.2f}x,"
+                        f" exact {ex['culled_mirror_aware']}); hidden {r['hidden_median']} of {r['geoms']}"
+                    )
             save(args.json, "cull", res, command)
 
 

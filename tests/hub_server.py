@@ -1,4 +1,5 @@
-"""A test stand-in for the Hugging Face Hub: the part of its HTTP API that ``huggingface_hub`` uses to push and
+"""A test stand-in for the Hugging Face Hub: the part of its HTTP API that ``huggingface_hub`` uses to push
+and
 pull a dataset, served on 127.0.0.1 (random free port) from a temp folder. Not a hub: no Xet, no PRs, no
 git protocol, one lock around everything.
 
@@ -19,14 +20,16 @@ The protocol was read from the installed ``huggingface_hub`` (1.x) source, which
 * ``POST /api/datasets/{repo}/commit/{rev}`` (_commit_api._send_commit): NDJSON ``header`` / ``file`` (base64)
   / ``lfsFile`` / ``deletedFile`` / ``deletedFolder``; ``parentCommit`` checked (412).
 * ``POST /api/datasets/{repo}/branch/{branch}``, ``POST /api/datasets/{repo}/tag/{rev}`` (409 if the tag
-  exists), ``DELETE /api/datasets/{repo}/tag/{tag}`` (404 RevisionNotFound), ``GET /api/datasets/{repo}/refs``.
+  exists), ``DELETE /api/datasets/{repo}/tag/{tag}`` (404 RevisionNotFound), ``GET
+  /api/datasets/{repo}/refs``.
 * ``GET /api/datasets/{repo}/tree/{rev}[/{path}]?recursive=&expand=`` (list_repo_tree, utils/_pagination.py):
   pages of ``page_size`` entries linked with a ``Link: <...>; rel="next"`` header (``cursor`` = offset);
   entries carry ``oid`` (git blob sha1; for LFS the sha1 of the pointer file), ``size``, ``lfs`` {oid, size,
   pointerSize}; ``expand`` adds ``lastCommit``.
 * ``POST /api/datasets/{repo}/paths-info/{rev}`` (get_paths_info): form-encoded ``paths`` / ``expand``.
 * ``HEAD``/``GET /datasets/{repo}/resolve/{rev}/{path}`` (file_download.get_hf_file_metadata / http_get):
-  ``X-Repo-Commit``, ``ETag`` (git sha1, or the sha256 for LFS), ``X-Linked-Etag`` / ``X-Linked-Size`` for LFS,
+  ``X-Repo-Commit``, ``ETag`` (git sha1, or the sha256 for LFS), ``X-Linked-Etag`` / ``X-Linked-Size`` for
+  LFS,
   ``Content-Length``, ``Accept-Ranges``; ``Range: bytes=a-[b]`` answers 206 with ``Content-Range``.
 * Errors as the Hub sends them: JSON ``{"error": ...}`` and ``X-Error-Code`` (RepoNotFound, RevisionNotFound,
   EntryNotFound) / ``X-Error-Message`` headers, which hf_raise_for_status maps to its exception classes.
@@ -218,13 +221,25 @@ class HubState:
             raise HubError(401, "You must be authenticated to write to a repo")
         return repo
 
-    def commit(self, repo: Repo, branch: str, title: str, files: dict[str, FileEntry],
-               parent: str | None) -> Commit:
-        payload = json.dumps({"parent": parent, "title": title, "t": time.time_ns(),
-                              "files": {p: e.sha256 for p, e in sorted(files.items())}}).encode()
+    def commit(
+        self, repo: Repo, branch: str, title: str, files: dict[str, FileEntry], parent: str | None
+    ) -> Commit:
+        payload = json.dumps(
+            {
+                "parent": parent,
+                "title": title,
+                "t": time.time_ns(),
+                "files": {p: e.sha256 for p, e in sorted(files.items())},
+            }
+        ).encode()
         oid = hashlib.sha1(payload).hexdigest()
-        c = Commit(oid=oid, parent=parent, title=title, files=files,
-                   date=time.strftime("%Y-%m-%dT%H:%M:%S.000Z", time.gmtime()))
+        c = Commit(
+            oid=oid,
+            parent=parent,
+            title=title,
+            files=files,
+            date=time.strftime("%Y-%m-%dT%H:%M:%S.000Z", time.gmtime()),
+        )
         repo.commits[oid] = c
         repo.branches[branch] = oid
         return c
@@ -293,8 +308,14 @@ class _Handler(BaseHTTPRequestHandler):
             raise HubError(401, "Invalid credentials in Authorization header")
         return token
 
-    def _send(self, status: int, body: bytes = b"", headers: dict | None = None, content_type="application/json",
-              length: int | None = None) -> None:
+    def _send(
+        self,
+        status: int,
+        body: bytes = b"",
+        headers: dict | None = None,
+        content_type="application/json",
+        length: int | None = None,
+    ) -> None:
         self.send_response(status)
         self.send_header("Content-Type", content_type)
         self.send_header("Content-Length", str(len(body) if length is None else length))
@@ -374,8 +395,13 @@ class _Handler(BaseHTTPRequestHandler):
             return
         repo = Repo(repo_type, repo_id, private=p.get("visibility") == "private" or bool(p.get("private")))
         self.state.repos[(repo_type, repo_id)] = repo
-        self.state.commit(repo, "main", "initial commit", {".gitattributes": self.state.add_file(GITATTRIBUTES, False)},
-                          None)
+        self.state.commit(
+            repo,
+            "main",
+            "initial commit",
+            {".gitattributes": self.state.add_file(GITATTRIBUTES, False)},
+            None,
+        )
         self._json({"url": url, "name": repo_id})
 
     def _do_validate_yaml(self, g, q, body) -> None:
@@ -396,17 +422,33 @@ class _Handler(BaseHTTPRequestHandler):
     def _do_info(self, g, q, body) -> None:
         repo = self._repo(g)
         c = repo.resolve(g["rev"] or "main")
-        self._json({"id": repo.repo_id, "sha": c.oid, "private": repo.private, "lastModified": c.date,
-                    "tags": [], "siblings": [{"rfilename": p} for p in sorted(c.files)]})
+        self._json(
+            {
+                "id": repo.repo_id,
+                "sha": c.oid,
+                "private": repo.private,
+                "lastModified": c.date,
+                "tags": [],
+                "siblings": [{"rfilename": p} for p in sorted(c.files)],
+            }
+        )
 
     def _do_refs(self, g, q, body) -> None:
         repo = self._repo(g)
 
         def refs(d: dict, kind: str) -> list:
-            return [{"name": n, "ref": f"refs/{kind}/{n}", "targetCommit": oid} for n, oid in sorted(d.items())]
+            return [
+                {"name": n, "ref": f"refs/{kind}/{n}", "targetCommit": oid} for n, oid in sorted(d.items())
+            ]
 
-        self._json({"branches": refs(repo.branches, "heads"), "tags": refs(repo.tags, "tags"), "converts": [],
-                    "pullRequests": []})
+        self._json(
+            {
+                "branches": refs(repo.branches, "heads"),
+                "tags": refs(repo.tags, "tags"),
+                "converts": [],
+                "pullRequests": [],
+            }
+        )
 
     def _do_branch(self, g, q, body) -> None:
         repo = self._repo(g, write=True)
@@ -459,8 +501,11 @@ class _Handler(BaseHTTPRequestHandler):
                     "verify": {"href": f"{self.base}/_lfs/verify/{o['oid']}?{query}", "header": {}},
                 }
             objects.append(entry)
-        self._send(200, json.dumps({"transfer": "basic", "objects": objects}).encode(),
-                   content_type="application/vnd.git-lfs+json")
+        self._send(
+            200,
+            json.dumps({"transfer": "basic", "objects": objects}).encode(),
+            content_type="application/vnd.git-lfs+json",
+        )
 
     def _do_lfs_put(self, g, q, body) -> None:
         oid, repo = g["oid"], self._signed_repo(g["oid"], q)
@@ -504,8 +549,9 @@ class _Handler(BaseHTTPRequestHandler):
                 if v["oid"] not in repo.lfs_objects:
                     raise HubError(400, f"LFS object {v['oid']} of {v['path']} was never uploaded")
                 size = v.get("size") or (self.state.objects / v["oid"]).stat().st_size
-                files[v["path"]] = FileEntry(size=size, sha256=v["oid"],
-                                             blob_sha1=git_blob_sha1(lfs_pointer(v["oid"], size)), lfs=True)
+                files[v["path"]] = FileEntry(
+                    size=size, sha256=v["oid"], blob_sha1=git_blob_sha1(lfs_pointer(v["oid"], size)), lfs=True
+                )
             elif key == "deletedFile":
                 if files.pop(v["path"], None) is None:
                     raise HubError(404, f"A file with this name doesn't exist: {v['path']}", "EntryNotFound")
@@ -517,22 +563,29 @@ class _Handler(BaseHTTPRequestHandler):
                 raise HubError(400, f"unknown commit operation {key!r}")
         c = self.state.commit(repo, branch, header.get("summary") or "commit", files, head.oid)
         prefix = "" if repo.repo_type == "models" else f"{repo.repo_type}/"
-        self._json({"success": True, "commitOid": c.oid, "pullRequestUrl": None,
-                    "commitUrl": f"{self.base}/{prefix}{repo.repo_id}/commit/{c.oid}"})
+        self._json(
+            {
+                "success": True,
+                "commitOid": c.oid,
+                "pullRequestUrl": None,
+                "commitUrl": f"{self.base}/{prefix}{repo.repo_id}/commit/{c.oid}",
+            }
+        )
 
     def _entries(self, repo: Repo, c: Commit, path: str, recursive: bool, expand: bool) -> list[dict]:
         path = path.strip("/")
         prefix = path + "/" if path else ""
         if path and path not in c.files and not any(p.startswith(prefix) for p in c.files):
-            raise HubError(404, f"{path} does not exist on {c.oid}", "EntryNotFound",
-                           {"X-Repo-Commit": c.oid})
+            raise HubError(
+                404, f"{path} does not exist on {c.oid}", "EntryNotFound", {"X-Repo-Commit": c.oid}
+            )
         if path in c.files:  # a file path lists the file itself
             return [self._file_entry(repo, c, path, expand)]
         out, seen_dirs = [], set()
         for p in sorted(c.files):
             if not p.startswith(prefix):
                 continue
-            rest = p[len(prefix):].split("/")
+            rest = p[len(prefix) :].split("/")
             for depth in range(1, len(rest)):
                 d = prefix + "/".join(rest[:depth])
                 if d not in seen_dirs and (recursive or depth == 1):
@@ -557,8 +610,12 @@ class _Handler(BaseHTTPRequestHandler):
 
     def _dir_entry(self, repo: Repo, c: Commit, d: str, expand: bool) -> dict:
         below = sorted((p, c.files[p].blob_sha1) for p in c.files if p.startswith(d + "/"))
-        out: dict[str, Any] = {"type": "directory", "oid": hashlib.sha1(repr(below).encode()).hexdigest(),
-                               "size": 0, "path": d}
+        out: dict[str, Any] = {
+            "type": "directory",
+            "oid": hashlib.sha1(repr(below).encode()).hexdigest(),
+            "size": 0,
+            "path": d,
+        }
         if expand:
             out["lastCommit"] = self._last_commit(repo, c, d)
         return out
@@ -569,7 +626,7 @@ class _Handler(BaseHTTPRequestHandler):
         flag = lambda k: q.get(k, ["false"])[0].lower() in ("1", "true")
         entries = self._entries(repo, c, unquote(g["path"] or ""), flag("recursive"), flag("expand"))
         start = int(q.get("cursor", ["0"])[0])
-        page = entries[start:start + self.state.page_size]
+        page = entries[start : start + self.state.page_size]
         headers = {}
         if start + self.state.page_size < len(entries):
             query = "&".join(f"{k}={quote(v[0])}" for k, v in q.items() if k != "cursor")
@@ -600,7 +657,11 @@ class _Handler(BaseHTTPRequestHandler):
             raise HubError(404, f"Entry not found: {path}", "EntryNotFound", {"X-Repo-Commit": c.oid})
         headers = {"X-Repo-Commit": c.oid, "Accept-Ranges": "bytes"}
         if e.lfs:
-            headers |= {"ETag": f'"{e.sha256}"', "X-Linked-Etag": f'"{e.sha256}"', "X-Linked-Size": str(e.size)}
+            headers |= {
+                "ETag": f'"{e.sha256}"',
+                "X-Linked-Etag": f'"{e.sha256}"',
+                "X-Linked-Size": str(e.size),
+            }
         else:
             headers["ETag"] = f'"{e.blob_sha1}"'
         data = self.state.read_object(e.sha256)
@@ -612,7 +673,7 @@ class _Handler(BaseHTTPRequestHandler):
             a = int(m.group(1))
             b = min(int(m.group(2)) if m.group(2) else len(data) - 1, len(data) - 1)
             headers["Content-Range"] = f"bytes {a}-{b}/{len(data)}"
-            data, status = data[a:b + 1], 206
+            data, status = data[a : b + 1], 206
         self._send(status, data, headers, content_type="application/octet-stream")
 
 
@@ -655,7 +716,9 @@ class HubServer:
 
     def count(self, kind: str, status: int | None = None) -> int:
         with self.state.lock:
-            return sum(1 for _, k, _, s in self.state.requests if k == kind and (status is None or s == status))
+            return sum(
+                1 for _, k, _, s in self.state.requests if k == kind and (status is None or s == status)
+            )
 
     def repo(self, repo_id: str, repo_type: str = "datasets") -> Repo:
         return self.state.repos[(repo_type, repo_id)]

@@ -10,12 +10,16 @@ from pathlib import Path
 
 
 def worker_platform() -> dict:
-    """The ``platform_info()`` a spawned worker records: a fresh process with this one's environment that imports
+    """The ``platform_info()`` a spawned worker records: a fresh process with this one's environment that
+    imports
     vla4d_data first (kernel-pinned, where a test process that loaded numpy before may not be)."""
-    record = ("import json, vla4d_data; from vla4d_data.build.manifest import platform_info as p; "
-              "print(json.dumps(p()))")
-    return json.loads(subprocess.run([sys.executable, "-c", record], capture_output=True, text=True,
-                                     check=True).stdout)
+    record = (
+        "import json, vla4d_data; from vla4d_data.build.manifest import platform_info as p; "
+        "print(json.dumps(p()))"
+    )
+    return json.loads(
+        subprocess.run([sys.executable, "-c", record], capture_output=True, text=True, check=True).stdout
+    )
 
 
 def children(pid: int) -> set[int]:

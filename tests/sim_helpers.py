@@ -26,5 +26,6 @@ def smooth_actions(num_steps: int = 30) -> np.ndarray:
 
 
 def record_states(task: sim.TaskSpec, actions: np.ndarray, seed: int) -> tuple[np.ndarray, str]:
-    """One seeded episode of ``actions``: (states before each action, model XML); see vla4d_data.sources.scripted."""
+    """One seeded episode of ``actions``: (states before each action, model XML); see
+    vla4d_data.sources.scripted."""
     return scripted.record_states(task, actions, [seed])[0]

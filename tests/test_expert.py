@@ -91,8 +91,13 @@ def test_plan_orders_steps_and_gives_slots_on_a_shared_region():
         def site_info(self, name):
             return {"joints": ["drawer_joint"] if name == "cabinet_bottom_region" else []}
 
-    goal = [["on", "moka_pot_1", "stove_cook_region"], ["on", "moka_pot_2", "stove_cook_region"],
-            ["turnon", "stove_1"], ["in", "bowl_1", "cabinet_bottom_region"], ["close", "cabinet_bottom_region"]]
+    goal = [
+        ["on", "moka_pot_1", "stove_cook_region"],
+        ["on", "moka_pot_2", "stove_cook_region"],
+        ["turnon", "stove_1"],
+        ["in", "bowl_1", "cabinet_bottom_region"],
+        ["close", "cabinet_bottom_region"],
+    ]
     steps = plan_from_goal(goal, FakeEnv())
     kinds = [s.kind for s in steps]
     assert kinds[0] in ("turn_on", "open") and kinds[-1] == "close"
@@ -103,8 +108,10 @@ def test_plan_orders_steps_and_gives_slots_on_a_shared_region():
 
 
 def test_microwave_cavity_is_entered_from_its_open_side():
-    """The microwave's heating region is a roofed cavity open toward -y, too low for a top-down hand holding the
-    mug: the planner picks a side insertion holding the mug's handle, with the mug ending inside the region."""
+    """The microwave's heating region is a roofed cavity open toward -y, too low for a top-down hand holding
+    the
+    mug: the planner picks a side insertion holding the mug's handle, with the mug ending inside the
+    region."""
     from vla4d_data import sim
     from vla4d_data.sources.expert import inserting
     from vla4d_data.sources.expert import primitives as P
@@ -122,7 +129,9 @@ def test_microwave_cavity_is_entered_from_its_open_side():
         plan = inserting.plan_side_insert(ctx, mug, site)
         assert plan is not None
         info = env.site_info(site)
-        assert np.all(np.abs(plan["final_o"][:2] - info["pos"][:2]) < info["size"][:2])  # origin in the region
+        assert np.all(
+            np.abs(plan["final_o"][:2] - info["pos"][:2]) < info["size"][:2]
+        )  # origin in the region
         assert inserting.door_joint(ctx, site) == "microwave_1_microjoint"
         # a drawer's region is not a side-insertion cavity
         env2 = sim.LiberoSim(sim.get_task("libero_10", 3), sim.SimConfig(render=False))

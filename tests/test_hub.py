@@ -51,21 +51,37 @@ def dataset(tmp_path_factory) -> Path:
     rng = np.random.default_rng(0)
     for _ in range(EPISODES):
         for _ in range(FRAMES):
-            ds.add_frame({C.OBS_STATE: rng.standard_normal(C.STATE_DIM).astype(np.float32),
-                          C.ACTION: rng.uniform(-1, 1, C.ACTION_DIM).astype(np.float32), C.TASK: "pick up the bowl"})
+            ds.add_frame(
+                {
+                    C.OBS_STATE: rng.standard_normal(C.STATE_DIM).astype(np.float32),
+                    C.ACTION: rng.uniform(-1, 1, C.ACTION_DIM).astype(np.float32),
+                    C.TASK: "pick up the bowl",
+                }
+            )
         ds.save_episode()
     ds.finalize()
-    run = {"config": {"fps": FPS, "cameras": ["agentview"], "replay": "states"},
-           "versions": {"mujoco": "3.3.2", "lerobot": "0.6.1"}, "files": ["libero_spatial/task_demo.hdf5"]}
-    report = {"episodes_in": 3, "episodes_out": 2, "frames_out": 20, "noops_removed": 5,
-              "dropped": [{"file": "x", "demo": "demo_2", "kind": "replay_failed", "reason": "drift"}]}
+    run = {
+        "config": {"fps": FPS, "cameras": ["agentview"], "replay": "states"},
+        "versions": {"mujoco": "3.3.2", "lerobot": "0.6.1"},
+        "files": ["libero_spatial/task_demo.hdf5"],
+    }
+    report = {
+        "episodes_in": 3,
+        "episodes_out": 2,
+        "frames_out": 20,
+        "noops_removed": 5,
+        "dropped": [{"file": "x", "demo": "demo_2", "kind": "replay_failed", "reason": "drift"}],
+    }
     (root / C.VLA4D_META_DIR).mkdir(parents=True)
     (root / C.RUN_FILE).write_text(json.dumps(run))
     (root / C.REPORT_FILE).write_text(json.dumps(report))
     (root / C.EPISODE_META_DIR).mkdir()
     for i in range(EPISODES):
-        rec = {C.EP_SOURCE_FILE: "libero_spatial/task_demo.hdf5", C.EP_SOURCE_DEMO: f"demo_{i}",
-               C.EP_SOURCE_HASH: f"{i:064x}"}
+        rec = {
+            C.EP_SOURCE_FILE: "libero_spatial/task_demo.hdf5",
+            C.EP_SOURCE_DEMO: f"demo_{i}",
+            C.EP_SOURCE_HASH: f"{i:064x}",
+        }
         (root / C.EPISODE_META_FILE.format(index=i)).write_text(json.dumps(rec))
     return root
 
@@ -77,20 +93,33 @@ def hf_env(tmp_path, monkeypatch, server):
     import huggingface_hub.utils._http as hh
 
     home = tmp_path / "hf_home"
-    for k, v in {"HF_HOME": str(home), "HF_ENDPOINT": server.endpoint, "HF_HUB_DISABLE_XET": "1",
-                 "HF_HUB_OFFLINE": "0", "HF_HUB_DISABLE_TELEMETRY": "1", "HF_HUB_DISABLE_PROGRESS_BARS": "1",
-                 "HF_TOKEN": server.token}.items():
+    for k, v in {
+        "HF_HOME": str(home),
+        "HF_ENDPOINT": server.endpoint,
+        "HF_HUB_DISABLE_XET": "1",
+        "HF_HUB_OFFLINE": "0",
+        "HF_HUB_DISABLE_TELEMETRY": "1",
+        "HF_HUB_DISABLE_PROGRESS_BARS": "1",
+        "HF_TOKEN": server.token,
+    }.items():
         monkeypatch.setenv(k, v)
     monkeypatch.delenv("HUGGING_FACE_HUB_TOKEN", raising=False)
     # huggingface_hub reads these once, at import time: the env vars alone would not reach it. ENDPOINT and
     # the URL template built from it must change together (hf_hub_url swaps the prefix only if they agree).
-    for name, value in {"ENDPOINT": server.endpoint, "HF_HUB_DISABLE_XET": True, "HF_HUB_OFFLINE": False,
-                        "HUGGINGFACE_CO_URL_TEMPLATE": server.endpoint + "/{repo_id}/resolve/{revision}/{filename}",
-                        "HF_HUB_DISABLE_TELEMETRY": True, "HF_HOME": str(home), "HF_HUB_CACHE": str(home / "hub"),
-                        "HF_TOKEN_PATH": str(home / "token"),
-                        "HF_STORED_TOKENS_PATH": str(home / "stored_tokens")}.items():
+    for name, value in {
+        "ENDPOINT": server.endpoint,
+        "HF_HUB_DISABLE_XET": True,
+        "HF_HUB_OFFLINE": False,
+        "HUGGINGFACE_CO_URL_TEMPLATE": server.endpoint + "/{repo_id}/resolve/{revision}/{filename}",
+        "HF_HUB_DISABLE_TELEMETRY": True,
+        "HF_HOME": str(home),
+        "HF_HUB_CACHE": str(home / "hub"),
+        "HF_TOKEN_PATH": str(home / "token"),
+        "HF_STORED_TOKENS_PATH": str(home / "stored_tokens"),
+    }.items():
         monkeypatch.setattr(hc, name, value)
-    # huggingface_hub's own backoff sleeps 1-8 s between retries; the retry logic still runs, without the wait.
+    # huggingface_hub's own backoff sleeps 1-8 s between retries; the retry logic still runs, without the
+    # wait.
     monkeypatch.setattr(hh, "time", SimpleNamespace(sleep=lambda s: None))
     monkeypatch.setattr(hub, "time", SimpleNamespace(sleep=lambda s: None))  # ours too (CLI runs use 2 s)
     # Guard: no name lookup (hence no connection) for anything but the loopback interface.
@@ -199,7 +228,9 @@ def test_push_mirrors_deletions_and_branches(dataset, server, tmp_path):
     assert "meta/vla4d/extra.json" in _hub_files(server, "me/mirror")
     extra.unlink()
     r = _push(local, "me/mirror")
-    assert r.deleted == ["meta/vla4d/extra.json"] and "meta/vla4d/extra.json" not in _hub_files(server, "me/mirror")
+    assert r.deleted == ["meta/vla4d/extra.json"] and "meta/vla4d/extra.json" not in _hub_files(
+        server, "me/mirror"
+    )
 
     dev = _push(local, "me/mirror", revision="dev")
     assert dev.tag is None and server.repo("me/mirror").branches["dev"] == dev.commit
@@ -216,8 +247,11 @@ def test_commit_batches_put_info_json_and_the_card_last():
     adds = [add("meta/info.json"), *(add(f"data/f{i}.parquet") for i in range(5)), add("README.md")]
     dels = [CommitOperationDelete(path_in_repo="videos/old.mp4")]
     paths = [[op.path_in_repo for op in b] for b in hub.commit_batches(adds, dels, 3)]
-    assert paths == [["data/f0.parquet", "data/f1.parquet", "data/f2.parquet"],
-                     ["data/f3.parquet", "data/f4.parquet", "videos/old.mp4"], ["meta/info.json", "README.md"]]
+    assert paths == [
+        ["data/f0.parquet", "data/f1.parquet", "data/f2.parquet"],
+        ["data/f3.parquet", "data/f4.parquet", "videos/old.mp4"],
+        ["meta/info.json", "README.md"],
+    ]
     assert [len(b) for b in hub.commit_batches(adds, dels, 8)] == [8]  # small: one commit, final files in it
     assert [len(b) for b in hub.commit_batches(adds[1:3], [], 3)] == [2]  # info.json unchanged: not committed
     assert hub.commit_batches([], [], 3) == []
@@ -232,7 +266,9 @@ def test_push_in_several_commits_is_only_complete_at_the_end_and_resumes(dataset
     repo = server.repo(repo_id)
     assert server.count("commit", 200) - ok == 2
     head = repo.resolve("main").files
-    assert len(head) == 1 + 4 and "meta/info.json" not in head and "README.md" not in head  # .gitattributes + 4
+    assert (
+        len(head) == 1 + 4 and "meta/info.json" not in head and "README.md" not in head
+    )  # .gitattributes + 4
     assert "v3.0" not in repo.tags  # what LeRobot loads never points at a partial push
     with pytest.raises(hub.HubError, match="holds no meta/info.json.*stopped part way"):
         _pull(repo_id, tmp_path / "partial")
@@ -271,7 +307,9 @@ def test_cli_push_pull_with_hf_endpoint(dataset, server, tmp_path):
     res = runner.invoke(app, ["pull", "me/cli", "--out", str(tmp_path / "pulled")])
     assert res.exit_code == 0, res.output
     assert "hashes verified" in res.output and server.token not in res.output
-    assert (tmp_path / "pulled" / "meta" / "info.json").read_bytes() == (dataset / "meta" / "info.json").read_bytes()
+    assert (tmp_path / "pulled" / "meta" / "info.json").read_bytes() == (
+        dataset / "meta" / "info.json"
+    ).read_bytes()
 
 
 # -- transient failures, resume ------------------------------------------------------------------------------
@@ -344,7 +382,9 @@ def test_bad_repo_id(dataset, repo_id):
 
 def test_unreachable_endpoint(dataset, tmp_path):
     url = f"http://127.0.0.1:{closed_port()}"
-    with pytest.raises(hub.HubUnreachableError, match=f"cannot reach the hub endpoint {url} after 3 attempts"):
+    with pytest.raises(
+        hub.HubUnreachableError, match=f"cannot reach the hub endpoint {url} after 3 attempts"
+    ):
         _push(dataset, "me/nowhere", endpoint=url)
     with pytest.raises(hub.HubUnreachableError, match=url):
         _pull("me/nowhere", tmp_path / "p", endpoint=url)
@@ -377,8 +417,20 @@ def test_token_never_in_output(dataset, server, tmp_path, monkeypatch, caplog, c
     server.faults.fail("commit", 10)
     outputs.append(runner.invoke(app, ["push", str(dataset), "me/secret2", "--retries", "2"]).output)
     outputs.append(runner.invoke(app, ["pull", "me/secret", "--out", str(tmp_path / "p")]).output)
-    outputs.append(runner.invoke(app, ["push", str(dataset), "me/x", "--endpoint",
-                                       f"http://127.0.0.1:{closed_port()}", "--retries", "1"]).output)
+    outputs.append(
+        runner.invoke(
+            app,
+            [
+                "push",
+                str(dataset),
+                "me/x",
+                "--endpoint",
+                f"http://127.0.0.1:{closed_port()}",
+                "--retries",
+                "1",
+            ],
+        ).output
+    )
     wrong = "hf_wrong_token_also_secret"
     monkeypatch.setenv("HF_TOKEN", wrong)
     res = runner.invoke(app, ["push", str(dataset), "me/secret"])
@@ -409,7 +461,9 @@ def test_stand_in_resolve_headers_and_ranges(dataset, server):
     head = httpx.head(f"{base}/data/chunk-000/file-000.parquet")  # LFS file, public repo: no token needed
     data = (dataset / "data/chunk-000/file-000.parquet").read_bytes()
     assert head.status_code == 200 and head.headers["X-Repo-Commit"] == r.commit
-    assert head.headers["X-Linked-Etag"].strip('"') == hub.sha256_file(dataset / "data/chunk-000/file-000.parquet")
+    assert head.headers["X-Linked-Etag"].strip('"') == hub.sha256_file(
+        dataset / "data/chunk-000/file-000.parquet"
+    )
     assert int(head.headers["X-Linked-Size"]) == len(data) == int(head.headers["Content-Length"])
     part = httpx.get(f"{base}/data/chunk-000/file-000.parquet", headers={"Range": "bytes=10-19"})
     assert part.status_code == 206 and part.content == data[10:20]

@@ -42,7 +42,9 @@ def test_attention_fusion_is_residual_softmax_attention_from_4d_features():
         out = Fusion(ModelConfig(width=16, heads=2, fusion=mode))(f_v, f_4d)
         assert out.shape == f_v.shape
     assert torch.equal(Fusion(ModelConfig(width=16, heads=2, fusion="none"))(f_v, f_4d), f_v)
-    assert torch.equal(Fusion(ModelConfig(width=16, heads=2, fusion="weight"))(f_v, f_4d), f_v)  # alpha starts at 0
+    assert torch.equal(
+        Fusion(ModelConfig(width=16, heads=2, fusion="weight"))(f_v, f_4d), f_v
+    )  # alpha starts at 0
 
 
 def test_ablation_switches_change_the_network():
@@ -70,13 +72,19 @@ def test_forward_shapes_with_history_and_padding_words():
     cfg = ModelConfig(history=3, width=32, heads=2, layers=1)
     m = VLA4D(cfg, 12)
     b, f, v, g = 2, 3, 2, cfg.grid**2
-    out = m(torch.randint(0, 255, (b, f, v, 3, 64, 64), dtype=torch.uint8), torch.randn(b, f, v, g, 3),
-            torch.rand(b, f), torch.randn(b, 9), torch.tensor([[2, 3, 0, 0], [4, 5, 6, 0]]))
+    out = m(
+        torch.randint(0, 255, (b, f, v, 3, 64, 64), dtype=torch.uint8),
+        torch.randn(b, f, v, g, 3),
+        torch.rand(b, f),
+        torch.randn(b, 9),
+        torch.tensor([[2, 3, 0, 0], [4, 5, 6, 0]]),
+    )
     assert out.shape == (2, 8) and torch.isfinite(out).all()
 
 
 def test_patch_points_of_a_camera_looking_down_at_a_table():
-    """A camera 1 m above a table top at z = 0.8 looking straight down: every patch's point lies on the table."""
+    """A camera 1 m above a table top at z = 0.8 looking straight down: every patch's point lies on the
+    table."""
     h = w = 128
     f = 0.5 * h / math.tan(math.radians(45) / 2)
     K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]])
@@ -111,29 +119,47 @@ def test_normalizer_and_vocab_round_trip():
     dt = rng.uniform(0.05, 1.0, 50)
     norm = Normalizer.fit(cmd, dt)
     back_cmd, back_dt = norm.decode(norm.encode(cmd, dt))
-    assert np.allclose(back_cmd[:, :6], np.clip(cmd[:, :6], -1, 1), atol=1e-5) and np.array_equal(back_cmd[:, 6], cmd[:, 6])
+    assert np.allclose(back_cmd[:, :6], np.clip(cmd[:, :6], -1, 1), atol=1e-5) and np.array_equal(
+        back_cmd[:, 6], cmd[:, 6]
+    )
     assert np.allclose(back_dt, dt, atol=1e-6)
     assert Normalizer.from_dict(json.loads(json.dumps(norm.to_dict()))) == norm
     vocab = Vocab.build(["pick up the black bowl", "put the bowl on the plate"])
     ids = vocab.encode("Pick up the red bowl", 6)
-    assert ids.tolist()[:4] == [vocab.words.index("pick") + 2, vocab.words.index("up") + 2,
-                                vocab.words.index("the") + 2, 1] and ids[-1] == 0  # unknown word 1, padding 0
+    assert (
+        ids.tolist()[:4]
+        == [vocab.words.index("pick") + 2, vocab.words.index("up") + 2, vocab.words.index("the") + 2, 1]
+        and ids[-1] == 0
+    )  # unknown word 1, padding 0
 
 
 def _eval_folder(root, name, suite, outcomes, fusion="attention"):
-    """A finished evaluation folder as `vla4d-model eval --out` writes it, with its checkpoint's policy.json."""
+    """A finished evaluation folder as `vla4d-model eval --out` writes it, with its checkpoint's
+    policy.json."""
     from dataclasses import asdict
 
     from vla4d_model.evaluate import RUN_FILE, Episode, summarize
 
     ckpt, out = root / f"policy_{name}", root / f"policy_{name}" / "eval"
     out.mkdir(parents=True)
-    (ckpt / "policy.json").write_text(json.dumps({"config": {**ModelConfig().__dict__, "fusion": fusion,
-                                                             "cameras": ["agentview", "wrist"]}}))
-    eps = [Episode(t, i, ok, 100 if ok else 220, 5.0 if ok else None, 40, 1.0) for (t, i), ok in outcomes.items()]
+    (ckpt / "policy.json").write_text(
+        json.dumps(
+            {"config": {**ModelConfig().__dict__, "fusion": fusion, "cameras": ["agentview", "wrist"]}}
+        )
+    )
+    eps = [
+        Episode(t, i, ok, 100 if ok else 220, 5.0 if ok else None, 40, 1.0) for (t, i), ok in outcomes.items()
+    ]
     (out / RUN_FILE).write_text(json.dumps({"suite": suite, "max_steps": None}))
-    (out / "results.json").write_text(json.dumps({"config": {"checkpoint": str(ckpt), "suite": suite},
-                                                  "summary": summarize(eps), "episodes": [asdict(e) for e in eps]}))
+    (out / "results.json").write_text(
+        json.dumps(
+            {
+                "config": {"checkpoint": str(ckpt), "suite": suite},
+                "summary": summarize(eps),
+                "episodes": [asdict(e) for e in eps],
+            }
+        )
+    )
     return out
 
 
@@ -154,15 +180,24 @@ def test_compare_pairs_episodes_and_tests_the_difference(tmp_path):
     assert [r["label"] for r in result["runs"]] == ["fusion=attention", "fusion=none"]
     assert [r["summary"]["overall"]["success_rate"] for r in result["runs"]] == [50.0, 20.0]
     pair = result["paired"][0]
-    assert (pair["both"], pair["neither"], pair["only fusion=attention"], pair["only fusion=none"]) == (4, 10, 6, 0)
-    assert pair["mcnemar_p"] == round(2 / 2**6, 4) and mcnemar_exact(0, 0) == 1.0 and mcnemar_exact(3, 3) == 1.0
+    assert (pair["both"], pair["neither"], pair["only fusion=attention"], pair["only fusion=none"]) == (
+        4,
+        10,
+        6,
+        0,
+    )
+    assert (
+        pair["mcnemar_p"] == round(2 / 2**6, 4) and mcnemar_exact(0, 0) == 1.0 and mcnemar_exact(3, 3) == 1.0
+    )
     res = CliRunner().invoke(app, ["compare", str(a), str(b), "--out", str(tmp_path / "cmp")])
     assert res.exit_code == 0, res.output
     assert "| fusion=none | 20.0 |" in res.output and "p = 0.0312" in res.output
     assert (tmp_path / "cmp" / "compare.png").stat().st_size > 1000
     # Runs of other episodes, of another suite, or without results are refused, naming the folder.
     fewer = _eval_folder(tmp_path, "c", "libero_spatial", {k: True for k in keys[:-1]})
-    with pytest.raises(CompareError, match=r"policy_c/eval: other episodes .*missing \(task, init\) \[\(1, 9\)\]"):
+    with pytest.raises(
+        CompareError, match=r"policy_c/eval: other episodes .*missing \(task, init\) \[\(1, 9\)\]"
+    ):
         compare([a, fewer])
     goal = _eval_folder(tmp_path, "d", "libero_goal", full)
     with pytest.raises(CompareError, match="policy_d/eval: suite 'libero_goal'"):
@@ -220,18 +255,36 @@ def test_train_learns_saves_and_reloads_deterministically(chunked, tmp_path):
     from vla4d_model.policy import Policy
     from vla4d_model.train import TrainConfig, train
 
-    cfg = TrainConfig(dataset=chunked, out=tmp_path / "a", model=ModelConfig(**SMALL), cache=tmp_path / "cache",
-                      steps=200, batch_size=8, lr=3e-3, warmup=5, val_episodes=1, val_every=100, threads=1,
-                      progress=False)
+    cfg = TrainConfig(
+        dataset=chunked,
+        out=tmp_path / "a",
+        model=ModelConfig(**SMALL),
+        cache=tmp_path / "cache",
+        steps=200,
+        batch_size=8,
+        lr=3e-3,
+        warmup=5,
+        val_episodes=1,
+        val_every=100,
+        threads=1,
+        progress=False,
+    )
     summary = train(cfg)
-    assert summary["episodes"] == {"train": 1, "val": 1} and summary["train_frames"] + summary["val_frames"] == 26
+    assert (
+        summary["episodes"] == {"train": 1, "val": 1}
+        and summary["train_frames"] + summary["val_frames"] == 26
+    )
     assert summary["final_loss"] < 0.6 * summary["first_loss"]  # it fits the training episode
     assert (tmp_path / "a" / "loss.png").stat().st_size > 1000 and summary["final_val"] is not None
     # The same dataset, config and seed: the same weights, byte for byte (the cache is reused).
     train(TrainConfig(**{**cfg.__dict__, "out": tmp_path / "b"}))
-    assert (tmp_path / "a" / "model.safetensors").read_bytes() == (tmp_path / "b" / "model.safetensors").read_bytes()
+    assert (tmp_path / "a" / "model.safetensors").read_bytes() == (
+        tmp_path / "b" / "model.safetensors"
+    ).read_bytes()
     record = json.loads((tmp_path / "a" / "policy.json").read_text())
-    assert record["provenance"]["observation_size"] == [128, 128] and record["config"]["fusion"] == "attention"
+    assert (
+        record["provenance"]["observation_size"] == [128, 128] and record["config"]["fusion"] == "attention"
+    )
     # A reloaded policy predicts what the trained one does.
     pol = Policy.load(tmp_path / "a")
     from vla4d_model.data import Samples
@@ -249,8 +302,10 @@ def test_train_learns_saves_and_reloads_deterministically(chunked, tmp_path):
 
 @pytest.mark.slow
 def test_interrupted_cache_build_resumes_to_the_same_arrays(chunked, tmp_path, monkeypatch):
-    """A feature-cache build killed mid-way leaves only a .partial folder and, rerun, decodes just the episodes
-    it had not written, ending with the same arrays as an uninterrupted build (and as one decoded by 2 workers),
+    """A feature-cache build killed mid-way leaves only a .partial folder and, rerun, decodes just the
+    episodes
+    it had not written, ending with the same arrays as an uninterrupted build (and as one decoded by 2
+    workers),
     and those arrays are what LeRobotDataset gives frame by frame."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -267,9 +322,14 @@ def test_interrupted_cache_build_resumes_to_the_same_arrays(chunked, tmp_path, m
     for i in (0, 13, 14, 25):  # first and last frames of both episodes (14 and 12 frames)
         item = ds[i]
         for c, cam in enumerate(cfg.cameras):
-            img, pts = data_mod.view_inputs(item[C.image_key(cam)].permute(1, 2, 0).numpy(),
-                                            item[C.depth_key(cam)][0].numpy(), item[C.intrinsics_key(cam)].numpy(),
-                                            item[C.extrinsics_key(cam)].numpy(), cfg.image_size, cfg.grid)
+            img, pts = data_mod.view_inputs(
+                item[C.image_key(cam)].permute(1, 2, 0).numpy(),
+                item[C.depth_key(cam)][0].numpy(),
+                item[C.intrinsics_key(cam)].numpy(),
+                item[C.extrinsics_key(cam)].numpy(),
+                cfg.image_size,
+                cfg.grid,
+            )
             assert np.array_equal(images[i, c], img) and np.array_equal(points[i, c], pts), (i, cam)
     assert np.array_equal(np.load(whole / "episode.npy"), [0] * 14 + [1] * 12)
     whole_ep = read_episode(ds, 1)  # every key of a whole-episode read is the frame-by-frame read, stacked
@@ -287,7 +347,9 @@ def test_interrupted_cache_build_resumes_to_the_same_arrays(chunked, tmp_path, m
 
     def counting(*args, **kwargs):
         calls[0] += 1
-        if calls[0] == 2 * 15 + 1:  # two views per frame: dies in frame 15 (episode 1), after the checkpoint at 14
+        if (
+            calls[0] == 2 * 15 + 1
+        ):  # two views per frame: dies in frame 15 (episode 1), after the checkpoint at 14
             raise KeyboardInterrupt
         return real(*args, **kwargs)
 
@@ -297,14 +359,18 @@ def test_interrupted_cache_build_resumes_to_the_same_arrays(chunked, tmp_path, m
     assert not (tmp_path / "cut").exists()
     record = json.loads((tmp_path / "cut.partial" / "progress.json").read_text())
     assert (record["episodes_done"], record["done"]) == (1, 14)
-    calls[0] = -10**6  # no more interruptions; count the resumed run's decodes
+    calls[0] = -(10**6)  # no more interruptions; count the resumed run's decodes
     data_mod.build_cache(chunked, tmp_path / "cut", cfg, progress=False)
     assert calls[0] + 10**6 == 2 * (26 - 14) and not (tmp_path / "cut.partial").exists()
     names = sorted(p.name for p in whole.iterdir())
     assert names == sorted(p.name for p in (tmp_path / "cut").iterdir()) and "progress.json" not in names
-    par = data_mod.build_cache(chunked, tmp_path / "par", cfg, workers=2, progress=False)  # 2 decoding processes
+    par = data_mod.build_cache(
+        chunked, tmp_path / "par", cfg, workers=2, progress=False
+    )  # 2 decoding processes
     for name in names:  # the arrays and meta.json (same dataset, same key), byte for byte
-        assert (whole / name).read_bytes() == (tmp_path / "cut" / name).read_bytes() == (par / name).read_bytes(), name
+        assert (
+            (whole / name).read_bytes() == (tmp_path / "cut" / name).read_bytes() == (par / name).read_bytes()
+        ), name
 
 
 @pytest.mark.slow
@@ -314,9 +380,21 @@ def test_interrupted_training_resumes_to_the_same_weights(chunked, tmp_path, mon
     from vla4d_model import train as train_mod
     from vla4d_model.train import STATE_FILE, TrainConfig, train
 
-    cfg = TrainConfig(dataset=chunked, out=tmp_path / "full", model=ModelConfig(**SMALL), cache=tmp_path / "cache",
-                      steps=30, batch_size=4, lr=3e-3, warmup=5, save_every=10, val_episodes=1, val_every=10,
-                      threads=1, progress=False)
+    cfg = TrainConfig(
+        dataset=chunked,
+        out=tmp_path / "full",
+        model=ModelConfig(**SMALL),
+        cache=tmp_path / "cache",
+        steps=30,
+        batch_size=4,
+        lr=3e-3,
+        warmup=5,
+        save_every=10,
+        val_episodes=1,
+        val_every=10,
+        threads=1,
+        progress=False,
+    )
     full = train(cfg)
     assert not (tmp_path / "full" / STATE_FILE).exists() and full["resumed_at_step"] == 0
 
@@ -335,11 +413,15 @@ def test_interrupted_training_resumes_to_the_same_weights(chunked, tmp_path, mon
     assert torch.load(tmp_path / "cut" / STATE_FILE, weights_only=False)["step"] == 20
     assert not (tmp_path / "cut" / "model.safetensors").exists()  # nothing that looks like a finished policy
     monkeypatch.setattr(train_mod, "action_loss", real)
-    with pytest.raises(ValueError, match=r"train_state\.pt: the saved state of another training run \(lr differ"):
+    with pytest.raises(
+        ValueError, match=r"train_state\.pt: the saved state of another training run \(lr differ"
+    ):
         train(TrainConfig(**{**cut.__dict__, "lr": 1e-3}))
     resumed = train(cut)
     assert resumed["resumed_at_step"] == 20 and not (tmp_path / "cut" / STATE_FILE).exists()
-    assert (tmp_path / "cut" / "model.safetensors").read_bytes() == (tmp_path / "full" / "model.safetensors").read_bytes()
+    assert (tmp_path / "cut" / "model.safetensors").read_bytes() == (
+        tmp_path / "full" / "model.safetensors"
+    ).read_bytes()
     logs = [json.loads((tmp_path / d / "train_log.json").read_text()) for d in ("full", "cut")]
     assert logs[0]["train"] == logs[1]["train"] and logs[0]["val"] == logs[1]["val"]
     # Done already: the same command again trains nothing and leaves the policy as it is.
@@ -351,7 +433,8 @@ def test_interrupted_training_resumes_to_the_same_weights(chunked, tmp_path, mon
 
 @pytest.mark.slow
 def test_closed_loop_episode_in_libero(chunked, tmp_path):
-    """A trained checkpoint acts in the real environment: LIBERO's protocol runs and reports SR and CT; a killed
+    """A trained checkpoint acts in the real environment: LIBERO's protocol runs and reports SR and CT; a
+    killed
     evaluation resumes from its episode log to the same results; 2 worker processes give the same episodes;
     an out folder of another run is refused."""
     import av
@@ -359,13 +442,33 @@ def test_closed_loop_episode_in_libero(chunked, tmp_path):
     from vla4d_model.evaluate import EPISODES_FILE, EvalConfig, evaluate
     from vla4d_model.train import TrainConfig, train
 
-    train(TrainConfig(dataset=chunked, out=tmp_path / "pol", model=ModelConfig(**SMALL), cache=tmp_path / "cache",
-                      steps=5, batch_size=4, threads=1, progress=False))
-    cfg = EvalConfig(checkpoint=tmp_path / "pol", suite="libero_spatial", tasks=(0,), episodes=2, max_steps=8,
-                     out=tmp_path / "eval", video=1, progress=False)
+    train(
+        TrainConfig(
+            dataset=chunked,
+            out=tmp_path / "pol",
+            model=ModelConfig(**SMALL),
+            cache=tmp_path / "cache",
+            steps=5,
+            batch_size=4,
+            threads=1,
+            progress=False,
+        )
+    )
+    cfg = EvalConfig(
+        checkpoint=tmp_path / "pol",
+        suite="libero_spatial",
+        tasks=(0,),
+        episodes=2,
+        max_steps=8,
+        out=tmp_path / "eval",
+        video=1,
+        progress=False,
+    )
     result = evaluate(cfg)
     ep, ep1 = result["episodes"]
-    assert (ep["task"], ep["init_state"], ep1["init_state"]) == (0, 0, 1) and 1 <= ep["queries"] <= ep["steps"] <= 8
+    assert (ep["task"], ep["init_state"], ep1["init_state"]) == (0, 0, 1) and 1 <= ep["queries"] <= ep[
+        "steps"
+    ] <= 8
     if not ep["success"]:
         assert ep["steps"] == 8 and ep["completion_time_s"] is None
     s = result["summary"]["overall"]
@@ -387,8 +490,9 @@ def test_closed_loop_episode_in_libero(chunked, tmp_path):
     log.write_text(first + "\n" + '{"task": 0, "init_st')
     again = evaluate(cfg)
     assert again["episodes"][0] == ep  # not rerun: even its wall time is the logged one
-    assert {k: v for k, v in again["episodes"][1].items() if k != "wall_s"} == \
-        {k: v for k, v in ep1.items() if k != "wall_s"}  # rerun, deterministic
+    assert {k: v for k, v in again["episodes"][1].items() if k != "wall_s"} == {
+        k: v for k, v in ep1.items() if k != "wall_s"
+    }  # rerun, deterministic
     assert again["summary"] == result["summary"] and len(log.read_text().splitlines()) == 2
     # Two worker processes (one episode each): the same episodes as one process.
     par = evaluate(EvalConfig(**{**cfg.__dict__, "out": tmp_path / "eval2", "video": 0, "workers": 2}))

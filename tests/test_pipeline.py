@@ -122,8 +122,11 @@ def test_uninterrupted_build_opens_validates_and_reports_drops(reference):
     assert ds[len(ds) - 1][C.TASK] == sim.get_task("libero_spatial", 1).language
     # Sidecars under their merged indices, pointing back at their shard and source demo.
     record = json.loads((out / C.EPISODE_META_FILE.format(index=3)).read_text())
-    assert (record["shard"], record[C.EP_SOURCE_DEMO], record["shard_episode_index"]) == (SHARD_IDS[2], "demo_0", 0)
-    assert (out / record[C.EP_MODEL_FILE]).is_file() and record[C.EP_MODEL_FILE].endswith("episode_000003.xml.gz")
+    got = (record["shard"], record[C.EP_SOURCE_DEMO], record["shard_episode_index"])
+    assert got == (SHARD_IDS[2], "demo_0", 0)
+    assert (out / record[C.EP_MODEL_FILE]).is_file() and record[C.EP_MODEL_FILE].endswith(
+        "episode_000003.xml.gz"
+    )
     report = json.loads((out / C.REPORT_FILE).read_text())
     assert [e["index"] for e in report["episodes"]] == [0, 1, 2, 3]
     (drop,) = report["dropped"]
@@ -134,19 +137,35 @@ def test_uninterrupted_build_opens_validates_and_reports_drops(reference):
     assert "workers" not in run["config"] and "wall_s" not in report  # nothing run-dependent in the dataset
     assert "gl_threads" not in run["config"]
     # One llvmpipe thread per rendering process by default (its workers set LP_NUM_THREADS before any GL).
-    markers = [json.loads(p.read_text()) for p in (out.parent / "ds.work" / "shards").glob(f"*/{build_plan.SHARD_MARKER}")]
+    markers = [
+        json.loads(p.read_text())
+        for p in (out.parent / "ds.work" / "shards").glob(f"*/{build_plan.SHARD_MARKER}")
+    ]
     assert len(markers) == 3 and {m["gl_threads"] for m in markers} == {"1"}
     # The manifest records the platform its workers rendered on: a process that imports vla4d_data first (as
     # they do) is kernel-pinned, where this pytest process, which loaded numpy before, may not be.
     assert [m["platform"] for m in markers] == [procs_util.worker_platform()] * 3
     assert json.loads((out.parent / "manifest.json").read_text())["platform"] == markers[0]["platform"]
-    info = subprocess.run([str(Path(sys.executable).parent / "lerobot-edit-dataset"), "--repo_id", "test/pipeline",
-                           "--root", str(out), "--operation.type", "info"], capture_output=True, text=True,
-                          check=False)
+    info = subprocess.run(
+        [
+            str(Path(sys.executable).parent / "lerobot-edit-dataset"),
+            "--repo_id",
+            "test/pipeline",
+            "--root",
+            str(out),
+            "--operation.type",
+            "info",
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     assert info.returncode == 0, info.stderr[-2000:]
     assert "Total episode: 4" in info.stdout and f"Total frame(Actual Count): {len(ds)}" in info.stdout
     manifest = out.parent / "manifest.json"
-    assert val.run(val.ValidateConfig(dataset=out, manifest=manifest, sample_frames=2)) == []  # hashes compared
+    assert (
+        val.run(val.ValidateConfig(dataset=out, manifest=manifest, sample_frames=2)) == []
+    )  # hashes compared
     tasks = json.loads(manifest.read_text())["tasks"]
     language = sim.get_task("libero_spatial", 0).language
     t0 = tasks[language]
@@ -163,9 +182,32 @@ def test_killed_build_with_two_workers_resumes_to_the_same_bytes(reference, demo
     """kill -9 after the first shard, rerun: only unfinished shards are redone, and with 2 workers (before
     and after the kill) the bytes equal those of the 1-worker reference."""
     out = tmp_path / "ds"
-    cmd = [sys.executable, "-m", "vla4d_data.cli", "build", "--input", str(demos), "--output", str(out),
-           "--suite", "libero_spatial", "--task", "1", "--task", "0", "--shard-size", "2", "--workers", "2",
-           "--repo-id", "test/pipeline", "--camera", "agentview", "--manifest-out", str(tmp_path / "m.json")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "vla4d_data.cli",
+        "build",
+        "--input",
+        str(demos),
+        "--output",
+        str(out),
+        "--suite",
+        "libero_spatial",
+        "--task",
+        "1",
+        "--task",
+        "0",
+        "--shard-size",
+        "2",
+        "--workers",
+        "2",
+        "--repo-id",
+        "test/pipeline",
+        "--camera",
+        "agentview",
+        "--manifest-out",
+        str(tmp_path / "m.json"),
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     markers = out.with_name("ds.work") / "shards"
     deadline = time.monotonic() + 240
@@ -239,19 +281,46 @@ def test_manifest_check_passes_on_a_rerun_and_fails_with_a_readable_diff(referen
     assert info.value.lines == [
         f"libero_spatial/0 '{language}': frames manifest {FRAMES[0] + 1}, regenerated {FRAMES[0]}"
     ]
-    cli = subprocess.run([sys.executable, "-m", "vla4d_data.cli", "build", "--input", str(demos), "--output", str(out),
-                          "--suite", "libero_spatial", "--task", "0", "--task", "1", "--shard-size", "2",
-                          "--repo-id", "test/pipeline", "--camera", "agentview", "--check-manifest", str(bad_path)],
-                         capture_output=True, text=True, check=False)
+    cli = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "vla4d_data.cli",
+            "build",
+            "--input",
+            str(demos),
+            "--output",
+            str(out),
+            "--suite",
+            "libero_spatial",
+            "--task",
+            "0",
+            "--task",
+            "1",
+            "--shard-size",
+            "2",
+            "--repo-id",
+            "test/pipeline",
+            "--camera",
+            "agentview",
+            "--check-manifest",
+            str(bad_path),
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     assert cli.returncode == 1
     assert "manifest check failed" in cli.stdout and f"frames manifest {FRAMES[0] + 1}" in cli.stdout
     # A hash made on another platform differs, and the diff says that the platform differs.
     other = json.loads(manifest.read_text())
     other["tasks"][language]["source_hash"] = "0" * 64
     other["platform"] = {**other["platform"], "cpu": "another CPU"}  # whatever this machine is
-    assert pipeline_manifest.diff(_cfg(demos, out), pipeline_manifest.task_entries(out, build_plan.plan(_cfg(demos, out))),
-                                  other)[-1].startswith("note: the manifest was made on another platform")
-    # A partial entry (frames and hashes not measured on the manifest's platform, null) is still checked on the
+    assert pipeline_manifest.diff(
+        _cfg(demos, out), pipeline_manifest.task_entries(out, build_plan.plan(_cfg(demos, out))), other
+    )[-1].startswith("note: the manifest was made on another platform")
+    # A partial entry (frames and hashes not measured on the manifest's platform, null) is still checked on
+    # the
     # rest, and counted.
     partial = json.loads(manifest.read_text())
     partial["tasks"][language].update(frames=None, content_hash=None, source_hash=None)
@@ -275,12 +344,19 @@ def test_manifest_check_passes_on_a_rerun_and_fails_with_a_readable_diff(referen
 
 
 def test_a_subset_is_checked_against_the_tasks_it_covers(reference, demos, tmp_path):
-    """One task of a two-task manifest: rendered from the reference's shards (merge only), compared on that task."""
+    """One task of a two-task manifest: rendered from the reference's shards (merge only), compared on that
+    task."""
     out, _ = reference
     manifest = out.parent / "manifest.json"
     language = {i: sim.get_task("libero_spatial", i).language for i in (0, 1)}
-    one = _cfg(demos, tmp_path / "ds", tasks=("0",), work_dir=out.parent / "ds.work", manifest_out=None,
-               check_manifest=manifest)
+    one = _cfg(
+        demos,
+        tmp_path / "ds",
+        tasks=("0",),
+        work_dir=out.parent / "ds.work",
+        manifest_out=None,
+        check_manifest=manifest,
+    )
     summary = pipeline.run(one)
     assert summary["shards_skipped"] == 2 and summary["shards_rendered"] == 0
     assert summary["manifest_check"] == "passed"
@@ -291,13 +367,37 @@ def test_a_subset_is_checked_against_the_tasks_it_covers(reference, demos, tmp_p
     # A task the run selects must be regenerated (here: task 1 selected, its entry missing).
     both = _cfg(demos, tmp_path / "ds", work_dir=out.parent / "ds.work", manifest_out=None)
     assert pipeline_manifest.diff(both, entries, want) == [
-        f"libero_spatial/1 '{language[1]}': in the manifest, not in the regeneration"]
+        f"libero_spatial/1 '{language[1]}': in the manifest, not in the regeneration"
+    ]
     # The CLI's default manifest goes beside the output, not over the checked-in manifests/dataset.json.
-    cli = subprocess.run([sys.executable, "-m", "vla4d_data.cli", "build", "--input", str(demos),
-                          "--output", str(tmp_path / "cli"), "--work-dir", str(out.parent / "ds.work"),
-                          "--suite", "libero_spatial", "--task", "0", "--shard-size", "2",
-                          "--repo-id", "test/pipeline", "--camera", "agentview"],
-                         capture_output=True, text=True, check=False, cwd=tmp_path)
+    cli = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "vla4d_data.cli",
+            "build",
+            "--input",
+            str(demos),
+            "--output",
+            str(tmp_path / "cli"),
+            "--work-dir",
+            str(out.parent / "ds.work"),
+            "--suite",
+            "libero_spatial",
+            "--task",
+            "0",
+            "--shard-size",
+            "2",
+            "--repo-id",
+            "test/pipeline",
+            "--camera",
+            "agentview",
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+        cwd=tmp_path,
+    )
     assert cli.returncode == 0, cli.stdout + cli.stderr
     written = json.loads((tmp_path / "cli.manifest.json").read_text())
     assert written["tasks"][language[0]]["content_hash"] == want["tasks"][language[0]]["content_hash"]
@@ -310,7 +410,9 @@ def test_status_counts_finished_shards_and_their_measured_cost(reference, demos,
     row = st["suites"]["libero_spatial"]
     assert st["output_complete"] and (row["shards"], row["shards_done"]) == (3, 3)
     assert row["frames_done"] == FRAMES[0] + FRAMES[1] and row["steps_left"] == 0
-    readable_steps = sum(n for specs in DEMOS.values() for n, _ in specs) - DEMOS[1][1][0]  # minus the NaN demo
+    readable_steps = (
+        sum(n for specs in DEMOS.values() for n, _ in specs) - DEMOS[1][1][0]
+    )  # minus the NaN demo
     assert row["steps_done"] == readable_steps
     assert row["cpu_s_done"] > 0 and row["cpu_s_left_estimate"] == 0 and st["cpu_s_per_step"] > 0
     assert st["short"] == {str(build_plan.demo_file_path(demos, sim.get_task("libero_spatial", 1))): 2}
@@ -325,17 +427,22 @@ def test_status_counts_finished_shards_and_their_measured_cost(reference, demos,
 
 
 def test_cost_left_uses_each_suites_measured_cost_and_the_pooled_one_for_others():
-    rows = {"libero_spatial": {"cpu_s_done": 270.0, "steps_timed": 1000, "steps_left": 100},
-            "libero_object": {"cpu_s_done": 170.0, "steps_timed": 1000, "steps_left": 1000},
-            "libero_goal": {"cpu_s_done": 0.0, "steps_timed": 0, "steps_left": 2000}}
-    assert build_plan.estimate_cost_left(rows) == pytest.approx(0.22)  # (270 + 170) / 2000 steps
+    rows = {
+        "libero_spatial": {"cpu_s_done": 270.0, "steps_timed": 1000, "steps_left": 100},
+        "libero_object": {"cpu_s_done": 170.0, "steps_timed": 1000, "steps_left": 1000},
+        "libero_goal": {"cpu_s_done": 0.0, "steps_timed": 0, "steps_left": 2000},
+    }
+    assert pipeline.estimate_cost_left(rows) == pytest.approx(0.22)  # (270 + 170) / 2000 steps
     assert [r["cpu_s_left_estimate"] for r in rows.values()] == [27.0, 170.0, 440.0]
     untimed = {"libero_10": {"cpu_s_done": 0.0, "steps_timed": 0, "steps_left": 10}}
-    assert build_plan.estimate_cost_left(untimed) is None and untimed["libero_10"]["cpu_s_left_estimate"] is None
+    assert (
+        pipeline.estimate_cost_left(untimed) is None and untimed["libero_10"]["cpu_s_left_estimate"] is None
+    )
 
 
 def test_two_level_merge_holds_the_same_episodes(reference, tmp_path):
-    """Merging in groups (what the full build does with its 200 shards) gives the one-level merge's episodes: rows
+    """Merging in groups (what the full build does with its 200 shards) gives the one-level merge's episodes:
+    rows
     and video packets (stream copies), byte for byte in the same files while no file fills up, and the same
     per-episode content when LeRobot's file size limit splits the videos at other places."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -356,13 +463,18 @@ def test_two_level_merge_holds_the_same_episodes(reference, tmp_path):
         x, y = a[i], b[i]
         assert x[C.TASK] == y[C.TASK] and int(x["episode_index"]) == int(y["episode_index"])
         assert all((x[k] == y[k]).all() for k in x if k.startswith("observation.images"))
-    # A tiny file size limit: LeRobot splits the videos into many files; the episodes are the same in both merges.
+    # A tiny file size limit: LeRobot splits the videos into many files; the episodes are the same in both
+    # merges.
     tiny = 1e-4
-    pipeline_merge.aggregate("test/pipeline", roots, tmp_path / "one_s", tmp_path / "s1", group=3,
-                             video_files_size_in_mb=tiny)
-    pipeline_merge.aggregate("test/pipeline", roots, tmp_path / "two_s", tmp_path / "s2", group=2,
-                             video_files_size_in_mb=tiny)
-    assert len(list((tmp_path / "two_s" / "videos").rglob("*.mp4"))) > len(list((out / "videos").rglob("*.mp4")))
+    pipeline_merge.aggregate(
+        "test/pipeline", roots, tmp_path / "one_s", tmp_path / "s1", group=3, video_files_size_in_mb=tiny
+    )
+    pipeline_merge.aggregate(
+        "test/pipeline", roots, tmp_path / "two_s", tmp_path / "s2", group=2, video_files_size_in_mb=tiny
+    )
+    assert len(list((tmp_path / "two_s" / "videos").rglob("*.mp4"))) > len(
+        list((out / "videos").rglob("*.mp4"))
+    )
     want = pipeline_manifest.episode_hashes(out)
     assert pipeline_manifest.episode_hashes(tmp_path / "one_s") == want
     assert pipeline_manifest.episode_hashes(tmp_path / "two_s") == want and len(want) == 4
@@ -370,6 +482,7 @@ def test_two_level_merge_holds_the_same_episodes(reference, tmp_path):
 
 def test_merge_group_size_follows_the_shards_video_size(tmp_path):
     """sqrt(200 MB / MB per source stream): 3 MB streams (the full build's 10-demo shards) -> groups of 8."""
+
     def shard(name: str, mb: float) -> Path:
         for key in ("observation.images.agentview", "observation.depth.agentview"):
             f = tmp_path / name / "videos" / key / "chunk-000" / "file-000.mp4"

@@ -17,16 +17,25 @@ RECORD = ("import os, json, vla4d_data; from vla4d_data.build.manifest import pl
 
 
 def _record(**env: str) -> dict:
-    clean = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_CORETYPE", "NPY_DISABLE_CPU_FEATURES")}
-    out = subprocess.run([sys.executable, "-W", "error", "-c", RECORD], env={**clean, **env}, capture_output=True,
-                         text=True, check=True)
+    clean = {
+        k: v for k, v in os.environ.items() if k not in ("OPENBLAS_CORETYPE", "NPY_DISABLE_CPU_FEATURES")
+    }
+    out = subprocess.run(
+        [sys.executable, "-W", "error", "-c", RECORD],
+        env={**clean, **env},
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     return json.loads(out.stdout)
 
 
 @pytest.mark.skipif(not has_avx2_fma(), reason="the pin applies to x86-64 CPUs with AVX2 and FMA")
 def test_importing_vla4d_data_pins_openblas_and_numpy_kernels():
     rec = _record()
-    assert rec["env"] == "Haswell"  # set for the workers it spawns, too (this machine may pick Haswell anyway)
+    assert (
+        rec["env"] == "Haswell"
+    )  # set for the workers it spawns, too (this machine may pick Haswell anyway)
     assert rec["openblas_core"] == "Haswell"
     assert rec["numpy_simd"] is not None and "AVX2" in rec["numpy_simd"]
     assert not any(f.startswith("AVX512") for f in rec["numpy_simd"])

@@ -400,7 +400,8 @@ def test_fps_above_control_rate_renders_physics_substeps(expert_demo_path, tmp_p
     for j in between:
         a, b = state20[index20[int(plan.steps[j])], :3], state20[index20[int(plan.steps[j]) + 1], :3]
         # between the two control-step positions (a 2 mm slack for the servo's curvature)
-        assert np.linalg.norm(state[j, :3] - a) + np.linalg.norm(b - state[j, :3]) <= np.linalg.norm(b - a) + 2e-3
+        detour = np.linalg.norm(state[j, :3] - a) + np.linalg.norm(b - state[j, :3])
+        assert detour <= np.linalg.norm(b - a) + 2e-3
 
 
 def _column(ds, key: str) -> np.ndarray:
@@ -416,12 +417,21 @@ def test_actions_replay_flags_or_drops_a_drifting_demo(expert_demo_path, tmp_pat
     states[1:, 1] += 0.02  # the recording drifts 2 cm from what its actions re-simulate to (qpos[0])
     task = sim.get_task("libero_spatial", 0)
     path = write_demo_file(tmp_path / f"{task.name}_demo.hdf5", task, [(actions, states, xml)])
-    common = {"inputs": (path,), "cameras": ("agentview",), "height": 64, "width": 64, "depth": False,
-              "replay": "actions", "progress": False}
+    common = {
+        "inputs": (path,),
+        "cameras": ("agentview",),
+        "height": 64,
+        "width": 64,
+        "depth": False,
+        "replay": "actions",
+        "progress": False,
+    }
     kept = run(RenderConfig(output=tmp_path / "kept", repo_id="test/kept", **common))
     assert kept.episodes_out == 1 and kept.replays_flagged == 1 and kept.episodes[0]["flagged"]
     assert abs(kept.episodes[0]["max_state_error"] - 0.02) < 1e-9
     with pytest.raises(RenderError, match="no episode was rendered") as info:
         run(RenderConfig(output=tmp_path / "strict", repo_id="test/strict", max_state_error=0.01, **common))
     (drop,) = info.value.report.dropped
-    assert drop["kind"] == "replay_diverged" and drop["step"] == 1 and "> max_state_error 0.01" in drop["reason"]
+    assert (
+        drop["kind"] == "replay_diverged" and drop["step"] == 1 and "> max_state_error 0.01" in drop["reason"]
+    )

@@ -29,7 +29,8 @@ def env():
 
 
 def _check(env: sim.LiberoSim) -> float:
-    """Renders the current state without and with the reflection; returns the fraction of RGB pixels changed."""
+    """Renders the current state without and with the reflection; returns the fraction of RGB pixels
+    changed."""
     flags = env._sim._render_context_offscreen.scn.flags
     assert flags[mujoco.mjtRndFlag.mjRND_REFLECTION] == 0  # applied to the (possibly rebuilt) context
     fast = env.render()

@@ -56,7 +56,9 @@ def test_object_origins_project_into_their_masks(scene, camera):
         if mask.sum() < 20 or not (0 <= u < w and 0 <= v < h):
             continue  # object (origin) not in view
         near = cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-        assert near[int(v), int(u)], f"{camera}: {name} origin projects to ({u:.1f}, {v:.1f}), outside its mask"
+        assert near[int(v), int(u)], (
+            f"{camera}: {name} origin projects to ({u:.1f}, {v:.1f}), outside its mask"
+        )
         checked.append(name)
     assert len(checked) >= (3 if camera == "agentview" else 1), checked
 
@@ -65,7 +67,9 @@ def test_object_origins_project_into_their_masks(scene, camera):
 def test_surface_depth_backprojects_to_its_height(scene, camera):
     frame = scene.render([camera])[camera]
     body, z_true = _surface(scene)
-    mask = cv2.erode((scene.segmentation(camera) == body).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    mask = cv2.erode((scene.segmentation(camera) == body).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(
+        bool
+    )
     pts = sim.backproject(frame.depth, frame.K, frame.T_world_cam)[mask]
     if scene.task.suite == "libero_spatial":  # keep the table's top face, not its front edge
         pts = pts[(np.abs(pts[:, 0]) < 0.48) & (np.abs(pts[:, 1]) < 0.58)]
@@ -81,8 +85,9 @@ def test_intrinsics_follow_image_size(scene):
     h, w = scene.config.height, scene.config.width
     K = scene.intrinsics("agentview")
     fovy = np.deg2rad(scene.model.cam_fovy[scene.model.camera("agentview").id])
-    np.testing.assert_allclose(K, [[0.5 * h / np.tan(fovy / 2), 0, w / 2], [0, 0.5 * h / np.tan(fovy / 2), h / 2],
-                                   [0, 0, 1]])
+    np.testing.assert_allclose(
+        K, [[0.5 * h / np.tan(fovy / 2), 0, w / 2], [0, 0.5 * h / np.tan(fovy / 2), h / 2], [0, 0, 1]]
+    )
     R = scene.extrinsics("wrist")[:3, :3]
     np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-9)
     assert np.linalg.det(R) == pytest.approx(1.0)
@@ -113,7 +118,12 @@ def test_images_are_upright(scene):
 def test_missing_gl_gives_an_error_naming_the_packages():
     env = {k: v for k, v in os.environ.items() if k not in ("VLA4D_GL_OK", "DISPLAY", "WAYLAND_DISPLAY")}
     env["MUJOCO_GL"] = "glx"  # no X server here: a real GL failure
-    code = "from vla4d_data import sim\ntry:\n    sim.select_gl_backend()\nexcept sim.SimError as e:\n    print(e)\n"
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120, check=False)
+    code = (
+        "from vla4d_data import sim\ntry:\n    sim.select_gl_backend()\nexcept sim.SimError as e:\n"
+        "    print(e)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120, check=False
+    )
     assert "no headless OpenGL backend works" in out.stdout, out.stdout + out.stderr
     assert "libegl1" in out.stdout and "libosmesa6" in out.stdout

@@ -1,4 +1,5 @@
-"""The 40 tasks: the manifest matches the installed LIBERO, every task builds offline, lookups fail clearly."""
+"""The 40 tasks: the manifest matches the installed LIBERO, every task builds offline, lookups fail
+clearly."""
 
 from __future__ import annotations
 
@@ -73,7 +74,9 @@ def test_demo_model_from_another_machine_is_relocated_to_local_assets():
         env.reset(seed=1)
         xml, state = env.model_xml(), env.get_state()
         foreign = xml.replace(str(sim.assets_dir()), "/home/alice/LIBERO/libero/libero/assets")
-        foreign = foreign.replace(str(sim.package_dir("robosuite")), "/opt/conda/lib/python3.8/site-packages/robosuite")
+        foreign = foreign.replace(
+            str(sim.package_dir("robosuite")), "/opt/conda/lib/python3.8/site-packages/robosuite"
+        )
         assert foreign != xml and "/home/alice/LIBERO" in foreign
         assert sim.relocate_assets(foreign) == xml
         env.reset_from_xml(foreign, state)

@@ -65,7 +65,9 @@ def test_missing_video_file(dataset, tmp_path):
     victim = next((ds / "videos").glob("observation.depth.wrist/*/*.mp4"))
     victim.unlink()
     problems = val.run(val.ValidateConfig(ds))
-    assert any("video file is missing" in str(p) and p.key == "observation.depth.wrist" for p in problems), problems
+    assert any("video file is missing" in str(p) and p.key == "observation.depth.wrist" for p in problems), (
+        problems
+    )
     result = CliRunner().invoke(app, ["validate", str(ds)])
     assert result.exit_code == 1 and "video file is missing" in result.output
 
@@ -84,14 +86,20 @@ def test_depth_declared_in_another_unit(dataset, tmp_path):
     info = json.loads(info_path.read_text())
     info["features"]["observation.depth.agentview"]["info"]["depth_unit"] = "mm"
     info_path.write_text(json.dumps(info))
-    assert "depth stored in 'mm', expected metres" in _messages(val.run(val.ValidateConfig(ds, sample_frames=0)))
+    assert "depth stored in 'mm', expected metres" in _messages(
+        val.run(val.ValidateConfig(ds, sample_frames=0))
+    )
 
 
 def test_depth_written_in_millimetres(demo_file, tmp_path):
     """A writer bug that passes millimetres where LeRobot expects metres: the values saturate the range."""
     cfg = RenderConfig(inputs=(demo_file,), output=tmp_path / "mm", progress=False)
-    with open_demo_file(demo_file) as f, sim.LiberoSim(sim.get_task("libero_spatial", 0),
-                                                        sim.SimConfig(height=cfg.height, width=cfg.width)) as env:
+    with (
+        open_demo_file(demo_file) as f,
+        sim.LiberoSim(
+            sim.get_task("libero_spatial", 0), sim.SimConfig(height=cfg.height, width=cfg.width)
+        ) as env,
+    ):
         ep = render_demo(env, f["demo_1"], cfg)
         task = f.language_instruction
     views = {c: dataclasses.replace(v, depth=v.depth * 1000.0) for c, v in ep.views.items()}
@@ -125,7 +133,9 @@ def test_preview_writes_video_and_contact_sheet(dataset, tmp_path):
     paths = run_preview(PreviewConfig(dataset=dataset, episode=1, out=tmp_path))
     with av.open(str(paths["video"])) as c:
         frames = sum(1 for _ in c.decode(video=0))
-    lengths = pq.read_table(next((dataset / "meta" / "episodes").glob("*/*.parquet"))).column("length").to_pylist()
+    lengths = (
+        pq.read_table(next((dataset / "meta" / "episodes").glob("*/*.parquet"))).column("length").to_pylist()
+    )
     assert frames == lengths[1] == 16 - 4  # the demo's 16 steps minus its no-ops (steps 0-2 and 15)
     sheet = np.asarray(Image.open(paths["sheet"]))
     assert sheet.shape[0] > 300 and sheet.std() > 10
@@ -137,7 +147,8 @@ def test_preview_writes_video_and_contact_sheet(dataset, tmp_path):
 
 def test_views_back_project_onto_each_other_unless_a_pose_is_off(dataset):
     """The point-cloud preview's number: the wrist camera's world points lie on the agentview's (median gap at
-    the pixel spacing, a few mm) with the stored matrices; with its pose 3 cm off along its optical axis, or in
+    the pixel spacing, a few mm) with the stored matrices; with its pose 3 cm off along its optical axis, or
+    in
     OpenGL's axes instead of OpenCV's, the gap says so."""
     ep = load_episode(dataset, 0)
     for t in (0, len(ep["state"]) - 1):
@@ -153,7 +164,9 @@ def test_unfinished_build_output_is_not_valid(dataset, tmp_path):
     ds = _copy(dataset, tmp_path)
     run_file = ds / "meta" / "vla4d" / "run.json"
     record = json.loads(run_file.read_text())
-    run_file.write_text(json.dumps(record | {"shards": ["libero_spatial-00-0000-0001"]}))  # as `vla4d build` writes
+    run_file.write_text(
+        json.dumps(record | {"shards": ["libero_spatial-00-0000-0001"]})
+    )  # as `vla4d build` writes
     msg = _messages(val.run(val.ValidateConfig(ds, sample_frames=0)))
     assert "COMPLETE" in msg and "not finished" in msg
     partial = ds.rename(tmp_path / "ds.partial")
@@ -164,7 +177,9 @@ def test_counts_against_a_manifest_and_unreadable_metadata_are_reported(dataset,
     meta = val.run(val.ValidateConfig(dataset, sample_frames=0))
     assert meta == []
     task = sim.get_task("libero_spatial", 0).language
-    lengths = [int(n) for n in pq.read_table(next((dataset / "meta" / "episodes").glob("*/*.parquet")))["length"]]
+    lengths = [
+        int(n) for n in pq.read_table(next((dataset / "meta" / "episodes").glob("*/*.parquet")))["length"]
+    ]
     right = tmp_path / "right.json"
     right.write_text(json.dumps({"tasks": {task: {"episodes": 2, "frames": sum(lengths)}}}))
     assert val.run(val.ValidateConfig(dataset, manifest=right, sample_frames=0)) == []
@@ -173,23 +188,37 @@ def test_counts_against_a_manifest_and_unreadable_metadata_are_reported(dataset,
     (p,) = val.run(val.ValidateConfig(dataset, manifest=wrong, sample_frames=0))
     assert p.where == str(wrong) and p.message == f"task '{task}': 2 episodes, manifest says 3"
     wider = tmp_path / "wider.json"  # the whole dataset's manifest against a download of one task
-    wider.write_text(json.dumps({"tasks": {task: {"episodes": 2, "frames": sum(lengths)},
-                                           "another task": {"episodes": 50, "frames": None}}}))
+    wider.write_text(
+        json.dumps(
+            {
+                "tasks": {
+                    task: {"episodes": 2, "frames": sum(lengths)},
+                    "another task": {"episodes": 50, "frames": None},
+                }
+            }
+        )
+    )
     (p,) = val.run(val.ValidateConfig(dataset, manifest=wider, sample_frames=0))
     assert p.message == "task 'another task': 0 episodes, manifest says 50"
     assert val.run(val.ValidateConfig(dataset, manifest=wider, sample_frames=0, held_tasks_only=True)) == []
-    result = CliRunner().invoke(app, ["validate", str(dataset), "--manifest", str(wider), "--held-tasks-only",
-                                      "--sample-frames", "0"])
+    result = CliRunner().invoke(
+        app, ["validate", str(dataset), "--manifest", str(wider), "--held-tasks-only", "--sample-frames", "0"]
+    )
     assert result.exit_code == 0, result.output
     assert "valid (1 of the manifest's 2 tasks compared" in " ".join(result.output.split())
     assert CliRunner().invoke(app, ["validate", str(dataset), "--held-tasks-only"]).exit_code == 2
     other = tmp_path / "other.json"  # a task the manifest does not list is reported, subset or not
     other.write_text(json.dumps({"tasks": {"another task": {"episodes": 50, "frames": 9000}}}))
     (p,) = val.run(val.ValidateConfig(dataset, manifest=other, sample_frames=0, held_tasks_only=True))
-    assert p.where == str(other) and p.message == f"task '{task}': 2 episodes in the dataset, not in the manifest"
+    assert (
+        p.where == str(other)
+        and p.message == f"task '{task}': 2 episodes in the dataset, not in the manifest"
+    )
     cut = tmp_path / "cut.json"
     cut.write_text(right.read_text()[:20])
-    (p,) = val.run(val.ValidateConfig(dataset, manifest=cut, sample_frames=0))  # reported, the rest still checked
+    (p,) = val.run(
+        val.ValidateConfig(dataset, manifest=cut, sample_frames=0)
+    )  # reported, the rest still checked
     assert p.where == str(cut) and p.message.startswith("not a readable manifest (invalid JSON")
     result = CliRunner().invoke(app, ["validate", str(dataset), "--manifest", str(cut)])
     assert result.exit_code == 1 and "cut.json" in result.output
@@ -238,4 +267,3 @@ def test_card_point_cloud_recipe_matches_backproject(dataset):
     K = item["observation.camera.agentview.intrinsics"].numpy().astype(np.float64).reshape(3, 3)
     T = item["observation.camera.agentview.extrinsics"].numpy().astype(np.float64).reshape(4, 4)
     np.testing.assert_allclose(ns["points"], sim.backproject(depth, K, T), atol=1e-9)
-

@@ -23,14 +23,25 @@ CameraOpt = Annotated[list[str] | None, typer.Option(help="Cameras (repeatable);
 HeightOpt = Annotated[int, typer.Option(help="Image height (px)")]
 WidthOpt = Annotated[int, typer.Option(help="Image width (px)")]
 FpsOpt = Annotated[
-    int, typer.Option(help="Frame rate: divides 20 Hz; above 20 (25 50 100 125 250 500) needs --replay actions")
+    int,
+    typer.Option(help="Frame rate: divides 20 Hz; above 20 (25 50 100 125 250 500) needs --replay actions"),
 ]
 ReplayOpt = Annotated[str, typer.Option(help="'states' (exact) or 'actions' (re-simulate, keep successes)")]
 DropNoopsOpt = Annotated[bool, typer.Option(help="Drop OpenVLA no-op steps")]
 DepthOpt = Annotated[bool, typer.Option(help="Also write metric depth videos")]
-MaxStateErrorOpt = Annotated[float | None, typer.Option(
-    help="--replay actions: drop demos whose state error exceeds this (default: keep, flag above 0.01)")]
-ReflectionOpt = Annotated[bool, typer.Option(help="Mirror reflections (off: ~2x faster in scenes with a stove, whose base mirrors the scene; depth same)")]
+MaxStateErrorOpt = Annotated[
+    float | None,
+    typer.Option(
+        help="--replay actions: drop demos whose state error exceeds this (default: keep, flag above 0.01)"
+    ),
+]
+ReflectionOpt = Annotated[
+    bool,
+    typer.Option(
+        help="Mirror reflections (off: ~2x faster in scenes with a stove, whose base mirrors the scene; "
+             "depth same)"
+    ),
+]
 
 
 def _fail(err: Exception) -> None:
@@ -63,8 +74,15 @@ def tasks(
     for col in ("suite", "#", "instruction", "scene", "init", "dim", "limit"):
         table.add_column(col)
     for r in rows:
-        table.add_row(r.suite, str(r.index), r.language, r.scene, str(r.init_states), str(r.state_dim),
-                      str(r.step_limit))
+        table.add_row(
+            r.suite,
+            str(r.index),
+            r.language,
+            r.scene,
+            str(r.init_states),
+            str(r.state_dim),
+            str(r.step_limit),
+        )
     console.print(table)
 
 
@@ -87,16 +105,26 @@ def run_snapshot(suite: str, task: str, out: Path, cfg: sim.SimConfig, init_stat
     with sim.LiberoSim(spec, cfg) as env:
         env.set_init_state(init_state)
         frames = env.render()
-    summary: dict = {"suite": spec.suite, "task": spec.name, "language": spec.language,
-                     "init_state": init_state, "image_convention": sim.IMAGE_CONVENTION,
-                     "depth_sample_offset": sim.DEPTH_SAMPLE_OFFSET, "cameras": {}, "versions": sim.versions()}
+    summary: dict = {
+        "suite": spec.suite,
+        "task": spec.name,
+        "language": spec.language,
+        "init_state": init_state,
+        "image_convention": sim.IMAGE_CONVENTION,
+        "depth_sample_offset": sim.DEPTH_SAMPLE_OFFSET,
+        "cameras": {},
+        "versions": sim.versions(),
+    }
     for cam, f in frames.items():
         Image.fromarray(f.rgb).save(out / f"{cam}_rgb.png")
         entry = {"rgb": f"{cam}_rgb.png", "K": f.K.tolist(), "T_world_cam": f.T_world_cam.tolist()}
         if f.depth is not None:
             Image.fromarray(depth_to_colour(f.depth)).save(out / f"{cam}_depth.png")
-            entry |= {"depth": f"{cam}_depth.png", "depth_min_m": float(f.depth.min()),
-                      "depth_max_m": float(f.depth.max())}
+            entry |= {
+                "depth": f"{cam}_depth.png",
+                "depth_min_m": float(f.depth.min()),
+                "depth_max_m": float(f.depth.max()),
+            }
         summary["cameras"][cam] = entry
     (out / "snapshot.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
@@ -114,14 +142,18 @@ def snapshot(
 ) -> None:
     """Write both views and a colour-mapped depth image of a task's init state as PNG."""
     try:
-        cfg = sim.SimConfig(cameras=tuple(camera) if camera else sim.DEFAULT_CAMERAS, height=height, width=width)
+        cfg = sim.SimConfig(
+            cameras=tuple(camera) if camera else sim.DEFAULT_CAMERAS, height=height, width=width
+        )
         summary = run_snapshot(suite, task, out, cfg, init_state)
     except (sim.SimError, ValueError, IndexError) as err:
         _fail(err)
-    console.print(f"[bold]{summary['task']}[/bold]  \"{summary['language']}\"")
+    console.print(f'[bold]{summary["task"]}[/bold]  "{summary["language"]}"')
     for cam, e in summary["cameras"].items():
-        console.print(f"  {cam}: {out / e['rgb']}  {out / e.get('depth', '')}  "
-                      f"depth {e.get('depth_min_m', 0):.3f}-{e.get('depth_max_m', 0):.3f} m")
+        console.print(
+            f"  {cam}: {out / e['rgb']}  {out / e.get('depth', '')}  "
+            f"depth {e.get('depth_min_m', 0):.3f}-{e.get('depth_max_m', 0):.3f} m"
+        )
 
 
 demos_app = typer.Typer(help="Scripted-expert demonstrations in LIBERO's HDF5 format.", no_args_is_help=True)
@@ -130,23 +162,34 @@ app.add_typer(demos_app, name="demos")
 
 @demos_app.command("generate")
 def demos_generate(
-    out: Annotated[Path, typer.Option(help="Output folder (<out>/<suite>/<task>_demo.hdf5)")] = Path("data/demos"),
+    out: Annotated[Path, typer.Option(help="Output folder (<out>/<suite>/<task>_demo.hdf5)")] = Path(
+        "data/demos"
+    ),
     suite: Annotated[list[str] | None, typer.Option(help="Suites (repeatable); default all four")] = None,
-    task: Annotated[list[str] | None, typer.Option(help="Task indices or names (repeatable); default all")] = None,
+    task: Annotated[
+        list[str] | None, typer.Option(help="Task indices or names (repeatable); default all")
+    ] = None,
     num: Annotated[int, typer.Option(help="Kept (successful) demos per task")] = 50,
     seed: Annotated[int, typer.Option(help="Base seed")] = 0,
     workers: Annotated[int, typer.Option(help="Worker processes (0 = one per core)")] = 0,
     max_attempts: Annotated[int | None, typer.Option(help="Attempts per task (default 2*num+10)")] = None,
 ) -> None:
-    """Generate demos with the scripted expert, in parallel, resumably; prints and writes a per-task report."""
+    """Generate demos with the scripted expert, in parallel, resumably; prints and writes a per-task
+    report."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     from vla4d_data.sources import demos  # lazy: fast CLI start
 
     try:
-        cfg = demos.DemosConfig(out=out, suites=tuple(suite) if suite else sim.SUITES,
-                                tasks=tuple(task) if task else (), num=num, seed=seed, workers=workers,
-                                max_attempts=max_attempts)
+        cfg = demos.DemosConfig(
+            out=out,
+            suites=tuple(suite) if suite else sim.SUITES,
+            tasks=tuple(task) if task else (),
+            num=num,
+            seed=seed,
+            workers=workers,
+            max_attempts=max_attempts,
+        )
         demos.select_tasks(cfg)
     except (ValueError, sim.SimError) as err:
         _fail(err)
@@ -156,7 +199,9 @@ def demos_generate(
 
         def on_event(kind: str, payload: dict) -> None:
             if kind == "start":
-                bars["tasks"] = progress.add_task("tasks", total=payload["tasks"], completed=payload["skipped"])
+                bars["tasks"] = progress.add_task(
+                    "tasks", total=payload["tasks"], completed=payload["skipped"]
+                )
                 bars["attempts"] = progress.add_task("attempts (kept)", total=payload["attempts_upper"])
             elif kind == "attempt" and payload["success"]:
                 progress.advance(bars["attempts"])
@@ -169,12 +214,22 @@ def demos_generate(
         table.add_column(col)
     for r in summary["tasks"]:
         lens = r["lengths"] or [0]
-        table.add_row(r["suite"], str(r["index"]), r["task"][:48], str(r["attempts"]), str(r["successes"]),
-                      f"{r['success_rate']:.0%}", f"{sum(lens) / len(lens):.0f}", str(max(lens)))
+        table.add_row(
+            r["suite"],
+            str(r["index"]),
+            r["task"][:48],
+            str(r["attempts"]),
+            str(r["successes"]),
+            f"{r['success_rate']:.0%}",
+            f"{sum(lens) / len(lens):.0f}",
+            str(max(lens)),
+        )
     console.print(table)
     for s, v in summary["suites"].items():
-        console.print(f"{s}: success {v['success_rate']:.1%} over {v['attempts']} attempts, "
-                      f"length mean {v['mean_length']} max {v['max_length']}")
+        console.print(
+            f"{s}: success {v['success_rate']:.1%} over {v['attempts']} attempts, "
+            f"length mean {v['mean_length']} max {v['max_length']}"
+        )
     if not summary["complete"]:
         console.print(f"[red]incomplete tasks (rerun to retry):[/red] {', '.join(summary['incomplete'])}")
         raise typer.Exit(code=1)
@@ -183,17 +238,25 @@ def demos_generate(
 @app.command()
 def validate(
     dataset: Annotated[Path, typer.Argument(help="Local LeRobot dataset root")],
-    manifest: Annotated[Path | None, typer.Option(help="JSON of expected per-task episode/frame counts")] = None,
+    manifest: Annotated[
+        Path | None, typer.Option(help="JSON of expected per-task episode/frame counts")
+    ] = None,
     sample_frames: Annotated[int, typer.Option(help="Frames decoded per episode (0 = skip decoding)")] = 3,
-    held_tasks_only: Annotated[bool, typer.Option(
-        help="Compare only the manifest's tasks that the dataset holds (checking one suite or a few tasks)")] = False,
+    held_tasks_only: Annotated[
+        bool,
+        typer.Option(
+            help="Compare only the manifest's tasks that the dataset holds (checking one suite or a few "
+                 "tasks)"
+        ),
+    ] = False,
 ) -> None:
     """Check schema, units, counts, videos, camera matrices, timestamps and dt labels; exit 1 on problems."""
     from vla4d_data.inspect import validate as val  # lazy: fast CLI start
 
     try:
-        cfg = val.ValidateConfig(dataset=dataset, manifest=manifest, sample_frames=sample_frames,
-                                 held_tasks_only=held_tasks_only)
+        cfg = val.ValidateConfig(
+            dataset=dataset, manifest=manifest, sample_frames=sample_frames, held_tasks_only=held_tasks_only
+        )
     except ValueError as err:  # bad options (negative --sample-frames, --held-tasks-only without --manifest)
         _fail(err)
     problems = val.run(cfg)
@@ -212,7 +275,8 @@ def preview(
     episode: Annotated[int, typer.Option(help="Episode index")] = 0,
     out: Annotated[Path, typer.Option(help="Output folder")] = Path("out/preview"),
 ) -> None:
-    """Write an MP4 of every view beside its depth, a PNG contact sheet with the end-effector path and, with depth,
+    """Write an MP4 of every view beside its depth, a PNG contact sheet with the end-effector path and, with
+    depth,
     a PNG of the views' depth back-projected into the world frame."""
     from vla4d_data.inspect import preview as pv  # lazy: fast CLI start
 
@@ -227,36 +291,59 @@ def preview(
 def push(
     dataset: Annotated[Path, typer.Argument(help="Local LeRobot dataset root (holds meta/info.json)")],
     repo_id: Annotated[str, typer.Argument(help="Dataset repo on the hub, namespace/name")],
-    endpoint: Annotated[str | None, typer.Option(help="Hub URL (default $HF_ENDPOINT, else huggingface.co)")] = None,
-    revision: Annotated[str | None, typer.Option(help="Branch to push to (created if missing); default main")] = None,
+    endpoint: Annotated[
+        str | None, typer.Option(help="Hub URL (default $HF_ENDPOINT, else huggingface.co)")
+    ] = None,
+    revision: Annotated[
+        str | None, typer.Option(help="Branch to push to (created if missing); default main")
+    ] = None,
     private: Annotated[bool, typer.Option(help="Create the repo private")] = False,
     license: Annotated[str, typer.Option(help="License id for the dataset card")] = "apache-2.0",
-    tag: Annotated[bool, typer.Option(help="Tag the commit with the LeRobot codebase version (main only)")] = True,
+    tag: Annotated[
+        bool, typer.Option(help="Tag the commit with the LeRobot codebase version (main only)")
+    ] = True,
     retries: Annotated[int, typer.Option(help="Attempts per hub step on connection errors / 5xx")] = 4,
-    files_per_commit: Annotated[int, typer.Option(help="Files per commit (the Hub wants < 100); meta/info.json "
-                                                       "and the card go in the last one")] = 75,
+    files_per_commit: Annotated[
+        int,
+        typer.Option(
+            help="Files per commit (the Hub wants < 100); meta/info.json and the card go in the last one"
+        ),
+    ] = 75,
 ) -> None:
     """Publish a dataset (and its generated card) to a Hugging Face Hub. Token: $HF_TOKEN or `hf auth login`.
     A push that stopped part way is resumed by running it again."""
     from vla4d_data.publish import hub  # lazy: fast CLI start
 
     try:
-        cfg = hub.PushConfig(dataset=dataset, repo_id=repo_id, endpoint=endpoint, revision=revision,
-                             private=private, license=license, tag_version=tag, retries=retries,
-                             files_per_commit=files_per_commit)
+        cfg = hub.PushConfig(
+            dataset=dataset,
+            repo_id=repo_id,
+            endpoint=endpoint,
+            revision=revision,
+            private=private,
+            license=license,
+            tag_version=tag,
+            retries=retries,
+            files_per_commit=files_per_commit,
+        )
         r = hub.push(cfg)
     except (hub.HubError, ValueError, OSError) as err:
         _fail(err)
-    console.print(f"pushed {r.files} files ({r.changed_bytes} bytes changed, {len(r.deleted)} deleted) to {r.url}"
-                  f" @ {r.revision} in {r.commits} commit(s), head {r.commit}" + (f", tag {r.tag}" if r.tag else ""),
-                  markup=False, highlight=False)
+    console.print(
+        f"pushed {r.files} files ({r.changed_bytes} bytes changed, {len(r.deleted)} deleted) to {r.url}"
+        f" @ {r.revision} in {r.commits} commit(s), head {r.commit}" + (f", tag {r.tag}" if r.tag else ""),
+        markup=False,
+        highlight=False,
+    )
 
 
 @app.command()
 def pull(
     repo_id: Annotated[str, typer.Argument(help="Dataset repo on the hub, namespace/name")],
     out: Annotated[Path, typer.Option(help="Folder to download into (new, or an earlier pull to resume)")],
-    endpoint: Annotated[str | None, typer.Option(help="Hub URL (default $HF_ENDPOINT, else huggingface.co)")] = None,
+    endpoint: Annotated[
+        str | None, typer.Option(help="Hub URL (default $HF_ENDPOINT, else huggingface.co)")
+    ] = None,
     revision: Annotated[str | None, typer.Option(help="Branch, tag or commit; default main")] = None,
     retries: Annotated[int, typer.Option(help="Attempts per hub step on connection errors / 5xx")] = 4,
 ) -> None:
@@ -264,30 +351,51 @@ def pull(
     from vla4d_data.publish import hub  # lazy: fast CLI start
 
     try:
-        r = hub.pull(hub.PullConfig(repo_id=repo_id, out=out, endpoint=endpoint, revision=revision, retries=retries))
+        r = hub.pull(
+            hub.PullConfig(repo_id=repo_id, out=out, endpoint=endpoint, revision=revision, retries=retries)
+        )
     except (hub.HubError, ValueError, OSError) as err:
         _fail(err)
-    console.print(f"pulled {r.files} files ({r.bytes} bytes, hashes verified) of {r.repo_id} @ {r.revision}"
-                  f" (commit {r.commit}) into {r.out}", markup=False, highlight=False)
+    console.print(
+        f"pulled {r.files} files ({r.bytes} bytes, hashes verified) of {r.repo_id} @ {r.revision}"
+        f" (commit {r.commit}) into {r.out}",
+        markup=False,
+        highlight=False,
+    )
     if r.behind_tag:
         console.print(f"warning: {r.behind_tag}", markup=False, highlight=False)
     if r.extra_files:
-        console.print(f"note: {len(r.extra_files)} local files are not in this commit (left by an earlier pull)",
-                      markup=False, highlight=False)
+        console.print(
+            f"note: {len(r.extra_files)} local files are not in this commit (left by an earlier pull)",
+            markup=False,
+            highlight=False,
+        )
 
 
-def _render_options(camera, height, width, fps, replay, drop_noops, max_state_error, depth, reflection) -> dict:
+def _render_options(
+    camera, height, width, fps, replay, drop_noops, max_state_error, depth, reflection
+) -> dict:
     """The render options `render` and `build` share, as RenderConfig / BuildConfig keyword arguments."""
-    return {"cameras": tuple(camera) if camera else sim.DEFAULT_CAMERAS, "height": height, "width": width,
-            "fps": fps, "replay": replay, "drop_noops": drop_noops, "max_state_error": max_state_error,
-            "depth": depth, "reflection": reflection}
+    return {
+        "cameras": tuple(camera) if camera else sim.DEFAULT_CAMERAS,
+        "height": height,
+        "width": width,
+        "fps": fps,
+        "replay": replay,
+        "drop_noops": drop_noops,
+        "max_state_error": max_state_error,
+        "depth": depth,
+        "reflection": reflection,
+    }
 
 
 @app.command()
 def render(
     inputs: Annotated[list[Path], typer.Argument(help="LIBERO *_demo.hdf5 files or folders holding them")],
     output: Annotated[Path, typer.Option(help="Dataset root to create (must not hold another dataset)")],
-    repo_id: Annotated[str, typer.Option(help="LeRobot repo id recorded in the dataset")] = "vla4d/libero_rendered",
+    repo_id: Annotated[
+        str, typer.Option(help="LeRobot repo id recorded in the dataset")
+    ] = "vla4d/libero_rendered",
     camera: CameraOpt = None,
     height: HeightOpt = 128,
     width: WidthOpt = 128,
@@ -306,16 +414,31 @@ def render(
     from vla4d_data.render.config import RenderConfig  # lazy: fast CLI start
 
     try:
-        cfg = RenderConfig(inputs=tuple(inputs), output=output, repo_id=repo_id, max_demos=max_demos,
-                           overwrite=overwrite, **_render_options(camera, height, width, fps, replay, drop_noops,
-                                                                  max_state_error, depth, reflection))
+        cfg = RenderConfig(
+            inputs=tuple(inputs),
+            output=output,
+            repo_id=repo_id,
+            max_demos=max_demos,
+            overwrite=overwrite,
+            **_render_options(
+                camera, height, width, fps, replay, drop_noops, max_state_error, depth, reflection
+            ),
+        )
         report = rd.run(cfg)
-    except (ValueError, NotImplementedError, FileNotFoundError, lerobot_io.OutputExistsError, sim.SimError) as err:
+    except (
+        ValueError,
+        NotImplementedError,
+        FileNotFoundError,
+        lerobot_io.OutputExistsError,
+        sim.SimError,
+    ) as err:
         _fail(err)
     except rd.RenderError as err:
         console.print(f"[yellow]{err.report.summary()}[/yellow]", highlight=False)
         for d in err.report.dropped:
-            console.print(f"  dropped {d['file']} {d['demo'] or ''} ({d['kind']}): {d['reason']}", markup=False)
+            console.print(
+                f"  dropped {d['file']} {d['demo'] or ''} ({d['kind']}): {d['reason']}", markup=False
+            )
         console.print(f"[red]error:[/red] {err}", highlight=False)
         raise typer.Exit(code=1) from None
     console.print(f"[green]{output}[/green]: {report.summary()}", highlight=False)
@@ -325,19 +448,35 @@ def render(
 
 @app.command()
 def build(
-    input: Annotated[Path, typer.Option(help="Folder of LIBERO files <suite>/<task>_demo.hdf5")] = Path("data/demos"),
+    input: Annotated[Path, typer.Option(help="Folder of LIBERO files <suite>/<task>_demo.hdf5")] = Path(
+        "data/demos"
+    ),
     output: Annotated[Path, typer.Option(help="Merged dataset root (built in <output>.partial)")] = Path(
-        "data/vla4d_libero"),
+        "data/vla4d_libero"
+    ),
     work_dir: Annotated[Path | None, typer.Option(help="Shards and markers (default <output>.work)")] = None,
     suite: Annotated[list[str] | None, typer.Option(help="Suites (repeatable); default all four")] = None,
-    task: Annotated[list[str] | None, typer.Option(help="Task indices or names (repeatable); default all")] = None,
-    demos_per_task: Annotated[int | None, typer.Option(help="First N demos of each file; default all")] = None,
+    task: Annotated[
+        list[str] | None, typer.Option(help="Task indices or names (repeatable); default all")
+    ] = None,
+    demos_per_task: Annotated[
+        int | None, typer.Option(help="First N demos of each file; default all")
+    ] = None,
     shard_size: Annotated[int, typer.Option(help="Demos per shard")] = 10,
-    workers: Annotated[int, typer.Option(help="Rendering processes (~2 GB and one core each); 0 = one per CPU")] = 0,
-    gl_threads: Annotated[int, typer.Option(
-        help="llvmpipe rasteriser threads per process (LP_NUM_THREADS; 0 = llvmpipe's default, one per CPU)")] = 1,
+    workers: Annotated[
+        int, typer.Option(help="Rendering processes (~2 GB and one core each); 0 = one per CPU")
+    ] = 0,
+    gl_threads: Annotated[
+        int,
+        typer.Option(
+            help="llvmpipe rasteriser threads per process (LP_NUM_THREADS; 0 = llvmpipe's default, one per "
+                 "CPU)"
+        ),
+    ] = 1,
     engine: Annotated[str, typer.Option(help="'local' (processes) or 'ray'")] = "local",
-    address: Annotated[str | None, typer.Option(help="Ray cluster address (default: a local instance)")] = None,
+    address: Annotated[
+        str | None, typer.Option(help="Ray cluster address (default: a local instance)")
+    ] = None,
     repo_id: Annotated[str, typer.Option(help="LeRobot repo id recorded in the dataset")] = "vla4d/libero",
     camera: CameraOpt = None,
     height: HeightOpt = 128,
@@ -348,18 +487,36 @@ def build(
     max_state_error: MaxStateErrorOpt = None,
     depth: DepthOpt = True,
     reflection: ReflectionOpt = True,
-    encoder_threads: Annotated[int, typer.Option(help="Threads per video encoder (pinned: byte-identical output)")] = 1,
-    overwrite: Annotated[bool, typer.Option(help="Replace a different dataset vla4d built at --output")] = False,
-    manifest_out: Annotated[Path | None, typer.Option(
-        help="Write the per-task manifest here [default: <output>.manifest.json, none with --check-manifest]")] = None,
-    check_manifest: Annotated[Path | None, typer.Option(help="Fail with a diff if the result differs from it")] = None,
+    encoder_threads: Annotated[
+        int, typer.Option(help="Threads per video encoder (pinned: byte-identical output)")
+    ] = 1,
+    overwrite: Annotated[
+        bool, typer.Option(help="Replace a different dataset vla4d built at --output")
+    ] = False,
+    manifest_out: Annotated[
+        Path | None,
+        typer.Option(
+            help="Write the per-task manifest here [default: <output>.manifest.json, none with "
+                 "--check-manifest]"
+        ),
+    ] = None,
+    check_manifest: Annotated[
+        Path | None, typer.Option(help="Fail with a diff if the result differs from it")
+    ] = None,
     scope: Annotated[str | None, typer.Option(help="What this run covers, stored in the manifest")] = None,
-    status: Annotated[bool, typer.Option(
-        "--status", help="Render nothing: show shards done per suite, their measured cost and the cost left")] = False,
+    status: Annotated[
+        bool,
+        typer.Option(
+            "--status",
+            help="Render nothing: show shards done per suite, their measured cost and the cost left",
+        ),
+    ] = False,
 ) -> None:
-    """Render LIBERO demos in resumable shards (local processes or Ray) and merge them into one LeRobot dataset.
+    """Render LIBERO demos in resumable shards (local processes or Ray) and merge them into one LeRobot
+    dataset.
 
-    A killed run resumes with only its unfinished shards; the result has the same bytes for any number of workers.
+    A killed run resumes with only its unfinished shards; the result has the same bytes for any number of
+    workers.
     Writes a per-task manifest (counts, content hashes); --check-manifest compares against a checked-in one.
     """
     from vla4d_data.build import pipeline as pl  # lazy: fast CLI start
@@ -368,36 +525,63 @@ def build(
     from vla4d_data.render import lerobot_io  # lazy: fast CLI start
 
     if manifest_out is None and check_manifest is None:
-        # Beside the output, never the checked-in manifests/dataset.json (only `make render` writes that one): a
+        # Beside the output, never the checked-in manifests/dataset.json (only `make render` writes that
+        # one): a
         # subset build must not replace the full run's manifest.
         manifest_out = output.with_name(output.name + ".manifest.json")
     try:
-        cfg = build_plan.BuildConfig(input=input, output=output, work_dir=work_dir, suites=tuple(suite) if suite else sim.SUITES,
-                             tasks=tuple(task or ()), demos_per_task=demos_per_task, shard_size=shard_size,
-                             workers=workers, gl_threads=gl_threads or None, engine=engine, address=address,
-                             repo_id=repo_id,
-                             **_render_options(camera, height, width, fps, replay, drop_noops, max_state_error, depth,
-                                               reflection),
-                             encoder_threads=encoder_threads, overwrite=overwrite, manifest_out=manifest_out,
-                             check_manifest=check_manifest, scope=scope)
+        cfg = build_plan.BuildConfig(
+            input=input,
+            output=output,
+            work_dir=work_dir,
+            suites=tuple(suite) if suite else sim.SUITES,
+            tasks=tuple(task or ()),
+            demos_per_task=demos_per_task,
+            shard_size=shard_size,
+            workers=workers,
+            gl_threads=gl_threads or None,
+            engine=engine,
+            address=address,
+            repo_id=repo_id,
+            **_render_options(
+                camera, height, width, fps, replay, drop_noops, max_state_error, depth, reflection
+            ),
+            encoder_threads=encoder_threads,
+            overwrite=overwrite,
+            manifest_out=manifest_out,
+            check_manifest=check_manifest,
+            scope=scope,
+        )
         if status:
             console.print(pl.format_status(pl.status(cfg)), markup=False, highlight=False)
             return
         summary = pl.run(cfg)
-    except (ValueError, NotImplementedError, FileNotFoundError, lerobot_io.OutputExistsError, sim.SimError) as err:
+    except (
+        ValueError,
+        NotImplementedError,
+        FileNotFoundError,
+        lerobot_io.OutputExistsError,
+        sim.SimError,
+    ) as err:
         _fail(err)
     except build_plan.BuildError as err:
         console.print(pl.format_summary(err.summary), markup=False, highlight=False)
         for sid, tb in err.summary.get("failures", {}).items():
-            console.print(f"shard {sid} failed: {tb.splitlines()[-1] if tb else ''}", markup=False, highlight=False)
+            console.print(
+                f"shard {sid} failed: {tb.splitlines()[-1] if tb else ''}", markup=False, highlight=False
+            )
         console.print(f"[red]error:[/red] {err}", highlight=False)
         raise typer.Exit(code=1) from None
     except ManifestMismatch as err:
         console.print(f"[red]manifest check failed:[/red] {err}", highlight=False)
         raise typer.Exit(code=1) from None
     console.print(pl.format_summary(summary), markup=False, highlight=False)
-    console.print(f"[green]{output}[/green]: complete" + (f"; manifest {summary['manifest']}" if "manifest" in summary
-                                                         else "") + _manifest_check_line(summary), highlight=False)
+    console.print(
+        f"[green]{output}[/green]: complete"
+        + (f"; manifest {summary['manifest']}" if "manifest" in summary else "")
+        + _manifest_check_line(summary),
+        highlight=False,
+    )
 
 
 manifest_app = typer.Typer(help="Per-task manifests of `vla4d build` outputs.", no_args_is_help=True)
@@ -408,16 +592,26 @@ app.add_typer(manifest_app, name="manifest")
 def manifest_combine(
     parts: Annotated[list[Path], typer.Argument(help="Manifests of builds of different tasks (vla4d build)")],
     out: Annotated[Path, typer.Option(help="Write the combined manifest here")],
-    base: Annotated[Path | None, typer.Option(
-        help="An older manifest whose entries are kept for the tasks no part covers (frames and hashes set to "
-             "null when it was made with other versions)")] = None,
-    scope: Annotated[str | None, typer.Option(help="What the combined manifest covers (default: a summary)")] = None,
+    base: Annotated[
+        Path | None,
+        typer.Option(
+            help="An older manifest whose entries are kept for the tasks no part covers (frames and hashes "
+                 "set to "
+            "null when it was made with other versions)"
+        ),
+    ] = None,
+    scope: Annotated[
+        str | None, typer.Option(help="What the combined manifest covers (default: a summary)")
+    ] = None,
 ) -> None:
     """One manifest from the builds of a dataset made in pieces (e.g. task by task into one --work-dir).
 
-    The parts must share config and versions; an entry measured on another machine than the combined manifest's
-    platform (the base's, else the first part's) records its own. `make render` writes the whole manifest itself;
-    this is for the checked-in manifest while a full build is still under way, or for datasets built as pieces.
+    The parts must share config and versions; an entry measured on another machine than the combined
+    manifest's
+    platform (the base's, else the first part's) records its own. `make render` writes the whole manifest
+    itself;
+    this is for the checked-in manifest while a full build is still under way, or for datasets built as
+    pieces.
     """
     from vla4d_data.build import manifest as pm  # lazy: fast CLI start
 
@@ -428,9 +622,11 @@ def manifest_combine(
     pm.write_json(combined, out)
     full = sum(map(pm.is_full, combined["tasks"].values()))
     t = combined["totals"]
-    console.print(f"[green]{out}[/green]: {t['tasks']} tasks ({full} with every field), {t['episodes']} episodes, "
-                  + (f"{t['frames']} frames" if t["frames"] is not None else "frames not known for every task"),
-                  highlight=False)
+    console.print(
+        f"[green]{out}[/green]: {t['tasks']} tasks ({full} with every field), {t['episodes']} episodes, "
+        + (f"{t['frames']} frames" if t["frames"] is not None else "frames not known for every task"),
+        highlight=False,
+    )
 
 
 def _manifest_check_line(summary: dict) -> str:
@@ -438,9 +634,11 @@ def _manifest_check_line(summary: dict) -> str:
         return ""
     outside = summary.get("manifest_tasks_outside_run", 0)
     partial = summary.get("manifest_tasks_partial", 0)
-    return (f", manifest check passed ({summary['manifest_tasks_checked']} task(s) compared"
-            + (f"; {partial} of them with fields missing in the manifest: the rest compared" if partial else "")
-            + (f"; {outside} task(s) of the manifest not in this run's selection)" if outside else ")"))
+    return (
+        f", manifest check passed ({summary['manifest_tasks_checked']} task(s) compared"
+        + (f"; {partial} of them with fields missing in the manifest: the rest compared" if partial else "")
+        + (f"; {outside} task(s) of the manifest not in this run's selection)" if outside else ")")
+    )
 
 
 def main() -> None:  # pragma: no cover

@@ -24,7 +24,8 @@ def die_with_parent(parent: int) -> None:
 
 
 def cpu_count() -> int:
-    """CPUs this process may run on (its affinity mask: what a container or ``taskset`` allows), at least 1."""
+    """CPUs this process may run on (its affinity mask: what a container or ``taskset`` allows), at least
+    1."""
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except (AttributeError, OSError):
@@ -32,7 +33,8 @@ def cpu_count() -> int:
 
 
 def set_gl_threads(threads: int | None) -> None:
-    """Sets Mesa llvmpipe's rasteriser threads (``LP_NUM_THREADS``) for GL contexts this process creates later.
+    """Sets Mesa llvmpipe's rasteriser threads (``LP_NUM_THREADS``) for GL contexts this process creates
+    later.
 
     Call it before the process's first GL context (llvmpipe reads it once). ``None`` leaves the environment
     (llvmpipe's default is one thread per CPU). Without llvmpipe (a GPU through EGL) it changes nothing.

@@ -1,4 +1,5 @@
-"""Provenance shared by every stage: versions that decide output bytes, the machine facts exact hashes depend on,
+"""Provenance shared by every stage: versions that decide output bytes, the machine facts exact hashes depend
+on,
 and a stable hash of JSON payloads."""
 
 from __future__ import annotations
@@ -24,7 +25,6 @@ def sha256_json(payload: Any) -> str:
 def package_versions() -> dict[str, str]:
     """Versions that decide rendered bytes (sim.versions() without the GL backend: EGL and OSMesa agree)."""
     return {k: v for k, v in sim.versions().items() if k != "MUJOCO_GL"}
-
 
 
 def platform_info() -> dict[str, Any]:

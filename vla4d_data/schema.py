@@ -32,7 +32,8 @@ OBS_STATE = f"{OBS}.state"
 OBS_JOINT_POS = f"{OBS}.joint_pos"  # (7,) float32 arm joint angles, radians
 # (1,) float64 in the parquet (LeRobot's reader returns float32): MuJoCo data.time of the frame's state, s
 OBS_SIM_TIME = f"{OBS}.sim_time"
-ACTION = "action"  # (7,) float32 OSC_POSE command as recorded (dx dy dz droll dpitch dyaw, gripper -1 open/+1 close)
+# (7,) float32 OSC_POSE command as recorded (dx dy dz droll dpitch dyaw, gripper -1 open/+1 close)
+ACTION = "action"
 TIMESTAMP = "timestamp"  # LeRobot's own: frame_index / fps, seconds (written by LeRobot, not by us)
 TASK = "task"  # LeRobot's task string = the demo's language instruction
 
@@ -101,7 +102,8 @@ EP_RENDER_CONFIG = "render_config"  # RenderConfig as a dict
 # ==================================================================================================
 # Keys and files that `annotate` adds to a LeRobot dataset (the dataset's own keys are above).
 #
-# Per-frame features (one value per frame, added to the data parquet files by `annotate.dataset.write_annotated`; the
+# Per-frame features (one value per frame, added to the data parquet files by
+# `annotate.dataset.write_annotated`; the
 # values are `annotate.chunking.labels.ChunkLabels`):
 #
 # * ``chunk.index`` int64: index of the frame's chunk within its episode (0, 1, ...).

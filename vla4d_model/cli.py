@@ -1,4 +1,5 @@
-"""``vla4d-model``: train the compact VLA-4D on a chunked dataset, evaluate it in closed loop in LIBERO, and compare
+"""``vla4d-model``: train the compact VLA-4D on a chunked dataset, evaluate it in closed loop in LIBERO, and
+compare
 evaluations (ablations)."""
 
 from __future__ import annotations
@@ -10,8 +11,10 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-app = typer.Typer(help="vla4d-model: the compact VLA-4D (train on a chunked vla4d dataset, evaluate in LIBERO).",
-                  no_args_is_help=True)
+app = typer.Typer(
+    help="vla4d-model: the compact VLA-4D (train on a chunked vla4d dataset, evaluate in LIBERO).",
+    no_args_is_help=True,
+)
 console = Console(soft_wrap=True)  # paths and tables stay on one line
 
 
@@ -24,21 +27,33 @@ def train(
     lr: Annotated[float, typer.Option(help="Peak learning rate (AdamW, cosine)")] = 3e-4,
     seed: Annotated[int, typer.Option(help="Seed of initialisation and sampling")] = 0,
     val_episodes: Annotated[int, typer.Option(help="Hold out N episodes for validation")] = 0,
-    val_pick: Annotated[str, typer.Option(help="last (the last N) or spread (evenly spaced over the dataset)")] = "last",
+    val_pick: Annotated[
+        str, typer.Option(help="last (the last N) or spread (evenly spaced over the dataset)")
+    ] = "last",
     image_size: Annotated[int, typer.Option(help="Encoder input size (px)")] = 64,
     width: Annotated[int, typer.Option(help="Token width")] = 128,
     layers: Annotated[int, typer.Option(help="Transformer layers")] = 4,
     history: Annotated[int, typer.Option(help="Frames per sample (1 = image, >1 = video)")] = 1,
-    fusion: Annotated[str, typer.Option(help="attention | concat | weight | none (no 4D cues)")] = "attention",
+    fusion: Annotated[
+        str, typer.Option(help="attention | concat | weight | none (no 4D cues)")
+    ] = "attention",
     spatial: Annotated[bool, typer.Option(help="Spatial embedding psi(p3D)")] = True,
     temporal: Annotated[bool, typer.Option(help="Temporal embedding psi(t)")] = True,
     proprio: Annotated[bool, typer.Option(help="Proprioception token")] = True,
     use_dt: Annotated[bool, typer.Option(help="Predict the action duration dt")] = True,
-    dt_label: Annotated[str, typer.Option(help="time_left (in the frame's chunk) or dt (the chunk's)")] = "time_left",
-    cache: Annotated[Path | None, typer.Option(help="Feature cache (default <dataset>.cache-<size>px)")] = None,
+    dt_label: Annotated[
+        str, typer.Option(help="time_left (in the frame's chunk) or dt (the chunk's)")
+    ] = "time_left",
+    cache: Annotated[
+        Path | None, typer.Option(help="Feature cache (default <dataset>.cache-<size>px)")
+    ] = None,
     threads: Annotated[int | None, typer.Option(help="torch CPU threads")] = None,
-    cache_workers: Annotated[int, typer.Option(help="Processes decoding the dataset into the feature cache")] = 0,
-    save_every: Annotated[int, typer.Option(help="Steps between resumable states (OUT/train_state.pt; 0: none)")] = 500,
+    cache_workers: Annotated[
+        int, typer.Option(help="Processes decoding the dataset into the feature cache")
+    ] = 0,
+    save_every: Annotated[
+        int, typer.Option(help="Steps between resumable states (OUT/train_state.pt; 0: none)")
+    ] = 500,
 ) -> None:
     """Train on a chunked dataset; writes model.safetensors, policy.json, train_log.json and loss.png.
 
@@ -49,18 +64,44 @@ def train(
     from vla4d_model.train import train as run  # lazy: fast CLI start
 
     try:
-        model = ModelConfig(image_size=image_size, width=width, layers=layers, history=history, fusion=fusion,
-                            spatial=spatial, temporal=temporal, proprio=proprio, use_dt=use_dt, dt_label=dt_label)
-        summary = run(TrainConfig(dataset=dataset, out=out, model=model, cache=cache, steps=steps,
-                                  batch_size=batch_size, lr=lr, seed=seed, val_episodes=val_episodes,
-                                  val_pick=val_pick, threads=threads, save_every=save_every,
-                                  cache_workers=cache_workers))
+        model = ModelConfig(
+            image_size=image_size,
+            width=width,
+            layers=layers,
+            history=history,
+            fusion=fusion,
+            spatial=spatial,
+            temporal=temporal,
+            proprio=proprio,
+            use_dt=use_dt,
+            dt_label=dt_label,
+        )
+        summary = run(
+            TrainConfig(
+                dataset=dataset,
+                out=out,
+                model=model,
+                cache=cache,
+                steps=steps,
+                batch_size=batch_size,
+                lr=lr,
+                seed=seed,
+                val_episodes=val_episodes,
+                val_pick=val_pick,
+                threads=threads,
+                save_every=save_every,
+                cache_workers=cache_workers,
+            )
+        )
     except (ValueError, DatasetError, FileNotFoundError) as err:
         console.print(f"[red]error:[/red] {err}", highlight=False)
         raise typer.Exit(code=2) from None
     console.print(json.dumps(summary, indent=1), markup=False, highlight=False)
-    console.print(f"[green]{out}[/green]: policy saved (loss {summary['first_loss']} -> {summary['final_loss']};"
-                  f" curve in {out / 'loss.png'})", highlight=False)
+    console.print(
+        f"[green]{out}[/green]: policy saved (loss {summary['first_loss']} -> {summary['final_loss']};"
+        f" curve in {out / 'loss.png'})",
+        highlight=False,
+    )
 
 
 @app.command("eval")
@@ -71,11 +112,17 @@ def evaluate(
     episodes: Annotated[int, typer.Option(help="Episodes per task (benchmark init states 0..N-1)")] = 10,
     max_steps: Annotated[int | None, typer.Option(help="Override the suite's step limit")] = None,
     max_hold: Annotated[int, typer.Option(help="Most control steps one action is held")] = 20,
-    out: Annotated[Path | None, typer.Option(help="Write results.{json,md,png} and the resume log episodes.jsonl "
-                                                  "here (a rerun into it resumes)")] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            help="Write results.{json,md,png} and the resume log episodes.jsonl "
+            "here (a rerun into it resumes)"
+        ),
+    ] = None,
     video: Annotated[int, typer.Option(help="Per task, write the first N episodes as MP4 to OUT/videos")] = 0,
-    workers: Annotated[int, typer.Option(help="Processes running episodes (0: one per CPU); results do not "
-                                              "depend on it")] = 1,
+    workers: Annotated[
+        int, typer.Option(help="Processes running episodes (0: one per CPU); results do not depend on it")
+    ] = 1,
 ) -> None:
     """Closed-loop evaluation in LIBERO: success rate and completion time per task."""
     from vla4d_data import sim  # lazy: fast CLI start
@@ -83,9 +130,19 @@ def evaluate(
     from vla4d_model.evaluate import evaluate as run  # lazy: fast CLI start
 
     try:
-        result = run(EvalConfig(checkpoint=checkpoint, suite=suite, tasks=tuple(task or ()), episodes=episodes,
-                                max_steps=max_steps, max_hold=max_hold, out=out, video=video,
-                                workers=workers))
+        result = run(
+            EvalConfig(
+                checkpoint=checkpoint,
+                suite=suite,
+                tasks=tuple(task or ()),
+                episodes=episodes,
+                max_steps=max_steps,
+                max_hold=max_hold,
+                out=out,
+                video=video,
+                workers=workers,
+            )
+        )
     except (ValueError, FileNotFoundError, IndexError, sim.SimError) as err:
         console.print(f"[red]error:[/red] {err}", highlight=False)
         raise typer.Exit(code=2) from None
@@ -94,8 +151,13 @@ def evaluate(
 
 @app.command("compare")
 def compare_runs(
-    runs: Annotated[list[Path], typer.Argument(help="Evaluation folders (vla4d-model eval --out) of the same "
-                                                    "episodes; the first is the reference")],
+    runs: Annotated[
+        list[Path],
+        typer.Argument(
+            help="Evaluation folders (vla4d-model eval --out) of the same "
+            "episodes; the first is the reference"
+        ),
+    ],
     out: Annotated[Path | None, typer.Option(help="Write compare.{json,md,png} here")] = None,
 ) -> None:
     """Ablation table: success rates side by side, and an exact McNemar test of each run against the first on
@@ -109,7 +171,9 @@ def compare_runs(
         raise typer.Exit(code=2) from None
     typer.echo(format_markdown(result))
     if out is not None:
-        console.print(f"[green]{write(result, out)}[/green]: compare.json, compare.md, compare.png", highlight=False)
+        console.print(
+            f"[green]{write(result, out)}[/green]: compare.json, compare.md, compare.png", highlight=False
+        )
 
 
 def main() -> None:  # pragma: no cover

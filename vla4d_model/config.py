@@ -1,8 +1,10 @@
-"""The compact VLA-4D's configuration: sizes, inputs and the paper's ablation switches, in one frozen dataclass.
+"""The compact VLA-4D's configuration: sizes, inputs and the paper's ablation switches, in one frozen
+dataclass.
 
 Every switch the paper ablates is a field (``docs/methods.md``): the spatial and temporal embeddings
 (``spatial``, ``temporal``), the fusion (``fusion``: ``attention`` as in the paper, ``concat``, ``weight``, or
-``none``: no 4D cues), actions with or without the duration ``dt`` (``use_dt``), and the inputs (``history`` > 1:
+``none``: no 4D cues), actions with or without the duration ``dt`` (``use_dt``), and the inputs (``history``
+> 1:
 video instead of a single image; ``proprio``).
 """
 
@@ -59,7 +61,9 @@ class ModelConfig:
         if self.dt_label not in ("time_left", "dt"):
             raise ValueError(f"dt_label must be 'time_left' or 'dt', got {self.dt_label!r}")
         if self.history < 1 or self.history_stride < 1:
-            raise ValueError(f"history and history_stride must be >= 1, got {self.history}, {self.history_stride}")
+            raise ValueError(
+                f"history and history_stride must be >= 1, got {self.history}, {self.history_stride}"
+            )
 
     @property
     def grid(self) -> int:

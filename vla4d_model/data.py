@@ -1,18 +1,24 @@
 """Training samples from a chunked vla4d dataset (``annotate chunk`` output), through LeRobot's reader.
 
 Decoding four videos per frame is far slower than a training step on a CPU, so the frames are decoded once,
-an episode at a time through ``lerobot.datasets.LeRobotDataset``'s reader (``vla4d_data.render.lerobot_io.read_episode``:
+an episode at a time through ``lerobot.datasets.LeRobotDataset``'s reader
+(``vla4d_data.render.lerobot_io.read_episode``:
 the values ``LeRobotDataset[i]`` gives, depth in metres, each video decoded in one pass per episode) and kept
 in a feature cache: per frame the resized images, the per-patch world points (:mod:`vla4d_model.features`),
 proprioception, time and the action targets. The cache is a folder of ``.npy`` arrays (memory-mapped at
-training time) written as ``<cache>.partial`` and renamed when complete; its ``meta.json`` records the dataset's
-fingerprint and the preprocessing, and a cache that does not match the dataset or the model's inputs is rebuilt
+training time) written as ``<cache>.partial`` and renamed when complete; its ``meta.json`` records the
+dataset's
+fingerprint and the preprocessing, and a cache that does not match the dataset or the model's inputs is
+rebuilt
 rather than used. A build that is killed resumes: after the first episode that ends ``PROGRESS_EVERY`` frames
-or more past the last checkpoint, the arrays are flushed and ``<cache>.partial/progress.json`` records how many
-episodes (and frames) are written, and the next build of the same dataset and preprocessing continues from there.
+or more past the last checkpoint, the arrays are flushed and ``<cache>.partial/progress.json`` records how
+many
+episodes (and frames) are written, and the next build of the same dataset and preprocessing continues from
+there.
 
 Targets per frame (VLA-4D's A = [dx, dtheta, grip, dt]): the spatial part and gripper are its chunk's command
-(``annotate.chunking.labels.chunk_actions``: the mean recorded delta over the chunk, the chunk's gripper command),
+(``annotate.chunking.labels.chunk_actions``: the mean recorded delta over the chunk, the chunk's gripper
+command),
 which held for the chunk's duration reproduces the chunk's motion; dt is the time left in the chunk
 (``chunk.time_left``, the default) or the chunk's whole duration (``chunk.dt``, ``ModelConfig.dt_label``).
 """
@@ -42,12 +48,18 @@ ARRAYS = ("images", "points", "state", "timestamp", "episode", "task", "command"
 
 
 class DatasetError(ValueError):
-    """The dataset cannot be used for training (missing keys, no chunk labels, ...); names the file and key."""
+    """The dataset cannot be used for training (missing keys, no chunk labels, ...); names the file and
+    key."""
 
 
 def _cache_key(root: Path, cfg: ModelConfig) -> dict[str, Any]:
-    return {"version": CACHE_VERSION, "dataset": dataset_fingerprint(root), "cameras": list(cfg.cameras),
-            "image_size": cfg.image_size, "grid": cfg.grid}
+    return {
+        "version": CACHE_VERSION,
+        "dataset": dataset_fingerprint(root),
+        "cameras": list(cfg.cameras),
+        "image_size": cfg.image_size,
+        "grid": cfg.grid,
+    }
 
 
 def _check_features(root: Path, info: dict, cfg: ModelConfig) -> None:
@@ -57,14 +69,18 @@ def _check_features(root: Path, info: dict, cfg: ModelConfig) -> None:
         need += [C.image_key(cam), C.depth_key(cam), C.intrinsics_key(cam), C.extrinsics_key(cam)]
     missing = [k for k in need if k not in feats]
     if missing:
-        hint = (" (no chunk labels: run `annotate chunk` on it first)" if any(k.startswith("chunk.") for k in missing)
-                else "")
+        hint = (
+            " (no chunk labels: run `annotate chunk` on it first)"
+            if any(k.startswith("chunk.") for k in missing)
+            else ""
+        )
         raise DatasetError(f"{root / 'meta' / 'info.json'}: missing feature(s) {', '.join(missing)}{hint}")
 
 
 class EpisodeFeatures(torch.utils.data.Dataset):
     """The cache's per-frame arrays of whole episodes of a LeRobot dataset, one item per episode (decoded with
-    ``lerobot_io.read_episode``); opens the dataset lazily, so that it can be sent to spawned loader workers."""
+    ``lerobot_io.read_episode``); opens the dataset lazily, so that it can be sent to spawned loader
+    workers."""
 
     def __init__(self, root: Path, cfg: ModelConfig, episodes: list[int]) -> None:
         self.root, self.cfg, self.episodes = root, cfg, episodes
@@ -84,7 +100,10 @@ class EpisodeFeatures(torch.utils.data.Dataset):
         fr = read_episode(self.ds, self.episodes[i])
         cams, s, g2 = self.cfg.cameras, self.cfg.image_size, self.cfg.grid**2
         n = fr[C.TIMESTAMP].shape[0]
-        images, points = np.zeros((n, len(cams), 3, s, s), np.uint8), np.zeros((n, len(cams), g2, 3), np.float32)
+        images, points = (
+            np.zeros((n, len(cams), 3, s, s), np.uint8),
+            np.zeros((n, len(cams), g2, 3), np.float32),
+        )
         for c, cam in enumerate(cams):
             rgb = fr[C.image_key(cam)]
             rgb = rgb if rgb.dtype == torch.uint8 else (rgb * 255).round().clamp(0, 255).to(torch.uint8)
@@ -93,19 +112,30 @@ class EpisodeFeatures(torch.utils.data.Dataset):
             intr, extr = fr[C.intrinsics_key(cam)].numpy(), fr[C.extrinsics_key(cam)].numpy()
             for t in range(n):
                 images[t, c], points[t, c] = view_inputs(rgb[t], depth[t], intr[t], extr[t], s, self.cfg.grid)
-        return {"images": images, "points": points, "state": fr[C.OBS_STATE].numpy(),
-                "timestamp": fr[C.TIMESTAMP].numpy(), "episode": fr["episode_index"].numpy(),
-                "task": fr["task_index"].numpy(), "action": fr[C.ACTION].numpy(), "start": fr[K.CHUNK_START].numpy(),
-                "time_left": fr[K.CHUNK_TIME_LEFT].numpy(), "chunk_dt": fr[K.CHUNK_DT].numpy(), "text": fr[C.TASK]}
+        return {
+            "images": images,
+            "points": points,
+            "state": fr[C.OBS_STATE].numpy(),
+            "timestamp": fr[C.TIMESTAMP].numpy(),
+            "episode": fr["episode_index"].numpy(),
+            "task": fr["task_index"].numpy(),
+            "action": fr[C.ACTION].numpy(),
+            "start": fr[K.CHUNK_START].numpy(),
+            "time_left": fr[K.CHUNK_TIME_LEFT].numpy(),
+            "chunk_dt": fr[K.CHUNK_DT].numpy(),
+            "text": fr[C.TASK],
+        }
 
 
 def _as_is(item: Any) -> Any:  # the loader's collate: keep the numpy arrays (module-level: spawn pickles it)
     return item
 
 
-def build_cache(root: str | Path, cache: str | Path, cfg: ModelConfig, workers: int = 0,
-                progress: bool = True) -> Path:
-    """Decodes every frame of the dataset at ``root`` once into the feature cache at ``cache`` (see module doc),
+def build_cache(
+    root: str | Path, cache: str | Path, cfg: ModelConfig, workers: int = 0, progress: bool = True
+) -> Path:
+    """Decodes every frame of the dataset at ``root`` once into the feature cache at ``cache`` (see module
+    doc),
     an episode at a time, in ``workers`` spawned processes (0: in this one; the same arrays either way).
 
     Returns the cache folder; a complete cache of the same dataset and preprocessing is reused as it is.
@@ -127,12 +157,28 @@ def build_cache(root: str | Path, cache: str | Path, cfg: ModelConfig, workers: 
         return cache
     partial = cache.with_name(cache.name + ".partial")
     lr_meta = LeRobotDatasetMetadata("vla4d/train", root=root)
-    n, n_eps, v, s, g2 = lr_meta.total_frames, lr_meta.total_episodes, len(cfg.cameras), cfg.image_size, cfg.grid**2
-    first = [int(lr_meta.episodes[e]["dataset_from_index"]) for e in range(n_eps)] + [n]  # per episode, and the end
-    shapes = {"images": ((n, v, 3, s, s), np.uint8), "points": ((n, v, g2, 3), np.float32),
-              "state": ((n, C.STATE_DIM), np.float32), "timestamp": ((n,), np.float32), "episode": ((n,), np.int64),
-              "task": ((n,), np.int64), "action": ((n, 7), np.float32), "start": ((n,), bool),
-              "time_left": ((n,), np.float32), "chunk_dt": ((n,), np.float32)}
+    n, n_eps, v, s, g2 = (
+        lr_meta.total_frames,
+        lr_meta.total_episodes,
+        len(cfg.cameras),
+        cfg.image_size,
+        cfg.grid**2,
+    )
+    first = [int(lr_meta.episodes[e]["dataset_from_index"]) for e in range(n_eps)] + [
+        n
+    ]  # per episode, and the end
+    shapes = {
+        "images": ((n, v, 3, s, s), np.uint8),
+        "points": ((n, v, g2, 3), np.float32),
+        "state": ((n, C.STATE_DIM), np.float32),
+        "timestamp": ((n,), np.float32),
+        "episode": ((n,), np.int64),
+        "task": ((n,), np.int64),
+        "action": ((n, 7), np.float32),
+        "start": ((n,), bool),
+        "time_left": ((n,), np.float32),
+        "chunk_dt": ((n,), np.float32),
+    }
     progress_file = partial / "progress.json"
     done_eps, tasks = 0, {}
     if progress_file.is_file():
@@ -143,22 +189,41 @@ def build_cache(root: str | Path, cache: str | Path, cfg: ModelConfig, workers: 
         if partial.exists():
             shutil.rmtree(partial)
         partial.mkdir(parents=True)
-    arr = {name: np.lib.format.open_memmap(partial / f"{name}.npy", "w+" if done_eps == 0 else "r+", dtype, shape)
-           for name, (shape, dtype) in shapes.items()}
+    arr = {
+        name: np.lib.format.open_memmap(
+            partial / f"{name}.npy", "w+" if done_eps == 0 else "r+", dtype, shape
+        )
+        for name, (shape, dtype) in shapes.items()
+    }
 
     def checkpoint(episodes: int) -> None:
         for a in arr.values():
             a.flush()
-        write_json(partial, progress_file.name, {"key": key, "frames": n, "done": first[episodes],
-                                                 "episodes_done": episodes, "tasks": tasks})
+        write_json(
+            partial,
+            progress_file.name,
+            {"key": key, "frames": n, "done": first[episodes], "episodes_done": episodes, "tasks": tasks},
+        )
 
     done = first[done_eps]
     todo = EpisodeFeatures(root, cfg, list(range(done_eps, n_eps)))
-    # spawn, not fork: this process already runs threads (torch, video decoders), and a forked child can deadlock
-    loader = torch.utils.data.DataLoader(todo, batch_size=None, shuffle=False, num_workers=workers,
-                                         collate_fn=_as_is, multiprocessing_context="spawn" if workers else None)
-    bar = tqdm(total=n, initial=done, unit="frame", disable=not progress,
-               desc=f"cache {root.name}" + (f" (resumed at {done})" if done else ""))
+    # spawn, not fork: this process already runs threads (torch, video decoders), and a forked child can
+    # deadlock
+    loader = torch.utils.data.DataLoader(
+        todo,
+        batch_size=None,
+        shuffle=False,
+        num_workers=workers,
+        collate_fn=_as_is,
+        multiprocessing_context="spawn" if workers else None,
+    )
+    bar = tqdm(
+        total=n,
+        initial=done,
+        unit="frame",
+        disable=not progress,
+        desc=f"cache {root.name}" + (f" (resumed at {done})" if done else ""),
+    )
     last = done
     for e, item in enumerate(loader, start=done_eps):
         lo = first[e]  # read_episode checked that its rows from there are the episode's frames
@@ -171,8 +236,10 @@ def build_cache(root: str | Path, cache: str | Path, cfg: ModelConfig, workers: 
             checkpoint(e + 1)
             last = hi
     bar.close()
-    small = {name: np.array(arr[name]) for name in ("state", "timestamp", "episode", "task", "action", "start",
-                                                      "time_left", "chunk_dt")}
+    small = {
+        name: np.array(arr[name])
+        for name in ("state", "timestamp", "episode", "task", "action", "start", "time_left", "chunk_dt")
+    }
     command = np.zeros((n, 7), np.float32)
     fps = float(info["fps"])
     for ep in np.unique(small["episode"]):
@@ -192,8 +259,15 @@ def build_cache(root: str | Path, cache: str | Path, cfg: ModelConfig, workers: 
     for name in ("action", "start"):  # only needed to build the commands
         (partial / f"{name}.npy").unlink()
     progress_file.unlink(missing_ok=True)
-    meta = {"key": key, "dataset": str(root), "frames": n, "fps": fps, "episodes": n_episodes,
-            "tasks": [tasks[k] for k in sorted(tasks)], "task_indices": sorted(tasks)}
+    meta = {
+        "key": key,
+        "dataset": str(root),
+        "frames": n,
+        "fps": fps,
+        "episodes": n_episodes,
+        "tasks": [tasks[k] for k in sorted(tasks)],
+        "task_indices": sorted(tasks),
+    }
     (partial / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")  # last: marks the cache complete
     if cache.exists():
         shutil.rmtree(cache)
@@ -202,6 +276,7 @@ def build_cache(root: str | Path, cache: str | Path, cfg: ModelConfig, workers: 
 
 
 # -- language ----------------------------------------------------------------------------------------
+
 
 def words_of(text: str) -> list[str]:
     return re.findall(r"[a-z0-9]+", text.lower())
@@ -228,9 +303,11 @@ class Vocab:
 
 # -- targets -----------------------------------------------------------------------------------------
 
+
 @dataclass(frozen=True)
 class Normalizer:
-    """Maps targets [cmd(6), grip, dt] to the model's scale and back: spatial per-dim mean/std, dt / dt_scale."""
+    """Maps targets [cmd(6), grip, dt] to the model's scale and back: spatial per-dim mean/std, dt /
+    dt_scale."""
 
     mean: tuple[float, ...]
     std: tuple[float, ...]
@@ -239,8 +316,11 @@ class Normalizer:
     @classmethod
     def fit(cls, command: np.ndarray, dt: np.ndarray) -> Normalizer:
         spatial = command[:, :6].astype(np.float64)
-        return cls(tuple(spatial.mean(0).round(8).tolist()), tuple(np.maximum(spatial.std(0), 1e-3).round(8).tolist()),
-                   float(np.round(max(float(dt.mean()), 1e-3), 8)))
+        return cls(
+            tuple(spatial.mean(0).round(8).tolist()),
+            tuple(np.maximum(spatial.std(0), 1e-3).round(8).tolist()),
+            float(np.round(max(float(dt.mean()), 1e-3), 8)),
+        )
 
     def encode(self, command: np.ndarray, dt: np.ndarray) -> np.ndarray:
         out = np.zeros((command.shape[0], 8), np.float32)
@@ -271,8 +351,14 @@ class Samples(torch.utils.data.Dataset):
     ``words`` (L,), ``target`` (8,) normalised. History frames before the episode's first are its first frame.
     """
 
-    def __init__(self, cache: str | Path, cfg: ModelConfig, vocab: Vocab, norm: Normalizer,
-                 episodes: list[int] | None = None) -> None:
+    def __init__(
+        self,
+        cache: str | Path,
+        cfg: ModelConfig,
+        vocab: Vocab,
+        norm: Normalizer,
+        episodes: list[int] | None = None,
+    ) -> None:
         cache = Path(cache)
         self.cfg, self.vocab, self.norm = cfg, vocab, norm
         self.meta = json.loads((cache / "meta.json").read_text())

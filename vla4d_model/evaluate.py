@@ -1,7 +1,8 @@
 """Closed-loop evaluation of a policy in the real LIBERO environments: success rate and completion time.
 
 LIBERO's protocol (``docs/methods.md``): per task, episodes start from the benchmark's fixed init
-states; ~10 no-op steps let the objects settle; then the policy runs up to the suite's step limit (spatial 220,
+states; ~10 no-op steps let the objects settle; then the policy runs up to the suite's step limit (spatial
+220,
 object 280, goal 300, libero_10 520 control steps at 20 Hz) and an episode succeeds when ``check_success()``
 holds after any step. Completion time (CT) is the simulated time from the policy's first step to success.
 
@@ -49,7 +50,7 @@ class EvalConfig:
     max_steps: int | None = None  # override the suite's step limit (e.g. for a quick check)
     max_hold: int = 20  # most control steps one action is held
     out: Path | None = None  # write results.json/.md/.png and episodes.jsonl (the resume log) here
-    video: int = 0  # per task, write the first N episodes as MP4 (agentview | wrist, every control step) to out
+    video: int = 0
     workers: int = 1  # processes running episodes (0: one per CPU)
     progress: bool = True
 
@@ -84,9 +85,17 @@ def _video_frame(frames: dict[str, sim.CameraFrame], caption: str) -> np.ndarray
     return np.concatenate([img, bar], axis=0)
 
 
-def run_episode(env: sim.LiberoSim, policy: Policy, task: sim.TaskSpec, init: int, limit: int,
-                max_hold: int, video: list[np.ndarray] | None = None) -> Episode:
-    """One closed-loop episode from benchmark init state ``init``. With ``video`` (a list), a frame is appended
+def run_episode(
+    env: sim.LiberoSim,
+    policy: Policy,
+    task: sim.TaskSpec,
+    init: int,
+    limit: int,
+    max_hold: int,
+    video: list[np.ndarray] | None = None,
+) -> Episode:
+    """One closed-loop episode from benchmark init state ``init``. With ``video`` (a list), a frame is
+    appended
     per control step; recording reuses those renders for the policy and does not change what it observes."""
     t0 = time.perf_counter()
     env.reset()
@@ -104,7 +113,9 @@ def run_episode(env: sim.LiberoSim, policy: Policy, task: sim.TaskSpec, init: in
     def look(caption: str) -> dict[str, sim.CameraFrame]:
         frames = env.render()
         if video is not None:
-            video.append(_video_frame(frames, f"task {task.index} init {init}  t={steps / FPS:.2f} s  {caption}"))
+            video.append(
+                _video_frame(frames, f"task {task.index} init {init}  t={steps / FPS:.2f} s  {caption}")
+            )
         return frames
 
     if video is not None:
@@ -128,8 +139,15 @@ def run_episode(env: sim.LiberoSim, policy: Policy, task: sim.TaskSpec, init: in
             if every_step and steps < limit:
                 policy.observe(now if now is not None else env.render(), steps / FPS)
                 observed_at = steps
-    return Episode(task.index, init, success, steps, round(steps / FPS, 3) if success else None, queries,
-                   round(time.perf_counter() - t0, 2))
+    return Episode(
+        task.index,
+        init,
+        success,
+        steps,
+        round(steps / FPS, 3) if success else None,
+        queries,
+        round(time.perf_counter() - t0, 2),
+    )
 
 
 def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
@@ -146,15 +164,20 @@ def summarize(episodes: list[Episode]) -> dict[str, Any]:
     def block(eps: list[Episode]) -> dict[str, Any]:
         ct = [e.completion_time_s for e in eps if e.success]
         k = sum(e.success for e in eps)
-        return {"episodes": len(eps), "success_rate": round(100.0 * k / len(eps), 2),
-                "success_rate_ci95": list(clopper_pearson(k, len(eps))),
-                "completion_time_s": round(float(np.mean(ct)), 3) if ct else None,
-                "queries_per_episode": round(float(np.mean([e.queries for e in eps])), 2)}
+        return {
+            "episodes": len(eps),
+            "success_rate": round(100.0 * k / len(eps), 2),
+            "success_rate_ci95": list(clopper_pearson(k, len(eps))),
+            "completion_time_s": round(float(np.mean(ct)), 3) if ct else None,
+            "queries_per_episode": round(float(np.mean([e.queries for e in eps])), 2),
+        }
 
     tasks = sorted({e.task for e in episodes})
     per_task = {str(t): block([e for e in episodes if e.task == t]) for t in tasks}
     overall = block(episodes)
-    overall["success_rate_mean_over_tasks"] = round(float(np.mean([b["success_rate"] for b in per_task.values()])), 2)
+    overall["success_rate_mean_over_tasks"] = round(
+        float(np.mean([b["success_rate"] for b in per_task.values()])), 2
+    )
     return {"overall": overall, "tasks": per_task}
 
 
@@ -167,8 +190,13 @@ def run_key(cfg: EvalConfig) -> dict[str, Any]:
     h = hashlib.sha256()
     for name in ("policy.json", "model.safetensors"):
         h.update((cfg.checkpoint / name).read_bytes())
-    return {"checkpoint_sha256": h.hexdigest(), "suite": cfg.suite, "max_steps": cfg.max_steps,
-            "max_hold": cfg.max_hold, "settle_steps": SETTLE_STEPS}
+    return {
+        "checkpoint_sha256": h.hexdigest(),
+        "suite": cfg.suite,
+        "max_steps": cfg.max_steps,
+        "max_hold": cfg.max_hold,
+        "settle_steps": SETTLE_STEPS,
+    }
 
 
 def load_done(out: Path, key: dict[str, Any]) -> dict[tuple[int, int], Episode]:
@@ -178,8 +206,10 @@ def load_done(out: Path, key: dict[str, Any]) -> dict[tuple[int, int], Episode]:
         old = json.loads(run_file.read_text())
         diff = differing_keys(key, old)
         if diff:
-            raise ValueError(f"{out}: holds the episodes of another evaluation ({run_file}: {', '.join(diff)} "
-                             f"differ); give another --out or delete that folder")
+            raise ValueError(
+                f"{out}: holds the episodes of another evaluation ({run_file}: {', '.join(diff)} "
+                f"differ); give another --out or delete that folder"
+            )
     elif log.exists():
         raise ValueError(f"{log}: episodes without {RUN_FILE}; give another --out or delete that folder")
     done: dict[tuple[int, int], Episode] = {}
@@ -220,16 +250,27 @@ class Runner:
         if self.task is None or self.task.index != task_index:
             self.close()
             self.task = sim.get_task(self.suite, task_index)
-            self.env = sim.LiberoSim(self.task, sim.SimConfig(cameras=self.policy.cfg.cameras, height=self.size[0],
-                                                              width=self.size[1]))
+            self.env = sim.LiberoSim(
+                self.task,
+                sim.SimConfig(cameras=self.policy.cfg.cameras, height=self.size[0], width=self.size[1]),
+            )
         video: list[np.ndarray] | None = [] if video_dir is not None else None
-        ep = run_episode(self.env, self.policy, self.task, init, self.max_steps or self.task.step_limit,
-                         self.max_hold, video)
+        ep = run_episode(
+            self.env,
+            self.policy,
+            self.task,
+            init,
+            self.max_steps or self.task.step_limit,
+            self.max_hold,
+            video,
+        )
         if video_dir is not None:
-
             video_dir.mkdir(parents=True, exist_ok=True)
-            write_mp4(video, video_dir / f"task{task_index}_init{init}_{'success' if ep.success else 'failure'}.mp4",
-                      FPS)
+            write_mp4(
+                video,
+                video_dir / f"task{task_index}_init{init}_{'success' if ep.success else 'failure'}.mp4",
+                FPS,
+            )
         return ep
 
     def close(self) -> None:
@@ -281,8 +322,10 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
         results[k] = ep
         if cfg.out is not None:
             _append(cfg.out / EPISODES_FILE, ep)
-        bar.set_postfix(success=f"{sum(e.success for e in results.values())}/{len(results)}",
-                        resumed=len(wanted) - len(todo))
+        bar.set_postfix(
+            success=f"{sum(e.success for e in results.values())}/{len(results)}",
+            resumed=len(wanted) - len(todo),
+        )
         bar.update(1)
 
     args = (cfg.checkpoint, cfg.suite, cfg.max_steps, cfg.max_hold)
@@ -298,9 +341,15 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                                 initargs=(os.getpid(), args)) as pool:
-            futures = {pool.submit(_run_in_worker, t, i, videos if i < cfg.video else None): (t, i) for t, i in todo}
+        with ProcessPoolExecutor(
+            max_workers=workers,
+            mp_context=mp.get_context("spawn"),
+            initializer=_init_worker,
+            initargs=(os.getpid(), args),
+        ) as pool:
+            futures = {
+                pool.submit(_run_in_worker, t, i, videos if i < cfg.video else None): (t, i) for t, i in todo
+            }
             try:
                 for fut in as_completed(futures):
                     finished(futures[fut], fut.result())
@@ -309,8 +358,11 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
                 raise
     bar.close()
     episodes = [results[k] for k in wanted]
-    result = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
-              "summary": summarize(episodes), "episodes": [asdict(e) for e in episodes]}
+    result = {
+        "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
+        "summary": summarize(episodes),
+        "episodes": [asdict(e) for e in episodes],
+    }
     if cfg.out is not None:
         (cfg.out / "results.json").write_text(json.dumps(result, indent=1) + "\n")
         (cfg.out / "results.md").write_text(format_markdown(result))
@@ -320,14 +372,22 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
 
 def format_markdown(result: dict[str, Any]) -> str:
     s = result["summary"]
-    lines = [f"# Closed-loop evaluation: {result['config']['checkpoint']} on {result['config']['suite']}", "",
-             "| task | episodes | success rate (%) | 95% interval (%) | completion time (s) | policy calls / episode |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        f"# Closed-loop evaluation: {result['config']['checkpoint']} on {result['config']['suite']}",
+        "",
+        (
+            "| task | episodes | success rate (%) | 95% interval (%) | completion time (s) | policy calls / "
+            "episode |"
+        ),
+        "|---|---|---|---|---|---|",
+    ]
     rows = [*s["tasks"].items(), ("all", s["overall"])]
     for t, b in rows:
         lo, hi = b["success_rate_ci95"]
-        lines.append(f"| {t} | {b['episodes']} | {b['success_rate']} | {lo}-{hi} | {b['completion_time_s']} | "
-                     f"{b['queries_per_episode']} |")
+        lines.append(
+            f"| {t} | {b['episodes']} | {b['success_rate']} | {lo}-{hi} | {b['completion_time_s']} | "
+            f"{b['queries_per_episode']} |"
+        )
     return "\n".join(lines) + "\n"
 
 

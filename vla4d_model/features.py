@@ -23,7 +23,9 @@ def resize_image(rgb: np.ndarray, size: int) -> np.ndarray:
     """(H, W, 3) uint8 -> (3, size, size) uint8 (area interpolation, deterministic)."""
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise ValueError(f"expected an (H, W, 3) uint8 image, got {rgb.shape} {rgb.dtype}")
-    out = rgb if rgb.shape[:2] == (size, size) else cv2.resize(rgb, (size, size), interpolation=cv2.INTER_AREA)
+    out = (
+        rgb if rgb.shape[:2] == (size, size) else cv2.resize(rgb, (size, size), interpolation=cv2.INTER_AREA)
+    )
     return np.ascontiguousarray(out.transpose(2, 0, 1))
 
 
@@ -35,14 +37,18 @@ def patch_points(depth: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray, grid
     h, w = depth.shape
     if h % grid or w % grid:
         raise ValueError(f"depth image {h}x{w} does not split into a {grid}x{grid} grid of patches")
-    pts = backproject(depth, np.asarray(K, dtype=np.float64).reshape(3, 3),
-                      np.asarray(T_world_cam, dtype=np.float64).reshape(4, 4))
+    pts = backproject(
+        depth,
+        np.asarray(K, dtype=np.float64).reshape(3, 3),
+        np.asarray(T_world_cam, dtype=np.float64).reshape(4, 4),
+    )
     pts = np.clip(pts, POINT_LOW, POINT_HIGH)
     pooled = pts.reshape(grid, h // grid, grid, w // grid, 3).mean(axis=(1, 3))
     return pooled.reshape(grid * grid, 3).astype(np.float32)
 
 
-def view_inputs(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray, image_size: int,
-                grid: int) -> tuple[np.ndarray, np.ndarray]:
+def view_inputs(
+    rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray, image_size: int, grid: int
+) -> tuple[np.ndarray, np.ndarray]:
     """One view's (image (3, S, S) uint8, points (grid^2, 3) float32)."""
     return resize_image(rgb, image_size), patch_points(depth, K, T_world_cam, grid)

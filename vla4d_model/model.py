@@ -1,5 +1,6 @@
 """A compact VLA-4D: visual tokens that know where (3D points) and when (time) they are, fused into a small
-transformer over [visual, proprio, language] tokens, and an action head for A = [dx(3), dtheta(3), grip(1), dt(1)].
+transformer over [visual, proprio, language] tokens, and an action head for A = [dx(3), dtheta(3), grip(1),
+dt(1)].
 
 The pieces follow the paper (``docs/methods.md``), scaled down to train on a CPU:
 
@@ -95,8 +96,10 @@ class PatchEncoder(nn.Module):
         c = max(cfg.width // 4, 16)
         k = cfg.patch // 4
         self.net = nn.Sequential(
-            nn.Conv2d(3, c, 3, stride=2, padding=1), nn.GELU(),
-            nn.Conv2d(c, 2 * c, 3, stride=2, padding=1), nn.GELU(),
+            nn.Conv2d(3, c, 3, stride=2, padding=1),
+            nn.GELU(),
+            nn.Conv2d(c, 2 * c, 3, stride=2, padding=1),
+            nn.GELU(),
             nn.Conv2d(2 * c, cfg.width, k, stride=k),
         )
 
@@ -130,16 +133,29 @@ class VLA4D(nn.Module):
         self.word_pos = nn.Parameter(torch.zeros(1, cfg.max_words, w))
         self.query = nn.Parameter(torch.zeros(1, 1, w))
         self.type_emb = nn.Parameter(torch.zeros(4, w))  # visual, proprio, language, query
-        layer = nn.TransformerEncoderLayer(w, cfg.heads, dim_feedforward=4 * w, dropout=cfg.dropout,
-                                           activation="gelu", batch_first=True, norm_first=True)
+        layer = nn.TransformerEncoderLayer(
+            w,
+            cfg.heads,
+            dim_feedforward=4 * w,
+            dropout=cfg.dropout,
+            activation="gelu",
+            batch_first=True,
+            norm_first=True,
+        )
         self.transformer = nn.TransformerEncoder(layer, cfg.layers, enable_nested_tensor=False)
         self.norm = nn.LayerNorm(w)
         self.head = nn.Sequential(nn.Linear(w, w), nn.GELU(), nn.Linear(w, OUT_DIM))
         for p in (self.patch_pos, self.frame_pos, self.word_pos, self.query, self.type_emb):
             nn.init.normal_(p, std=0.02)
 
-    def forward(self, images: torch.Tensor, points: torch.Tensor, times: torch.Tensor, state: torch.Tensor,
-                words: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self,
+        images: torch.Tensor,
+        points: torch.Tensor,
+        times: torch.Tensor,
+        state: torch.Tensor,
+        words: torch.Tensor,
+    ) -> torch.Tensor:
         b, f, v = images.shape[:3]
         cfg = self.cfg
         g2 = cfg.grid**2
@@ -157,13 +173,14 @@ class VLA4D(nn.Module):
         tokens.append(self.query.expand(b, 1, cfg.width) + self.type_emb[3])
         x = torch.cat(tokens, dim=1)
         pad = torch.zeros(x.shape[:2], dtype=torch.bool, device=x.device)
-        pad[:, x.shape[1] - 1 - n_words: x.shape[1] - 1] = words == 0  # padding words are not attended to
+        pad[:, x.shape[1] - 1 - n_words : x.shape[1] - 1] = words == 0  # padding words are not attended to
         x = self.transformer(x, src_key_padding_mask=pad)
         return self.head(self.norm(x[:, -1]))
 
 
 def action_loss(pred: torch.Tensor, target: torch.Tensor, use_dt: bool = True) -> dict[str, torch.Tensor]:
-    """L1 on each of dx, dtheta, grip and (with ``use_dt``) dt, on normalised values; ``total`` is their sum."""
+    """L1 on each of dx, dtheta, grip and (with ``use_dt``) dt, on normalised values; ``total`` is their
+    sum."""
     parts = {
         "dx": (pred[:, 0:3] - target[:, 0:3]).abs().mean(),
         "dtheta": (pred[:, 3:6] - target[:, 3:6]).abs().mean(),

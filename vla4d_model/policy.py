@@ -42,8 +42,12 @@ class Policy:
         folder.mkdir(parents=True, exist_ok=True)
         state = {k: v.detach().contiguous() for k, v in self.model.state_dict().items()}
         save_file(state, str(folder / WEIGHTS_FILE))
-        record = {"config": self.cfg.to_dict(), "vocab": list(self.vocab.words), "normalizer": self.norm.to_dict(),
-                  "provenance": self.provenance}
+        record = {
+            "config": self.cfg.to_dict(),
+            "vocab": list(self.vocab.words),
+            "normalizer": self.norm.to_dict(),
+            "provenance": self.provenance,
+        }
         (folder / POLICY_FILE).write_text(json.dumps(record, indent=1, sort_keys=True) + "\n")
         return folder
 
@@ -53,11 +57,17 @@ class Policy:
 
         folder = Path(folder)
         if not (folder / POLICY_FILE).is_file() or not (folder / WEIGHTS_FILE).is_file():
-            raise FileNotFoundError(f"{folder} is not a vla4d policy checkpoint ({POLICY_FILE} and {WEIGHTS_FILE})")
+            raise FileNotFoundError(
+                f"{folder} is not a vla4d policy checkpoint ({POLICY_FILE} and {WEIGHTS_FILE})"
+            )
         record = json.loads((folder / POLICY_FILE).read_text())
         cfg = ModelConfig.from_dict(record["config"])
-        policy = cls(cfg, Vocab(tuple(record["vocab"])), Normalizer.from_dict(record["normalizer"]),
-                     provenance=record.get("provenance", {}))
+        policy = cls(
+            cfg,
+            Vocab(tuple(record["vocab"])),
+            Normalizer.from_dict(record["normalizer"]),
+            provenance=record.get("provenance", {}),
+        )
         policy.model.load_state_dict(load_file(str(folder / WEIGHTS_FILE)))
         policy.model.eval()
         return policy
@@ -68,7 +78,8 @@ class Policy:
         self._frames.clear()
 
     def observe(self, frames: dict[str, Any], time_s: float) -> None:
-        """Adds one observation: ``frames`` maps camera -> object with rgb, depth, K, T_world_cam (sim.CameraFrame)."""
+        """Adds one observation: ``frames`` maps camera -> object with rgb, depth, K, T_world_cam
+        (sim.CameraFrame)."""
         imgs, pts = [], []
         for cam in self.cfg.cameras:
             f = frames[cam]
@@ -83,7 +94,9 @@ class Policy:
         if not self._frames:
             raise RuntimeError("Policy.act before any observe()")
         frames = list(self._frames)
-        picks = [max(len(frames) - 1 - k * self.cfg.history_stride, 0) for k in range(self.cfg.history - 1, -1, -1)]
+        picks = [
+            max(len(frames) - 1 - k * self.cfg.history_stride, 0) for k in range(self.cfg.history - 1, -1, -1)
+        ]
         images = torch.from_numpy(np.stack([frames[i][0] for i in picks]))[None]
         points = torch.from_numpy(np.stack([frames[i][1] for i in picks]))[None]
         times = torch.tensor([[frames[i][2] for i in picks]], dtype=torch.float32)

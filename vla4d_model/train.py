@@ -8,7 +8,8 @@ Episodes can be held out for validation (``val_episodes``), evaluated every ``va
 
 Long runs resume: every ``save_every`` steps the whole training state (weights, optimiser, step, log, RNG) is
 written to ``<out>/train_state.pt`` (atomically), and a run started again with the same config continues from
-it, ending with the same bytes as an uninterrupted run (tested). A state of another config is refused; the file
+it, ending with the same bytes as an uninterrupted run (tested). A state of another config is refused; the
+file
 is removed when training completes. A run into a folder that already holds the policy of the same config and
 data returns its summary without training again (another config retrains and replaces it).
 """
@@ -78,7 +79,7 @@ def pick_validation(episodes: list[int], n: int, how: str) -> list[int]:
     if n == 0:
         return []
     if how == "last":
-        return episodes[len(episodes) - n:]
+        return episodes[len(episodes) - n :]
     return [episodes[int((k + 0.5) * len(episodes) / n)] for k in range(n)]
 
 
@@ -109,8 +110,11 @@ STATE_FILE = "train_state.pt"
 
 def _state_key(cfg: TrainConfig, cache: Path) -> dict[str, Any]:
     """What the training trajectory depends on: a saved state resumes only a run with the same key."""
-    keep = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()
-            if k not in ("out", "cache", "threads", "cache_workers", "save_every", "progress", "dataset")}
+    keep = {
+        k: (str(v) if isinstance(v, Path) else v)
+        for k, v in asdict(cfg).items()
+        if k not in ("out", "cache", "threads", "cache_workers", "save_every", "progress", "dataset")
+    }
     return {**keep, "cache": json.loads((cache / "meta.json").read_text())["key"]}
 
 
@@ -121,13 +125,16 @@ def _load_state(path: Path, key: dict[str, Any]) -> dict[str, Any] | None:
     if state.get("key") != key:
         old = state.get("key", {})
         diff = differing_keys(key, old)
-        raise ValueError(f"{path}: the saved state of another training run ({', '.join(diff)} differ); delete it "
-                         f"to start over, or train into another --out")
+        raise ValueError(
+            f"{path}: the saved state of another training run ({', '.join(diff)} differ); delete it "
+            f"to start over, or train into another --out"
+        )
     return state
 
 
 def _finished(out: Path, key: dict[str, Any]) -> dict[str, Any] | None:
-    """The summary of a complete policy in ``out`` trained with exactly this key (then there is nothing to do)."""
+    """The summary of a complete policy in ``out`` trained with exactly this key (then there is nothing to
+    do)."""
 
     if not all((out / f).is_file() for f in (POLICY_FILE, WEIGHTS_FILE, "train_log.json")):
         return None
@@ -155,7 +162,9 @@ def plot_losses(log: dict[str, Any], path: Path) -> None:
     steps = [r["step"] for r in log["train"]]
     ax.plot(steps, [r["total"] for r in log["train"]], label="train (L1, sum of parts)")
     if log["val"]:
-        ax.plot([r["step"] for r in log["val"]], [r["total"] for r in log["val"]], "o-", label="held-out episodes")
+        ax.plot(
+            [r["step"] for r in log["val"]], [r["total"] for r in log["val"]], "o-", label="held-out episodes"
+        )
     ax.set_xlabel("step")
     ax.set_ylabel("loss")
     ax.set_yscale("log")
@@ -171,12 +180,13 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     """Trains a policy and saves it in ``cfg.out``; returns the summary (also in ``train_log.json``)."""
     from tqdm import tqdm
 
-
     t0 = time.perf_counter()
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
     torch.use_deterministic_algorithms(True)
-    cache = build_cache(cfg.dataset, cfg.cache_dir, cfg.model, workers=cfg.cache_workers, progress=cfg.progress)
+    cache = build_cache(
+        cfg.dataset, cfg.cache_dir, cfg.model, workers=cfg.cache_workers, progress=cfg.progress
+    )
     state_path, key = cfg.out / STATE_FILE, _state_key(cfg, cache)
     finished = _finished(cfg.out, key)
     if finished is not None:  # before building samples, model and the sampling order: nothing to train
@@ -184,24 +194,32 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     vocab, norm = training_stats(cache, cfg.model)
     episodes = sorted(set(np.load(cache / "episode.npy").tolist()))
     if cfg.val_episodes >= len(episodes):
-        raise ValueError(f"val_episodes={cfg.val_episodes} leaves no training episode (the dataset has "
-                         f"{len(episodes)})")
+        raise ValueError(
+            f"val_episodes={cfg.val_episodes} leaves no training episode (the dataset has {len(episodes)})"
+        )
     val_eps = pick_validation(episodes, cfg.val_episodes, cfg.val_pick)
     held = set(val_eps)
     train_eps = [e for e in episodes if e not in held]
     data = Samples(cache, cfg.model, vocab, norm, train_eps)
     val = Samples(cache, cfg.model, vocab, norm, val_eps) if val_eps else None
-    torch.manual_seed(cfg.seed)  # here: building the cache (or not, when reused) draws from torch's global RNG
+    torch.manual_seed(
+        cfg.seed
+    )  # here: building the cache (or not, when reused) draws from torch's global RNG
     policy = Policy(cfg.model, vocab, norm)
     model = policy.model
     model.train()
     decay = [p for n, p in model.named_parameters() if p.ndim >= 2 and "pos" not in n]
     other = [p for n, p in model.named_parameters() if not (p.ndim >= 2 and "pos" not in n)]
-    opt = torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay}, {"params": other,
-                             "weight_decay": 0.0}], lr=cfg.lr)
+    opt = torch.optim.AdamW(
+        [{"params": decay, "weight_decay": cfg.weight_decay}, {"params": other, "weight_decay": 0.0}],
+        lr=cfg.lr,
+    )
     gen = torch.Generator().manual_seed(cfg.seed)
-    order = list(torch.utils.data.RandomSampler(data, replacement=True, num_samples=cfg.steps * cfg.batch_size,
-                                                generator=gen))
+    order = list(
+        torch.utils.data.RandomSampler(
+            data, replacement=True, num_samples=cfg.steps * cfg.batch_size, generator=gen
+        )
+    )
     log: dict[str, Any] = {"dataset_name": cfg.dataset.name, "train": [], "val": []}
     window: list[dict[str, float]] = []
     start, wall_before = 0, 0.0
@@ -211,11 +229,16 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         opt.load_state_dict(saved["opt"])
         torch.set_rng_state(saved["torch_rng"])
         start, log, window, wall_before = saved["step"], saved["log"], saved["window"], saved["wall_s"]
-    bar = tqdm(total=cfg.steps, initial=start, desc="train" + (f" (resumed at step {start})" if start else ""),
-               disable=not cfg.progress)
+    bar = tqdm(
+        total=cfg.steps,
+        initial=start,
+        desc="train" + (f" (resumed at step {start})" if start else ""),
+        disable=not cfg.progress,
+    )
     for step in range(start, cfg.steps):
-        b = torch.utils.data.default_collate([data[i] for i in order[step * cfg.batch_size:
-                                                                     (step + 1) * cfg.batch_size]])
+        b = torch.utils.data.default_collate(
+            [data[i] for i in order[step * cfg.batch_size : (step + 1) * cfg.batch_size]]
+        )
         for g in opt.param_groups:
             g["lr"] = _lr_at(step, cfg)
         pred = model(b["images"], b["points"], b["times"], b["state"], b["words"])
@@ -235,29 +258,51 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         bar.update(1)
         if cfg.save_every and (step + 1) % cfg.save_every == 0 and step + 1 < cfg.steps:
             cfg.out.mkdir(parents=True, exist_ok=True)
-            _save_state(state_path, {"key": key, "step": step + 1, "model": model.state_dict(),
-                                     "opt": opt.state_dict(), "torch_rng": torch.get_rng_state(), "log": log,
-                                     "window": window, "wall_s": wall_before + time.perf_counter() - t0})
+            _save_state(
+                state_path,
+                {
+                    "key": key,
+                    "step": step + 1,
+                    "model": model.state_dict(),
+                    "opt": opt.state_dict(),
+                    "torch_rng": torch.get_rng_state(),
+                    "log": log,
+                    "window": window,
+                    "wall_s": wall_before + time.perf_counter() - t0,
+                },
+            )
     bar.close()
     wall = wall_before + time.perf_counter() - t0
     meta = json.loads((cache / "meta.json").read_text())
     summary = {
-        "steps": cfg.steps, "batch_size": cfg.batch_size, "parameters": count_parameters(model),
-        "train_frames": len(data), "val_frames": len(val) if val is not None else 0,
-        "episodes": {"train": len(train_eps), "val": len(val_eps)}, "tasks": len(meta["tasks"]),
-        "first_loss": log["train"][0]["total"], "final_loss": log["train"][-1]["total"],
-        "final_val": log["val"][-1] if log["val"] else None, "wall_s": round(wall, 1),
-        "samples_per_s": round(cfg.steps * cfg.batch_size / wall, 1), "resumed_at_step": start,
+        "steps": cfg.steps,
+        "batch_size": cfg.batch_size,
+        "parameters": count_parameters(model),
+        "train_frames": len(data),
+        "val_frames": len(val) if val is not None else 0,
+        "episodes": {"train": len(train_eps), "val": len(val_eps)},
+        "tasks": len(meta["tasks"]),
+        "first_loss": log["train"][0]["total"],
+        "final_loss": log["train"][-1]["total"],
+        "final_val": log["val"][-1] if log["val"] else None,
+        "wall_s": round(wall, 1),
+        "samples_per_s": round(cfg.steps * cfg.batch_size / wall, 1),
+        "resumed_at_step": start,
     }
     info = json.loads((cfg.dataset / "meta" / "info.json").read_text())
 
     policy.provenance = {
-        "dataset": str(cfg.dataset), "dataset_fingerprint": dataset_fingerprint(cfg.dataset),
+        "dataset": str(cfg.dataset),
+        "dataset_fingerprint": dataset_fingerprint(cfg.dataset),
         # the resolution the cameras were rendered at: closed-loop evaluation renders at the same
         "observation_size": list(info["features"][C.image_key(cfg.model.cameras[0])]["shape"][:2]),
-        "train_config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items() if k != "model"},
+        "train_config": {
+            k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items() if k != "model"
+        },
         "versions": {**package_versions(), "torch": torch.__version__},
-        "summary": {k: v for k, v in summary.items() if k not in ("wall_s", "samples_per_s", "resumed_at_step")},
+        "summary": {
+            k: v for k, v in summary.items() if k not in ("wall_s", "samples_per_s", "resumed_at_step")
+        },
         "train_key": key,
     }
     policy.save(cfg.out)

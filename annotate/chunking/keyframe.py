@@ -40,7 +40,8 @@ class KeyframeConfig:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.vel_threshold) and self.vel_threshold >= 0.0):
             raise ValueError(
-                f"vel_threshold must be a non-negative joint speed in rad/s (e.g. 0.1), got {self.vel_threshold}"
+                "vel_threshold must be a non-negative joint speed in rad/s (e.g. 0.1), got "
+                f"{self.vel_threshold}"
             )
         for name in ("cooldown", "gripper_before", "gripper_after"):
             v = getattr(self, name)

@@ -61,7 +61,8 @@ class TrendConfig:
         lo, hi = self.speed_ratio
         if not (0.0 < lo <= 1.0 <= hi and math.isfinite(hi)):
             raise ValueError(
-                f"speed_ratio must satisfy 0 < low <= 1 <= high < inf (e.g. (0.5, 2.0)), got {self.speed_ratio}"
+                "speed_ratio must satisfy 0 < low <= 1 <= high < inf (e.g. (0.5, 2.0)), got "
+                f"{self.speed_ratio}"
             )
         for name in ("trans_eps", "rot_eps"):
             v = getattr(self, name)

@@ -1,4 +1,5 @@
-"""Engines of ``vla4d build``: run shards (:func:`vla4d_data.build.pipeline.render_shard`) and report each result.
+"""Engines of ``vla4d build``: run shards (:func:`vla4d_data.build.pipeline.render_shard`) and report each
+result.
 
 Both call ``on_result(shard, marker, None)`` for a finished shard and ``on_result(shard, None, error text)``
 for a failed one, in completion order; the build's output does not depend on that order.
@@ -22,7 +23,8 @@ OnResult = Callable[[Shard, dict[str, Any] | None, str | None], None]  # (shard,
 def _init_worker(parent: int, log_dir: Path | None) -> None:
     """Worker initializer: dies with the driver, and writes its output to a log file.
 
-    SIGKILL on the driver's death (Linux ``prctl(PR_SET_PDEATHSIG)``), so a killed run leaves no orphan writing
+    SIGKILL on the driver's death (Linux ``prctl(PR_SET_PDEATHSIG)``), so a killed run leaves no orphan
+    writing
     into the work folder while its rerun starts. stdout/stderr (x265's and LeRobot's chatter, which would
     break the progress bar) go to ``<work>/logs/worker-<pid>.log``; failures still reach the driver with their
     traceback.
@@ -41,9 +43,12 @@ def run_local(cfg: BuildConfig, shards: list[Shard], on_result: OnResult) -> Non
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     ctx = mp.get_context("spawn")  # MuJoCo/GL state is not fork-safe
-    with ProcessPoolExecutor(max_workers=min(cfg.workers, len(shards)), mp_context=ctx,
-                             initializer=_init_worker,
-                             initargs=(os.getpid(), cfg.work / "logs")) as pool:
+    with ProcessPoolExecutor(
+        max_workers=min(cfg.workers, len(shards)),
+        mp_context=ctx,
+        initializer=_init_worker,
+        initargs=(os.getpid(), cfg.work / "logs"),
+    ) as pool:
         futures = {pool.submit(render_shard, cfg, s): s for s in shards}
         try:
             for fut in as_completed(futures):
@@ -65,8 +70,12 @@ def run_ray(cfg: BuildConfig, shards: list[Shard], on_result: OnResult) -> None:
         ray.init(address=cfg.address, log_to_driver=False)
     elif started:
         # A small object store: shards return a marker dict only, and the machine is shared.
-        ray.init(num_cpus=cfg.workers, include_dashboard=False, log_to_driver=False,
-                 object_store_memory=256 * 1024**2)
+        ray.init(
+            num_cpus=cfg.workers,
+            include_dashboard=False,
+            log_to_driver=False,
+            object_store_memory=256 * 1024**2,
+        )
     try:
         task = ray.remote(num_cpus=1, max_retries=0)(render_shard)
         refs = {task.remote(cfg, s): s for s in shards}

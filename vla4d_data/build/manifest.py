@@ -9,15 +9,18 @@ threads, deterministic (concatenation is a stream copy: an episode keeps its pac
 size). ``source_hash`` covers the selected input demos (libero_hdf5 content hashes), so a diff says whether
 the inputs or the rendering changed.
 
-The hashes are exact, so they reproduce on the same kind of machine: ``platform`` records the CPU, numpy's SIMD
+The hashes are exact, so they reproduce on the same kind of machine: ``platform`` records the CPU, numpy's
+SIMD
 paths and OpenBLAS's kernel, because the physics of demo generation (robosuite's controller: numpy, OpenBLAS)
 differs in the last bits between them (measured: OpenBLAS's Sandybridge kernels instead of Haswell give other
 demos, the same lengths; across machines, frame counts after cleaning were seen to differ by a few frames
 too), and with it everything rendered from those demos. A diff made on another platform says so. A manifest
-made in pieces on several machines (``combine``), or rendered by workers on several (a Ray cluster, a work folder
+made in pieces on several machines (``combine``), or rendered by workers on several (a Ray cluster, a work
+folder
 resumed on another machine), records, per entry measured on another platform than the manifest's, that entry's
 own ``platform`` (a list where one task's shards ran on several). A build records what its render workers
-report, not the process that started them. A manifest entry may hold ``null`` for a field not measured with the
+report, not the process that started them. A manifest entry may hold ``null`` for a field not measured with
+the
 manifest's versions and encoding (see ``scope``): a check compares its other fields and counts it in
 ``manifest_tasks_partial``. The manifest's ``tasks`` block is also what ``vla4d validate --manifest`` reads
 (``{task string: {"episodes", "frames"}}``).
@@ -47,7 +50,9 @@ class ManifestMismatch(AssertionError):
     """The regeneration differs from a manifest. ``lines`` is the readable diff."""
 
     def __init__(self, path: Path, lines: list[str]) -> None:
-        super().__init__(f"{len(lines)} difference(s) against {path}:\n" + "\n".join(f"  - {x}" for x in lines))
+        super().__init__(
+            f"{len(lines)} difference(s) against {path}:\n" + "\n".join(f"  - {x}" for x in lines)
+        )
         self.lines = lines
 
 
@@ -103,7 +108,9 @@ def episode_hashes(root: Path) -> dict[int, str]:
     import pyarrow.parquet as pq
 
     info = json.loads((root / "meta" / "info.json").read_text())
-    episodes = pd.concat([pq.read_table(p).to_pandas() for p in sorted((root / "meta/episodes").glob("*/*.parquet"))])
+    episodes = pd.concat(
+        [pq.read_table(p).to_pandas() for p in sorted((root / "meta/episodes").glob("*/*.parquet"))]
+    )
     episodes = episodes.sort_values("episode_index").reset_index(drop=True)
     video_keys = sorted(k for k, f in info["features"].items() if f["dtype"] == "video")
     videos = {k: _video_digests(root, episodes, k, info["fps"]) for k in video_keys}
@@ -114,7 +121,9 @@ def episode_hashes(root: Path) -> dict[int, str]:
         for ep, rows in df.groupby("episode_index", sort=True):
             d = hashlib.sha256()
             for c in cols:
-                meta, payload = _column_bytes(rows[c].to_list() if rows[c].dtype == object else rows[c].to_numpy())
+                meta, payload = _column_bytes(
+                    rows[c].to_list() if rows[c].dtype == object else rows[c].to_numpy()
+                )
                 _update(d, c + ".meta", meta.encode())
                 _update(d, c, payload)
             for k in video_keys:
@@ -124,7 +133,8 @@ def episode_hashes(root: Path) -> dict[int, str]:
 
 
 def content_hashes(root: Path, report: dict[str, Any] | None = None) -> dict[str, str]:
-    """Per task string: the manifest's ``content_hash`` of the vla4d dataset at ``root``, from the dataset alone
+    """Per task string: the manifest's ``content_hash`` of the vla4d dataset at ``root``, from the dataset
+    alone
     (its episodes' hashes in dataset order, as listed by its report); what ``vla4d validate --manifest``
     compares, so a downloaded dataset can be checked against a checked-in manifest without re-rendering it."""
     ep_hash = episode_hashes(root)
@@ -136,13 +146,15 @@ def content_hashes(root: Path, report: dict[str, Any] | None = None) -> dict[str
     return {task: hashlib.sha256("\n".join(h).encode()).hexdigest() for task, h in per_task.items()}
 
 
-def task_entries(root: Path, plan: Plan, markers: dict[str, dict[str, Any]] | None = None
-                 ) -> dict[str, dict[str, Any]]:
+def task_entries(
+    root: Path, plan: Plan, markers: dict[str, dict[str, Any]] | None = None
+) -> dict[str, dict[str, Any]]:
     """Per task (keyed by its LeRobot task string, in plan order): counts, content hashes and the ``platform``
     its shards were rendered on.
 
     ``markers`` are the shards' completion markers by shard id: each names the platform of the worker that
-    rendered it (a Ray worker on another machine, a shard rendered by an earlier run elsewhere into the same work
+    rendered it (a Ray worker on another machine, a shard rendered by an earlier run elsewhere into the same
+    work
     folder, or a worker pinned where this process, having loaded numpy before vla4d_data, is not). A shard
     without one counts as rendered here. A task whose shards ran on several platforms gets the list of them.
     """
@@ -151,9 +163,20 @@ def task_entries(root: Path, plan: Plan, markers: dict[str, dict[str, Any]] | No
     entries: dict[str, dict[str, Any]] = {}
     local = None  # this process's platform, read once if a shard does not name its own
     for s in plan.shards:
-        e = entries.setdefault(s.language, {"suite": s.suite, "task_index": s.task_index, "task": s.task,
-                                            "episodes": 0, "frames": 0, "demos_in": 0, "dropped": 0,
-                                            "_src": [], "_on": []})
+        e = entries.setdefault(
+            s.language,
+            {
+                "suite": s.suite,
+                "task_index": s.task_index,
+                "task": s.task,
+                "episodes": 0,
+                "frames": 0,
+                "demos_in": 0,
+                "dropped": 0,
+                "_src": [],
+                "_on": [],
+            },
+        )
         e["demos_in"] += len(s.demo_keys)
         e["_src"].extend(s.source_hashes)
         on = (markers or {}).get(s.id, {}).get("platform")
@@ -178,7 +201,8 @@ def task_entries(root: Path, plan: Plan, markers: dict[str, dict[str, Any]] | No
 
 
 def hoist_platform(entries: dict[str, dict[str, Any]]) -> tuple[Any, dict[str, dict[str, Any]]]:
-    """The manifest's ``platform`` (the one most tasks were rendered on, the first of them on a tie; this process's
+    """The manifest's ``platform`` (the one most tasks were rendered on, the first of them on a tie; this
+    process's
     where no entry names one) and the entries with their own ``platform`` only where it is another."""
     named = [e["platform"] for e in entries.values() if isinstance(e.get("platform"), dict)]
     top = max(_distinct(named), key=named.count) if named else platform_info()  # as recorded, key order too
@@ -249,16 +273,21 @@ def _distinct(items: Any) -> list[Any]:
 def task_totals(tasks: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """The manifest's ``totals``: tasks, episodes and frames (``null`` when a task's frames are)."""
     frames = [e.get("frames") for e in tasks.values()]
-    return {"tasks": len(tasks), "episodes": sum(e["episodes"] for e in tasks.values()),
-            "frames": None if any(f is None for f in frames) else sum(frames)}
+    return {
+        "tasks": len(tasks),
+        "episodes": sum(e["episodes"] for e in tasks.values()),
+        "frames": None if any(f is None for f in frames) else sum(frames),
+    }
 
 
 def read_manifest(path: Path) -> dict[str, Any]:
-    """A manifest file as a dict, for every reader (``combine``, ``vla4d build --check-manifest``, ``validate``).
+    """A manifest file as a dict, for every reader (``combine``, ``vla4d build --check-manifest``,
+    ``validate``).
 
     Raises:
         FileNotFoundError: no such file (naming it).
-        ValueError: naming the file: unreadable, not JSON, not a JSON object, or a ``tasks`` that is not an object.
+        ValueError: naming the file: unreadable, not JSON, not a JSON object, or a ``tasks`` that is not an
+        object.
     """
     path = Path(path)
     try:
@@ -284,13 +313,18 @@ def combine(parts: list[Path], base: Path | None = None, scope: str | None = Non
     """One manifest from the manifests of builds that rendered different tasks (e.g. one task at a time into
     the same work folder, over several sessions), optionally on top of an older ``base`` manifest.
 
-    The parts must agree on ``config`` and ``versions`` (they describe one dataset made with one setup); a task
-    in several parts must have the same entry in each. They may come from several machines (builds over several
-    sessions): the combined manifest's ``platform`` is the base's (else the first part's), and an entry measured
-    on another platform keeps that one as its own ``platform`` (:func:`entry_platform`), so a check knows where
+    The parts must agree on ``config`` and ``versions`` (they describe one dataset made with one setup); a
+    task
+    in several parts must have the same entry in each. They may come from several machines (builds over
+    several
+    sessions): the combined manifest's ``platform`` is the base's (else the first part's), and an entry
+    measured
+    on another platform keeps that one as its own ``platform`` (:func:`entry_platform`), so a check knows
+    where
     each hash was made. The base's entries for tasks that no part covers are kept; when the base was made with
     other versions, their platform-dependent fields (``frames`` and the hashes) become ``null``, since nothing
-    with these versions measured them (a check then compares the rest, see :func:`partial_entries`). Tasks come
+    with these versions measured them (a check then compares the rest, see :func:`partial_entries`). Tasks
+    come
     out in suite and task order.
 
     Raises:
@@ -311,17 +345,22 @@ def combine(parts: list[Path], base: Path | None = None, scope: str | None = Non
         for key in ("config", "versions"):
             if m[key] != first[key]:
                 verb = "differ" if key == "versions" else "differs"
-                raise ValueError(f"{path}: its {key} {verb} from {first_path}'s ({m[key]} vs {first[key]}): "
-                                 "a combined manifest describes one dataset made with one setup")
+                raise ValueError(
+                    f"{path}: its {key} {verb} from {first_path}'s ({m[key]} vs {first[key]}): "
+                    "a combined manifest describes one dataset made with one setup"
+                )
     b = read_manifest(base) if base is not None else None
     if b is not None and b.get("config") != first["config"]:
-        raise ValueError(f"{base}: its config differs from {first_path}'s ({b.get('config')} vs "
-                         f"{first['config']}): its entries describe another dataset")
+        raise ValueError(
+            f"{base}: its config differs from {first_path}'s ({b.get('config')} vs "
+            f"{first['config']}): its entries describe another dataset"
+        )
     same_versions = b is not None and b.get("versions") == first["versions"]
     platform = b["platform"] if same_versions and "platform" in b else first["platform"]
 
     def placed(m: dict[str, Any], entry: dict[str, Any]) -> dict[str, Any]:
-        """The entry with its own ``platform`` where it was measured on another than the combined manifest's."""
+        """The entry with its own ``platform`` where it was measured on another than the combined
+        manifest's."""
         where, entry = entry_platform(m, entry), _without_platform(entry)
         return entry if where == platform else {**entry, "platform": where}
 
@@ -346,19 +385,35 @@ def combine(parts: list[Path], base: Path | None = None, scope: str | None = Non
                 if any(entry.get(k) is not None for k in PLATFORM_DEPENDENT):
                     entry, nulled = {**entry, **dict.fromkeys(PLATFORM_DEPENDENT)}, nulled + 1
             tasks[task] = entry
-    order = sorted(tasks, key=lambda t: (sim.SUITES.index(tasks[t]["suite"]) if tasks[t]["suite"] in sim.SUITES
-                                         else len(sim.SUITES), tasks[t]["suite"], tasks[t]["task_index"]))
+    order = sorted(
+        tasks,
+        key=lambda t: (
+            sim.SUITES.index(tasks[t]["suite"]) if tasks[t]["suite"] in sim.SUITES else len(sim.SUITES),
+            tasks[t]["suite"],
+            tasks[t]["task_index"],
+        ),
+    )
     tasks = {t: tasks[t] for t in order}
     full = sum(map(is_full, tasks.values()))
     elsewhere = sum("platform" in e for e in tasks.values())
-    auto = (f"combined (vla4d manifest combine) from {len(parts)} build manifest(s): {full} of {len(tasks)} tasks"
-            " with every field, measured on the recorded platform"
-            + (f" ({elsewhere} on the one in their entry)" if elsewhere else ""))
+    auto = (
+        f"combined (vla4d manifest combine) from {len(parts)} build manifest(s): {full} of {len(tasks)} tasks"
+        " with every field, measured on the recorded platform"
+        + (f" ({elsewhere} on the one in their entry)" if elsewhere else "")
+    )
     if base is not None:
-        auto += (f"; {kept} kept from {Path(base).name}" + (f", {nulled} of them with frames and hashes null (made"
-                                                             " with other versions)" if nulled else ""))
-    return {"version": MANIFEST_VERSION, "scope": scope or auto, "config": first["config"],
-            "versions": first["versions"], "platform": platform, "totals": task_totals(tasks), "tasks": tasks}
+        auto += f"; {kept} kept from {Path(base).name}" + (
+            f", {nulled} of them with frames and hashes null (made with other versions)" if nulled else ""
+        )
+    return {
+        "version": MANIFEST_VERSION,
+        "scope": scope or auto,
+        "config": first["config"],
+        "versions": first["versions"],
+        "platform": platform,
+        "totals": task_totals(tasks),
+        "tasks": tasks,
+    }
 
 
 def outside_selection(cfg: BuildConfig, expected: dict[str, Any]) -> list[str]:
@@ -366,15 +421,17 @@ def outside_selection(cfg: BuildConfig, expected: dict[str, Any]) -> list[str]:
     checked against the tasks it covers, not failed for the ones it was not asked to render."""
 
     selected = {(t.suite, t.index) for t in selected_tasks(cfg)}
-    return [task for task, w in expected.get("tasks", {}).items() if (w.get("suite"), w.get("task_index"))
-            not in selected]
+    return [
+        task
+        for task, w in expected.get("tasks", {}).items()
+        if (w.get("suite"), w.get("task_index")) not in selected
+    ]
 
 
 def partial_entries(cfg: BuildConfig, expected: dict[str, Any]) -> list[str]:
     """The manifest's tasks in this run's selection whose entry lacks a field (compared on the rest)."""
     skipped = set(outside_selection(cfg, expected))
-    return [t for t, w in expected.get("tasks", {}).items()
-            if t not in skipped and not is_full(w)]
+    return [t for t, w in expected.get("tasks", {}).items() if t not in skipped and not is_full(w)]
 
 
 def diff(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[str, Any]) -> list[str]:
@@ -405,8 +462,10 @@ def diff(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[st
             if w.get(k) is None:  # not measured on the manifest's platform: see partial_entries()
                 continue
             if w.get(k) != h.get(k):
-                lines.append(f"{label}: {k} manifest {w.get(k)!r}, regenerated {h.get(k)!r}"
-                             + (" (the input demos differ)" if k == "source_hash" else ""))
+                lines.append(
+                    f"{label}: {k} manifest {w.get(k)!r}, regenerated {h.get(k)!r}"
+                    + (" (the input demos differ)" if k == "source_hash" else "")
+                )
                 made_on.append((entry_platform(expected, w), h.get("platform")))
     if lines and expected.get("versions") != package_versions():
         lines.append(f"note: versions differ: manifest {expected.get('versions')}, here {package_versions()}")
@@ -415,10 +474,12 @@ def diff(cfg: BuildConfig, entries: dict[str, dict[str, Any]], expected: dict[st
     moved = [(there, h) for there, h in moved if there != h]
     elsewhere, here = _distinct(p[0] for p in moved), _distinct(p[1] for p in moved)
     if elsewhere:
-        lines.append(f"note: the manifest was made on another platform ({'; '.join(map(str, elsewhere))}; here "
-                     f"{'; '.join(map(str, here))}) for the differing entries: demos generated there may differ in "
-                     "the last bits (and their frame counts by a few), and so does what is rendered from them "
-                     "(README, 'Reproducing the manifest')")
+        lines.append(
+            f"note: the manifest was made on another platform ({'; '.join(map(str, elsewhere))}; here "
+            f"{'; '.join(map(str, here))}) for the differing entries: demos generated there may differ in "
+            "the last bits (and their frame counts by a few), and so does what is rendered from them "
+            "(README, 'Reproducing the manifest')"
+        )
     return lines
 
 

@@ -81,7 +81,8 @@ def check_output(cfg: BuildConfig, plan: Plan) -> None:
         )
     if not cfg.overwrite:
         raise lerobot_io.OutputExistsError(
-            f"{out} holds a different dataset (other demos, options or versions); pass --overwrite to replace it"
+            f"{out} holds a different dataset (other demos, options or versions); pass --overwrite to "
+            "replace it"
             " or choose another --output"
         )
 
@@ -99,10 +100,14 @@ def merge(cfg: BuildConfig, plan: Plan) -> None:
         shutil.rmtree(build)
     roots = [shard_root(cfg.work, s) for s in plan.shards]
     reports = [json.loads((r / C.REPORT_FILE).read_text()) for r in roots]
-    filled = [(s, r) for s, r, rep in zip(plan.shards, roots, reports, strict=True) if rep["episodes_out"] > 0]
+    filled = [
+        (s, r) for s, r, rep in zip(plan.shards, roots, reports, strict=True) if rep["episodes_out"] > 0
+    ]
     if not filled:
-        raise RuntimeError("no episode was rendered in any shard; nothing to merge (see the shard reports under"
-                           f" {cfg.work / 'shards'})")
+        raise RuntimeError(
+            "no episode was rendered in any shard; nothing to merge (see the shard reports under"
+            f" {cfg.work / 'shards'})"
+        )
     for s, r in filled:
         if read_marker(r) is None:
             raise RuntimeError(f"shard {s.id} is not complete; cannot merge")
@@ -113,7 +118,8 @@ def merge(cfg: BuildConfig, plan: Plan) -> None:
     run_record = {
         "kind": BUILD_KIND,
         # The output by its folder name only: the dataset may be moved, and its bytes should not say where.
-        "config": {k: v for k, v in cfg.to_dict().items() if k not in _RUNTIME_FIELDS} | {"output": cfg.output.name},
+        "config": {k: v for k, v in cfg.to_dict().items() if k not in _RUNTIME_FIELDS}
+        | {"output": cfg.output.name},
         "versions": _shard_versions(filled[0][1]),
         "features": _jsonable(lerobot_io.features(cfg.render_config(cfg.output, ()))),
         "plan_fingerprint": plan.fingerprint,
@@ -122,8 +128,13 @@ def merge(cfg: BuildConfig, plan: Plan) -> None:
     }
     lerobot_io.write_json(build, C.RUN_FILE, run_record)
     lerobot_io.write_json(build, C.REPORT_FILE, report)
-    marker = {"kind": BUILD_KIND, "fingerprint": build_fingerprint(plan), "shards": len(plan.shards),
-              "episodes": report["episodes_out"], "frames": report["frames_out"]}
+    marker = {
+        "kind": BUILD_KIND,
+        "fingerprint": build_fingerprint(plan),
+        "shards": len(plan.shards),
+        "episodes": report["episodes_out"],
+        "frames": report["frames_out"],
+    }
     _write_complete(build, marker)
     if cfg.output.exists():
         logger.warning("replacing %s (--overwrite)", cfg.output)
@@ -134,10 +145,14 @@ def merge(cfg: BuildConfig, plan: Plan) -> None:
 def group_size(roots: list[Path], video_files_size_in_mb: float | None = None) -> int:
     """How many sources :func:`aggregate` merges into each intermediate dataset.
 
-    LeRobot's ``aggregate_datasets`` appends each source's mp4 to the current destination file by rewriting that
-    file (a stream copy of everything in it) until it reaches the file size limit L (200 MB), so merging n sources
-    of s MB per video stream rewrites ~L / 2 per append: quadratic in n while files fill. In two levels (groups
-    of g, then the groups) the rewriting is ~(g / 2 + L / (2 g s)) x the data instead of ~L / (2 s) x, smallest
+    LeRobot's ``aggregate_datasets`` appends each source's mp4 to the current destination file by rewriting
+    that
+    file (a stream copy of everything in it) until it reaches the file size limit L (200 MB), so merging n
+    sources
+    of s MB per video stream rewrites ~L / 2 per append: quadratic in n while files fill. In two levels
+    (groups
+    of g, then the groups) the rewriting is ~(g / 2 + L / (2 g s)) x the data instead of ~L / (2 s) x,
+    smallest
     at g = sqrt(L / s). Measured: ``benchmarks/merge.py`` (200 shards: 3.7x less CPU).
     """
     from lerobot.datasets.utils import DEFAULT_VIDEO_FILE_SIZE_IN_MB
@@ -150,9 +165,16 @@ def group_size(roots: list[Path], video_files_size_in_mb: float | None = None) -
     return max(2, min(n, round(math.sqrt(limit / per_stream))))
 
 
-def aggregate(repo_id: str, roots: list[Path], out: Path, scratch: Path, group: int | None = None,
-              video_files_size_in_mb: float | None = None) -> None:
-    """LeRobot's ``aggregate_datasets`` of ``roots`` (in order) into ``out``, in two levels when that is cheaper.
+def aggregate(
+    repo_id: str,
+    roots: list[Path],
+    out: Path,
+    scratch: Path,
+    group: int | None = None,
+    video_files_size_in_mb: float | None = None,
+) -> None:
+    """LeRobot's ``aggregate_datasets`` of ``roots`` (in order) into ``out``, in two levels when that is
+    cheaper.
 
     Consecutive groups of :func:`group_size` sources are aggregated into ``scratch/group-*`` first, then the
     groups into ``out`` (removed afterwards). Episodes keep their order, rows and encoded packets (stream
@@ -167,11 +189,17 @@ def aggregate(repo_id: str, roots: list[Path], out: Path, scratch: Path, group: 
 
     def agg(sources: list[Path], dst: Path) -> None:
         # libav prints an INFO line per mp4 it finalises ("moving the moov atom", ~4 per source): hundreds
-        # in a full merge, burying the progress bars. Warnings and errors still print; INFO is libav's default.
+        # in a full merge, burying the progress bars. Warnings and errors still print; INFO is libav's
+        # default.
         av.logging.set_libav_level(av.logging.WARNING)
         try:
-            aggregate_datasets(repo_ids=[repo_id] * len(sources), aggr_repo_id=repo_id, roots=sources,
-                               aggr_root=dst, video_files_size_in_mb=video_files_size_in_mb)
+            aggregate_datasets(
+                repo_ids=[repo_id] * len(sources),
+                aggr_repo_id=repo_id,
+                roots=sources,
+                aggr_root=dst,
+                video_files_size_in_mb=video_files_size_in_mb,
+            )
         finally:
             av.logging.set_libav_level(av.logging.INFO)
 
@@ -183,7 +211,7 @@ def aggregate(repo_id: str, roots: list[Path], out: Path, scratch: Path, group: 
         shutil.rmtree(scratch)  # left by an interrupted merge
     middle = []
     for k in range(0, len(roots), g):
-        group = roots[k:k + g]
+        group = roots[k : k + g]
         if len(group) == 1:
             middle.append(group[0])
             continue
@@ -223,8 +251,19 @@ def _merge_sidecars_and_reports(
     cfg: BuildConfig, plan: Plan, roots: list[Path], reports: list[dict[str, Any]], build: Path
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """Copies every shard's episode sidecars under their merged indices; returns (report, shard records)."""
-    totals = dict.fromkeys(("episodes_in", "episodes_out", "frames_out", "source_steps_in", "noops_removed",
-                            "actions_clipped", "invalid_actions_rejected", "replays_flagged"), 0)
+    totals = dict.fromkeys(
+        (
+            "episodes_in",
+            "episodes_out",
+            "frames_out",
+            "source_steps_in",
+            "noops_removed",
+            "actions_clipped",
+            "invalid_actions_rejected",
+            "replays_flagged",
+        ),
+        0,
+    )
     dropped: list[dict[str, Any]] = [dict(d, shard=None) for d in plan.unreadable]
     episodes: list[dict[str, Any]] = []
     shards_out: list[dict[str, Any]] = []
@@ -238,8 +277,14 @@ def _merge_sidecars_and_reports(
         for e in rep["episodes"]:
             episodes.append({**e, "index": offset + e["index"], "shard": shard.id, "shard_index": e["index"]})
         dropped.extend({**d, "shard": shard.id} for d in rep["dropped"])
-        shards_out.append({**shard.to_dict(), "episodes": [offset, offset + n], "frames": rep["frames_out"],
-                           "dropped": [d["demo"] for d in rep["dropped"]]})
+        shards_out.append(
+            {
+                **shard.to_dict(),
+                "episodes": [offset, offset + n],
+                "frames": rep["frames_out"],
+                "dropped": [d["demo"] for d in rep["dropped"]],
+            }
+        )
         offset += n
 
     report = {

@@ -1,7 +1,8 @@
 """The full-scale render (``vla4d build``, ``make render``): sharded, resumable, merged into one dataset.
 
 The work is cut into shards of ``shard_size`` demos of one task file; shard ids and their order are fixed by
-(suite, task index, demo range), never by scheduling. Each shard is rendered by :func:`vla4d_data.render.renderer.run`
+(suite, task index, demo range), never by scheduling. Each shard is rendered by
+:func:`vla4d_data.render.renderer.run`
 into its own LeRobot dataset under ``<work>/shards/<id>`` (built in ``<id>.partial`` and renamed), and a
 completion marker holding the shard's fingerprint (inputs, their content hashes, render options, versions)
 is written into it last. A rerun skips shards whose marker matches and redoes the others, so a run killed
@@ -11,9 +12,11 @@ sidecars, the merged run record and report, and a ``meta/vla4d/COMPLETE`` marker
 ``<output>`` (see :mod:`vla4d_data.build.merge`).
 
 Determinism (measured, see the module tests): rendering the same demo twice gives byte-identical parquet and
-mp4 files; SVT-AV1 (RGB) gives identical bytes for every encoder thread count, and x265 (depth) identical coded
+mp4 files; SVT-AV1 (RGB) gives identical bytes for every encoder thread count, and x265 (depth) identical
+coded
 frames but records its ``frame-threads`` option in an SEI string, so the encoder thread count is pinned
-(``encoder_threads``). Timings are kept out of the dataset (they go into ``<work>/build_summary.json``), so the
+(``encoder_threads``). Timings are kept out of the dataset (they go into ``<work>/build_summary.json``), so
+the
 output has the same bytes whatever the number of workers, the engine, or the interruptions.
 
 Engines: local worker processes (spawned, each dies with the driver) or Ray (``engine="ray"``, an existing
@@ -62,11 +65,19 @@ def status(cfg: BuildConfig) -> dict[str, Any]:
     tasks = selected_tasks(cfg)
     rows: dict[str, dict[str, Any]] = {}
     for s in [x for x in sim.SUITES if x in cfg.suites]:
-        rows[s] = {"tasks": sum(t.suite == s for t in tasks),
-                   "tasks_without_demos": sum(Path(p).parent.name == s for p in the_plan.missing),
-                   "files_short": sum(Path(p).parent.name == s for p in the_plan.short),
-                   "shards": 0, "shards_done": 0, "frames_done": 0, "steps_done": 0, "steps_left": 0,
-                   "cpu_s_done": 0.0, "wall_s_done": 0.0, "steps_timed": 0}
+        rows[s] = {
+            "tasks": sum(t.suite == s for t in tasks),
+            "tasks_without_demos": sum(Path(p).parent.name == s for p in the_plan.missing),
+            "files_short": sum(Path(p).parent.name == s for p in the_plan.short),
+            "shards": 0,
+            "shards_done": 0,
+            "frames_done": 0,
+            "steps_done": 0,
+            "steps_left": 0,
+            "cpu_s_done": 0.0,
+            "wall_s_done": 0.0,
+            "steps_timed": 0,
+        }
     for sh in the_plan.shards:
         row = rows[sh.suite]
         row["shards"] += 1
@@ -84,20 +95,31 @@ def status(cfg: BuildConfig) -> dict[str, Any]:
     per_step = estimate_cost_left(rows)
     for row in rows.values():
         row["cpu_s_done"], row["wall_s_done"] = round(row["cpu_s_done"], 2), round(row["wall_s_done"], 2)
-    total = {k: sum(r[k] for r in rows.values()) for k in next(iter(rows.values()))
-             if k not in ("cpu_s_left_estimate", "cpu_s_per_step")}
+    total = {
+        k: sum(r[k] for r in rows.values())
+        for k in next(iter(rows.values()))
+        if k not in ("cpu_s_left_estimate", "cpu_s_per_step")
+    }
     lefts = [r["cpu_s_left_estimate"] for r in rows.values()]
     total["cpu_s_left_estimate"] = None if None in lefts else round(sum(lefts), 1)
     complete = not the_plan.missing and pipeline_merge.is_built(cfg.output, the_plan)
-    return {"work": str(cfg.work), "output_complete": complete,
-            "cpu_s_per_step": per_step, "suites": rows, "total": total,
-            "missing": the_plan.missing, "short": the_plan.short}
+    return {
+        "work": str(cfg.work),
+        "output_complete": complete,
+        "cpu_s_per_step": per_step,
+        "suites": rows,
+        "total": total,
+        "missing": the_plan.missing,
+        "short": the_plan.short,
+    }
 
 
 def estimate_cost_left(rows: dict[str, dict[str, Any]]) -> float | None:
-    """Fills each suite row's ``cpu_s_per_step`` and ``cpu_s_left_estimate``; returns the pooled CPU s per step.
+    """Fills each suite row's ``cpu_s_per_step`` and ``cpu_s_left_estimate``; returns the pooled CPU s per
+    step.
 
-    A suite's own measured cost per step is used once one of its shards is timed (suites differ: libero_object's
+    A suite's own measured cost per step is used once one of its shards is timed (suites differ:
+    libero_object's
     scenes render ~1.6x faster than libero_spatial's); a suite with none uses the pooled cost of all timed
     shards. Both are None until some shard anywhere has a CPU time.
     """
@@ -113,22 +135,34 @@ def estimate_cost_left(rows: dict[str, dict[str, Any]]) -> float | None:
 
 def format_status(st: dict[str, Any]) -> str:
     """A table of :func:`status` for the console."""
+
     def hours(x: float | None) -> str:
         return "-" if x is None else f"{x / 3600:.2f}"
 
-    head = f"{'suite':16s} {'tasks':>5s} {'no demos':>8s} {'shards':>11s} {'frames':>8s} {'CPU-h done':>10s}" \
-           f" {'CPU-h left':>10s}"
+    head = (
+        f"{'suite':16s} {'tasks':>5s} {'no demos':>8s} {'shards':>11s} {'frames':>8s} {'CPU-h done':>10s}"
+        f" {'CPU-h left':>10s}"
+    )
     lines = [f"build work folder {st['work']}", head]
     for name, r in [*st["suites"].items(), ("total", st["total"])]:
-        lines.append(f"{name:16s} {r['tasks']:5d} {r['tasks_without_demos']:8d} {r['shards_done']:5d}/{r['shards']:<5d}"
-                     f" {r['frames_done']:8d} {hours(r['cpu_s_done']):>10s} {hours(r['cpu_s_left_estimate']):>10s}")
+        lines.append(
+            f"{name:16s} {r['tasks']:5d} {r['tasks_without_demos']:8d} "
+            f"{r['shards_done']:5d}/{r['shards']:<5d}"
+            f" {r['frames_done']:8d} {hours(r['cpu_s_done']):>10s} {hours(r['cpu_s_left_estimate']):>10s}"
+        )
     if st["cpu_s_per_step"] is not None:
-        own = ", ".join(f"{n} {r['cpu_s_per_step'] * 1000:.0f}" for n, r in st["suites"].items() if r["steps_timed"])
-        lines.append(f"measured: {st['cpu_s_per_step'] * 1000:.0f} ms CPU per recorded step over the finished shards"
-                     f" ({own}); 'left' = unfinished shards' steps x their suite's cost (the pooled one for a suite"
-                     " not timed yet; tasks without demo files not counted)")
+        own = ", ".join(
+            f"{n} {r['cpu_s_per_step'] * 1000:.0f}" for n, r in st["suites"].items() if r["steps_timed"]
+        )
+        lines.append(
+            f"measured: {st['cpu_s_per_step'] * 1000:.0f} ms CPU per recorded step over the finished shards"
+            f" ({own}); 'left' = unfinished shards' steps x their suite's cost (the pooled one for a suite"
+            " not timed yet; tasks without demo files not counted)"
+        )
     if st["short"]:
-        lines.append(f"{len(st['short'])} demo files hold fewer demos than requested (make demos is unfinished?)")
+        lines.append(
+            f"{len(st['short'])} demo files hold fewer demos than requested (make demos is unfinished?)"
+        )
     lines.append("output: " + ("complete" if st["output_complete"] else "not merged yet"))
     return "\n".join(lines)
 
@@ -166,8 +200,6 @@ def run(cfg: BuildConfig) -> dict[str, Any]:
     """
     from tqdm import tqdm
 
-
-
     t0 = time.perf_counter()
     # Read first: it may be the file this run writes, and a missing one should fail before hours of work.
     expected = pipeline_manifest.read_manifest(cfg.check_manifest) if cfg.check_manifest is not None else None
@@ -190,8 +222,13 @@ def run(cfg: BuildConfig) -> dict[str, Any]:
                 todo.append(s)
         skipped = len(done)
         num_demos = sum(len(s.demo_keys) for s in the_plan.shards)
-        bar = tqdm(total=num_demos, initial=sum(len(s.demo_keys) for s in the_plan.shards if s.id in done),
-                   desc=f"build ({cfg.engine}, {cfg.workers} workers)", unit="demo", disable=not cfg.progress)
+        bar = tqdm(
+            total=num_demos,
+            initial=sum(len(s.demo_keys) for s in the_plan.shards if s.id in done),
+            desc=f"build ({cfg.engine}, {cfg.workers} workers)",
+            unit="demo",
+            disable=not cfg.progress,
+        )
         stats = {"frames": 0, "render_s": 0.0}
 
         def on_result(shard: Shard, marker: dict[str, Any] | None, error: str | None) -> None:
@@ -203,25 +240,35 @@ def run(cfg: BuildConfig) -> dict[str, Any]:
                 failed[shard.id] = error or "unknown error"
                 logger.error("shard %s failed:\n%s", shard.id, error)
             bar.update(len(shard.demo_keys))
-            bar.set_postfix(shards=f"{len(done)}/{len(the_plan.shards)}", failed=len(failed), frames=stats["frames"])
+            bar.set_postfix(
+                shards=f"{len(done)}/{len(the_plan.shards)}", failed=len(failed), frames=stats["frames"]
+            )
 
         try:
             if todo:
-
                 (eng.run_ray if cfg.engine == "ray" else eng.run_local)(cfg, todo, on_result)
         finally:
             bar.close()
         render_wall = time.perf_counter() - t0
         summary: dict[str, Any] = {
-            "shards": len(the_plan.shards), "shards_rendered": len(todo) - len(failed), "shards_skipped": skipped,
-            "shards_failed": sorted(failed), "failures": failed, "engine": cfg.engine, "workers": cfg.workers,
-            "frames_rendered": stats["frames"], "render_wall_s": round(render_wall, 2),
+            "shards": len(the_plan.shards),
+            "shards_rendered": len(todo) - len(failed),
+            "shards_skipped": skipped,
+            "shards_failed": sorted(failed),
+            "failures": failed,
+            "engine": cfg.engine,
+            "workers": cfg.workers,
+            "frames_rendered": stats["frames"],
+            "render_wall_s": round(render_wall, 2),
             "frames_per_s": round(stats["frames"] / render_wall, 3) if stats["frames"] else None,
         }
         if failed:
             _write_summary(cfg, summary, t0)
-            raise BuildError(f"{len(failed)} of {len(the_plan.shards)} shards failed (nothing merged; rerun to"
-                             f" retry them): {', '.join(sorted(failed)[:5])}", summary)
+            raise BuildError(
+                f"{len(failed)} of {len(the_plan.shards)} shards failed (nothing merged; rerun to"
+                f" retry them): {', '.join(sorted(failed)[:5])}",
+                summary,
+            )
         summary["all_shards"] = shard_totals(done.values())
         if not already:
             t_merge = time.perf_counter()
@@ -243,8 +290,9 @@ def run(cfg: BuildConfig) -> dict[str, Any]:
             summary["manifest_tasks_outside_run"] = len(pipeline_manifest.outside_selection(cfg, expected))
             summary["manifest_tasks_partial"] = len(pipeline_manifest.partial_entries(cfg, expected))
         if report["errors"]:
-            raise BuildError(f"{report['errors']} demos failed with errors (see {cfg.output / C.REPORT_FILE})",
-                             summary)
+            raise BuildError(
+                f"{report['errors']} demos failed with errors (see {cfg.output / C.REPORT_FILE})", summary
+            )
         return summary
 
 
@@ -274,20 +322,29 @@ def format_summary(summary: dict[str, Any]) -> str:
     """One paragraph for the console."""
     fps = summary.get("frames_per_s")
     lines = [
-        (f"shards: {summary['shards']} ({summary['shards_rendered']} rendered, {summary['shards_skipped']}"
-         f" skipped, {len(summary['shards_failed'])} failed)"),
+        (
+            f"shards: {summary['shards']} ({summary['shards_rendered']} rendered, {summary['shards_skipped']}"
+            f" skipped, {len(summary['shards_failed'])} failed)"
+        ),
         f"frames rendered this run: {summary['frames_rendered']} in {summary['render_wall_s']} s"
         + (f" ({fps} frames/s, {summary['workers']} {summary['engine']} workers)" if fps else ""),
     ]
     tot = summary.get("all_shards")
     if tot and tot["shards_timed"]:
-        lines.append(f"all {tot['shards_timed']} shards (this and earlier runs): {tot['frames']} frames,"
-                     f" {tot['wall_s'] / 3600:.2f} h of shard wall time, {tot['cpu_s'] / 3600:.2f} CPU-hours"
-                     + (f" ({tot['shards_with_cpu_s']} with CPU times)"
-                        if tot["shards_with_cpu_s"] != tot["shards_timed"] else ""))
+        lines.append(
+            f"all {tot['shards_timed']} shards (this and earlier runs): {tot['frames']} frames,"
+            f" {tot['wall_s'] / 3600:.2f} h of shard wall time, {tot['cpu_s'] / 3600:.2f} CPU-hours"
+            + (
+                f" ({tot['shards_with_cpu_s']} with CPU times)"
+                if tot["shards_with_cpu_s"] != tot["shards_timed"]
+                else ""
+            )
+        )
     if "episodes_out" in summary:
-        lines.append(f"dataset: {summary['episodes_out']}/{summary['episodes_in']} episodes,"
-                     f" {summary['frames_out']} frames, {summary['dropped']} demos dropped"
-                     f" ({summary['errors']} errors)")
+        lines.append(
+            f"dataset: {summary['episodes_out']}/{summary['episodes_in']} episodes,"
+            f" {summary['frames_out']} frames, {summary['dropped']} demos dropped"
+            f" ({summary['errors']} errors)"
+        )
     lines.append(f"wall time: {summary['wall_s']} s")
     return "\n".join(lines)

@@ -52,7 +52,8 @@ class BuildConfig:
     demos_per_task: int | None = None  # the first N demos of each file (natural order); None = all
     shard_size: int = 10  # demos per shard
     workers: int = 0  # rendering processes (about 2 GB of memory and one core each); 0 = one per CPU
-    # Mesa llvmpipe rasteriser threads per rendering process (LP_NUM_THREADS; None: llvmpipe's default, one per
+    # Mesa llvmpipe rasteriser threads per rendering process (LP_NUM_THREADS; None: llvmpipe's default, one
+    # per
     # CPU). 1 with one process per core: the scenes are vertex-bound (single-threaded in llvmpipe), extra
     # rasteriser threads only contend (benchmarks/results/render.md, section 2). No effect on a GPU (EGL).
     gl_threads: int | None = 1
@@ -67,7 +68,7 @@ class BuildConfig:
     drop_noops: bool = True  # OpenVLA's no-op rule
     max_state_error: float | None = None  # actions replay: drop demos drifting further (RenderConfig)
     depth: bool = True  # metric depth videos
-    reflection: bool = True  # the table's mirror reflection (RenderConfig.reflection); False: ~2x faster, other RGB
+    reflection: bool = True
     encoder_threads: int = 1  # pinned for byte-identical videos on every machine (see the module doc)
     overwrite: bool = False  # replace a different dataset vla4d built at `output`
     manifest_out: Path | None = None  # write the per-task manifest here (None: do not write one)
@@ -102,28 +103,52 @@ class BuildConfig:
         if self.address is not None and self.engine != "ray":
             raise ValueError("address is for engine='ray' only; pass --engine ray with --address")
         if self.encoder_threads < 1:
-            raise ValueError(f"encoder_threads must be >= 1 (pinned for determinism), got {self.encoder_threads}")
+            raise ValueError(
+                f"encoder_threads must be >= 1 (pinned for determinism), got {self.encoder_threads}"
+            )
         self.render_config(Path("shard"), ())  # checks the render options (fps, cameras, size, replay)
 
     @property
     def work(self) -> Path:
-        return self.work_dir if self.work_dir is not None else self.output.with_name(self.output.name + ".work")
+        return (
+            self.work_dir if self.work_dir is not None else self.output.with_name(self.output.name + ".work")
+        )
 
-    def render_config(self, output: Path, demo_keys: tuple[str, ...], source: Path | None = None) -> RenderConfig:
+    def render_config(
+        self, output: Path, demo_keys: tuple[str, ...], source: Path | None = None
+    ) -> RenderConfig:
         """The single-run render config of one shard."""
         return RenderConfig(
-            inputs=(source or self.input,), output=output, repo_id=self.repo_id, cameras=self.cameras,
-            height=self.height, width=self.width, fps=self.fps, replay=self.replay, drop_noops=self.drop_noops,
-            depth=self.depth, reflection=self.reflection, overwrite=True, progress=False, demo_keys=demo_keys,
+            inputs=(source or self.input,),
+            output=output,
+            repo_id=self.repo_id,
+            cameras=self.cameras,
+            height=self.height,
+            width=self.width,
+            fps=self.fps,
+            replay=self.replay,
+            drop_noops=self.drop_noops,
+            depth=self.depth,
+            reflection=self.reflection,
+            overwrite=True,
+            progress=False,
+            demo_keys=demo_keys,
             max_state_error=self.max_state_error,
         )
 
     def render_options(self) -> dict[str, Any]:
         """The options that change rendered bytes (part of every shard's fingerprint)."""
         options = {
-            "repo_id": self.repo_id, "cameras": list(self.cameras), "height": self.height, "width": self.width,
-            "fps": self.fps, "replay": self.replay, "drop_noops": self.drop_noops, "depth": self.depth,
-            "reflection": self.reflection, "encoder_threads": self.encoder_threads,
+            "repo_id": self.repo_id,
+            "cameras": list(self.cameras),
+            "height": self.height,
+            "width": self.width,
+            "fps": self.fps,
+            "replay": self.replay,
+            "drop_noops": self.drop_noops,
+            "depth": self.depth,
+            "reflection": self.reflection,
+            "encoder_threads": self.encoder_threads,
         }
         if self.depth:  # closed GOPs since the first full build (see lerobot_io.DEPTH_X265_PARAMS)
             options["depth_x265_params"] = lerobot_io.DEPTH_X265_PARAMS
@@ -133,7 +158,10 @@ class BuildConfig:
 
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
-        return {k: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v) for k, v in out.items()}
+        return {
+            k: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v)
+            for k, v in out.items()
+        }
 
 
 # --------------------------------------------------------------------------------------------------
@@ -166,7 +194,9 @@ class Shard:
 class Plan:
     shards: list[Shard]
     unreadable: list[dict[str, Any]] = field(default_factory=list)  # files that cannot be opened (dropped)
-    missing: list[str] = field(default_factory=list)  # selected tasks without a demo file (plan(allow_missing))
+    missing: list[str] = field(
+        default_factory=list
+    )  # selected tasks without a demo file (plan(allow_missing))
     short: dict[str, int] = field(default_factory=dict)  # files holding fewer demos than demos_per_task
 
     @property
@@ -199,7 +229,9 @@ def plan(cfg: BuildConfig, allow_missing: bool = False) -> Plan:
     """
 
     if not cfg.input.is_dir():
-        raise FileNotFoundError(f"input folder {cfg.input} does not exist (run `make demos`, or pass --input)")
+        raise FileNotFoundError(
+            f"input folder {cfg.input} does not exist (run `make demos`, or pass --input)"
+        )
     tasks = selected_tasks(cfg)
     missing = [str(demo_file_path(cfg.input, t)) for t in tasks if not demo_file_path(cfg.input, t).is_file()]
     if missing and allow_missing:
@@ -216,7 +248,9 @@ def plan(cfg: BuildConfig, allow_missing: bool = False) -> Plan:
         try:
             demo_file = open_demo_file(path)
         except DemoFormatError as exc:
-            out.unreadable.append({"file": str(path), "demo": None, "kind": "unreadable_file", "reason": exc.reason})
+            out.unreadable.append(
+                {"file": str(path), "demo": None, "kind": "unreadable_file", "reason": exc.reason}
+            )
             continue
         with demo_file:
             keys = list(demo_file.demo_keys)[: cfg.demos_per_task]
@@ -234,19 +268,40 @@ def plan(cfg: BuildConfig, allow_missing: bool = False) -> Plan:
         for start in range(0, len(keys), cfg.shard_size):
             stop = min(start + cfg.shard_size, len(keys))
             sid = f"{t.suite}-{t.index:02d}-{start:04d}-{stop - 1:04d}"
-            spec = {"version": PIPELINE_VERSION, "file": str(path), "keys": keys[start:stop],
-                    "hashes": hashes[start:stop], "options": options, "versions": versions}
-            out.shards.append(Shard(id=sid, suite=t.suite, task_index=t.index, task=t.name, language=t.language,
-                                    file=str(path), demo_keys=tuple(keys[start:stop]),
-                                    source_hashes=tuple(hashes[start:stop]), fingerprint=sha256_json(spec),
-                                    source_steps=sum(steps[start:stop])))
+            spec = {
+                "version": PIPELINE_VERSION,
+                "file": str(path),
+                "keys": keys[start:stop],
+                "hashes": hashes[start:stop],
+                "options": options,
+                "versions": versions,
+            }
+            out.shards.append(
+                Shard(
+                    id=sid,
+                    suite=t.suite,
+                    task_index=t.index,
+                    task=t.name,
+                    language=t.language,
+                    file=str(path),
+                    demo_keys=tuple(keys[start:stop]),
+                    source_hashes=tuple(hashes[start:stop]),
+                    fingerprint=sha256_json(spec),
+                    source_steps=sum(steps[start:stop]),
+                )
+            )
     if out.short:
-        logger.warning("%d demo files hold fewer than %d demos (each renders what it has): %s", len(out.short),
-                       cfg.demos_per_task, ", ".join(f"{Path(p).name} ({n})" for p, n in list(out.short.items())[:5]))
+        logger.warning(
+            "%d demo files hold fewer than %d demos (each renders what it has): %s",
+            len(out.short),
+            cfg.demos_per_task,
+            ", ".join(f"{Path(p).name} ({n})" for p, n in list(out.short.items())[:5]),
+        )
     return out
 
 
 # -- markers of finished shards ----------------------------------------------------------------------
+
 
 def shard_root(work: Path, shard: Shard) -> Path:
     return work / "shards" / shard.id
@@ -267,5 +322,3 @@ def complete_marker(work: Path, shard: Shard) -> dict[str, Any] | None:
 
 def shard_is_complete(work: Path, shard: Shard) -> bool:
     return complete_marker(work, shard) is not None
-
-

@@ -17,7 +17,8 @@ from vla4d_data.render.lerobot_io import partial_path
 
 
 def render_shard(cfg: BuildConfig, shard: Shard) -> dict[str, Any]:
-    """Renders one shard into ``<work>/shards/<id>`` and writes its completion marker last; returns the marker.
+    """Renders one shard into ``<work>/shards/<id>`` and writes its completion marker last; returns the
+    marker.
 
     Demo drops and demo errors are recorded in the shard's report (the marker repeats its counts); anything
     else (a bug, a crash, a full disk) propagates and leaves no marker, so the shard is redone on a rerun.
@@ -56,5 +57,3 @@ def render_shard(cfg: BuildConfig, shard: Shard) -> dict[str, Any]:
     tmp.write_text(json.dumps(marker, indent=1) + "\n")
     tmp.replace(root / SHARD_MARKER)
     return marker
-
-

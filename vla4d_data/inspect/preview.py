@@ -2,11 +2,15 @@
 
 Writes ``episode_<N>.mp4`` (every camera's RGB beside its colour-mapped depth, one row per camera) and
 ``episode_<N>.png`` (a contact sheet: frames sampled over the episode, the 3D end-effector path, its per-axis
-plot, and chunk boundaries when the dataset carries ``annotate chunk`` labels) and, when the dataset has depth and
+plot, and chunk boundaries when the dataset carries ``annotate chunk`` labels) and, when the dataset has
+depth and
 camera matrices, ``episode_<N>_points.png``: every view's depth back-projected into one world frame at a few
-times, coloured by its RGB, with each view's median distance to the first view's points (the "gap": 4.2 mm median,
-6.6 mm at the 90th percentile over 150 random frames of libero_spatial + libero_object with the stored matrices,
-``benchmarks/view_gap.py``; up to ~3 cm on frames where the wrist camera sees mostly what the agentview cannot,
+times, coloured by its RGB, with each view's median distance to the first view's points (the "gap": 4.2 mm
+median,
+6.6 mm at the 90th percentile over 150 random frames of libero_spatial + libero_object with the stored
+matrices,
+``benchmarks/view_gap.py``; up to ~3 cm on frames where the wrist camera sees mostly what the agentview
+cannot,
 such as the inside of the basket it is over; centimetres on every frame when a camera's pose is off across the
 surfaces it sees).
 """
@@ -68,8 +72,14 @@ def load_episode(root: Path, episode: int) -> dict:
     ds = LeRobotDataset(repo_id=f"local/{root.name}", root=root, depth_output_unit="m", return_uint8=True)
     fr = read_episode(ds, episode)  # each video decoded in one pass (the values ds[i] gives, tested)
     cams = C.camera_names(ds.meta.video_keys)
-    out: dict = {"rgb": {}, "depth": {c: [] for c in cams}, "K": {c: [] for c in cams},
-                 "T": {c: [] for c in cams}, "task": fr[C.TASK], "fps": ds.meta.fps}
+    out: dict = {
+        "rgb": {},
+        "depth": {c: [] for c in cams},
+        "K": {c: [] for c in cams},
+        "T": {c: [] for c in cams},
+        "task": fr[C.TASK],
+        "fps": ds.meta.fps,
+    }
     for c in cams:
         out["rgb"][c] = list(fr[C.image_key(c)].permute(0, 2, 3, 1).numpy())  # (H, W, 3) uint8 per frame
         if C.depth_key(c) in fr:
@@ -113,7 +123,9 @@ def write_mp4(frames, path: Path, fps: float) -> Path:
                 stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
                 stream.options = {"crf": "18"}
             img = np.pad(img, ((0, h - img.shape[0]), (0, w - img.shape[1]), (0, 0)))
-            for packet in stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")):
+            for packet in stream.encode(
+                av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")
+            ):
                 container.mux(packet)
         if stream is None:
             raise ValueError(f"{path}: no frames to write")
@@ -149,18 +161,28 @@ def write_sheet(ep: dict, path: Path, k: int) -> Path:
         ax.axis("off")
     ax3 = fig.add_subplot(grid[1:, : max(1, len(picks) // 2)], projection="3d")
     chunk_id = np.cumsum(np.isin(np.arange(n), starts)) if len(starts) else np.zeros(n)
-    ax3.scatter(pos[:, 0], pos[:, 1], pos[:, 2], c=chunk_id if len(starts) else t, cmap="tab20" if len(starts)
-                else "viridis", s=8)
+    ax3.scatter(
+        pos[:, 0],
+        pos[:, 1],
+        pos[:, 2],
+        c=chunk_id if len(starts) else t,
+        cmap="tab20" if len(starts) else "viridis",
+        s=8,
+    )
     ax3.plot(pos[:, 0], pos[:, 1], pos[:, 2], color="0.6", lw=0.8)
     ax3.set_xlabel("x (m)"), ax3.set_ylabel("y (m)"), ax3.set_zlabel("z (m)")
     ax3.set_title("end-effector path" + (" (colour = chunk)" if len(starts) else " (colour = time)"))
-    ax = fig.add_subplot(grid[1, max(1, len(picks) // 2):])
+    ax = fig.add_subplot(grid[1, max(1, len(picks) // 2) :])
     for i, name in enumerate("xyz"):
         ax.plot(t, (pos[:, i] - pos[0, i]) * 100, label=f"eef {name}")
     for s in starts:
         ax.axvline(s / fps, color="k", lw=0.5, alpha=0.4)
-    ax.set_ylabel("displacement from start (cm)"), ax.legend(fontsize=8), ax.set_title(f"{len(starts)} chunks" if len(starts) else "")
-    ax = fig.add_subplot(grid[2, max(1, len(picks) // 2):])
+    (
+        ax.set_ylabel("displacement from start (cm)"),
+        ax.legend(fontsize=8),
+        ax.set_title(f"{len(starts)} chunks" if len(starts) else ""),
+    )
+    ax = fig.add_subplot(grid[2, max(1, len(picks) // 2) :])
     for i, name in enumerate(C.ACTION_NAMES):
         ax.plot(t, ep["action"][:, i], label=name, lw=1)
     for s in starts:
@@ -182,15 +204,20 @@ def frame_points(ep: dict, t: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Per camera, frame ``t``'s back-projected depth pixels as world points (H, W, 3) in metres and their RGB
     colours (H, W, 3) uint8."""
 
-    return {c: (backproject(ep["depth"][c][t], ep["K"][c][t], ep["T"][c][t]), ep["rgb"][c][t])
-            for c in point_cameras(ep)}
+    return {
+        c: (backproject(ep["depth"][c][t], ep["K"][c][t], ep["T"][c][t]), ep["rgb"][c][t])
+        for c in point_cameras(ep)
+    }
 
 
 def view_agreement(points: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, float]:
-    """For every view but the first, the median distance (m) from its points (any shape (..., 3); the colours are
+    """For every view but the first, the median distance (m) from its points (any shape (..., 3); the colours
+    are
     not used) to the nearest point of the first view: about the pixel spacing (a few mm at 128 px) when both
-    views' matrices are right, far more when one is off across the surfaces it sees (a pose error that slides a
-    view along the table top hides in it). Parts that only one view sees (occluded table, the inside of a basket)
+    views' matrices are right, far more when one is off across the surfaces it sees (a pose error that slides
+    a
+    view along the table top hides in it). Parts that only one view sees (occluded table, the inside of a
+    basket)
     raise it on the frames where they fill the view (module docstring)."""
     from scipy.spatial import cKDTree
 
@@ -225,15 +252,27 @@ def write_points(ep: dict, path: Path, k: int) -> Path | None:
         for c, (grid, colours) in pts.items():  # every 2nd pixel along each axis is plenty for the eye
             p, rgb = grid[::2, ::2].reshape(-1, 3), colours[::2, ::2].reshape(-1, 3)
             keep = np.all((p >= lo) & (p <= hi), axis=1)
-            ax.scatter(*p[keep].T, c=rgb[keep] / 255.0, s=1.5, marker=markers.get(c, "o"), depthshade=False,
-                       label=c)
+            ax.scatter(
+                *p[keep].T, c=rgb[keep] / 255.0, s=1.5, marker=markers.get(c, "o"), depthshade=False, label=c
+            )
         ax.plot(*pos.T, color="red", lw=0.8, alpha=0.6)
-        ax.scatter(*pos[t], color="red", s=120, marker="*", edgecolors="k", linewidths=0.5,
-                   label="end effector (path)")
+        ax.scatter(
+            *pos[t],
+            color="red",
+            s=120,
+            marker="*",
+            edgecolors="k",
+            linewidths=0.5,
+            label="end effector (path)",
+        )
         ax.set_xlim(lo[0], hi[0]), ax.set_ylim(lo[1], hi[1]), ax.set_zlim(lo[2], hi[2])
         ax.set_box_aspect(hi - lo)
         ax.view_init(elev=30, azim=-150)
-        ax.set_xlabel("x (m)", fontsize=8), ax.set_ylabel("y (m)", fontsize=8), ax.set_zlabel("z (m)", fontsize=8)
+        (
+            ax.set_xlabel("x (m)", fontsize=8),
+            ax.set_ylabel("y (m)", fontsize=8),
+            ax.set_zlabel("z (m)", fontsize=8),
+        )
         gap = ", ".join(f"{c} to {cams[0]}: {d * 1000:.1f} mm" for c, d in agree.items())
         ax.set_title(f"t = {t / fps:.2f} s (frame {t})" + (f"\nmedian gap {gap}" if gap else ""), fontsize=9)
         if j == 0:
@@ -249,8 +288,10 @@ def run(cfg: PreviewConfig) -> dict[str, Path]:
     """Writes the episode's MP4, contact-sheet PNG and (with depth) point-cloud PNG; returns their paths."""
     ep = load_episode(cfg.dataset, cfg.episode)
     cfg.out.mkdir(parents=True, exist_ok=True)
-    paths = {"video": write_video(ep, cfg.out / f"episode_{cfg.episode}.mp4", cfg.fps or ep["fps"]),
-             "sheet": write_sheet(ep, cfg.out / f"episode_{cfg.episode}.png", cfg.sheet_frames)}
+    paths = {
+        "video": write_video(ep, cfg.out / f"episode_{cfg.episode}.mp4", cfg.fps or ep["fps"]),
+        "sheet": write_sheet(ep, cfg.out / f"episode_{cfg.episode}.png", cfg.sheet_frames),
+    }
     points = write_points(ep, cfg.out / f"episode_{cfg.episode}_points.png", cfg.point_frames)
     if points is not None:
         paths["points"] = points

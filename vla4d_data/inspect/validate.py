@@ -3,7 +3,8 @@
 Every check adds readable :class:`Problem` entries (file, episode, key, what is wrong) instead of stopping
 at the first one, so one run lists everything. Checks:
 
-* schema: the keys of ``constants.py`` with their dtypes and shapes, depth stored as LeRobot depth maps in metres;
+* schema: the keys of ``constants.py`` with their dtypes and shapes, depth stored as LeRobot depth maps in
+  metres;
 * every data parquet file readable (a truncated file is reported, the others are still checked);
 * per frame: timestamps at the declared fps, actions finite and in [-1, 1], unit quaternions, intrinsics
   consistent with the image size, extrinsics rigid (orthonormal rotation, det +1, last row 0 0 0 1);
@@ -11,7 +12,8 @@ at the first one, so one run lists everything. Checks:
   episode length; sampled frames decode, RGB is not blank and depth lies in range (0.01-10 m, not saturated);
 * ``annotate chunk`` labels when present: chunks partition each episode, dt = length / fps, time left counts
   down;
-* counts against a manifest (``--manifest``: JSON ``{"tasks": {task: {"episodes": n, "frames": m}}}``), and the
+* counts against a manifest (``--manifest``: JSON ``{"tasks": {task: {"episodes": n, "frames": m}}}``), and
+  the
   content hashes of the tasks the dataset holds where the manifest has them (``vla4d build`` manifests, e.g.
   ``manifests/dataset.json``: rows and video packets, computed from the dataset alone); ``--held-tasks-only``
   checks a subset (one suite, a few tasks) without listing every other task of the manifest as missing.
@@ -54,7 +56,7 @@ class ValidateConfig:
 
     dataset: Path  # root of a local LeRobot dataset
     manifest: Path | None = None  # optional counts to compare against
-    held_tasks_only: bool = False  # compare only the manifest's tasks the dataset holds (a one-suite download)
+    held_tasks_only: bool = False
     sample_frames: int = 3  # frames decoded per episode (first, ..., last); 0 = skip decoding
     max_problems_per_check: int = 20  # keep the report readable when one error repeats on every frame
 
@@ -62,7 +64,9 @@ class ValidateConfig:
         if self.sample_frames < 0:
             raise ValueError(f"sample_frames must be >= 0, got {self.sample_frames}")
         if self.held_tasks_only and self.manifest is None:
-            raise ValueError("held_tasks_only (--held-tasks-only) compares against a manifest: give --manifest")
+            raise ValueError(
+                "held_tasks_only (--held-tasks-only) compares against a manifest: give --manifest"
+            )
 
 
 class _Report:
@@ -77,13 +81,18 @@ class _Report:
         if self._counts[tag] <= self.limit:
             self.problems.append(Problem(where, episode, key, message))
         elif self._counts[tag] == self.limit + 1:
-            self.problems.append(Problem(where, None, key, f"(more of the same '{check}' problem not listed)"))
+            self.problems.append(
+                Problem(where, None, key, f"(more of the same '{check}' problem not listed)")
+            )
 
 
 def _check_schema(info: dict, rep: _Report) -> None:
     feats = info.get("features", {})
-    expected = {C.ACTION: ("float32", [C.ACTION_DIM]), C.OBS_STATE: ("float32", [C.STATE_DIM]),
-                C.OBS_JOINT_POS: ("float32", [len(C.JOINT_NAMES)])}
+    expected = {
+        C.ACTION: ("float32", [C.ACTION_DIM]),
+        C.OBS_STATE: ("float32", [C.STATE_DIM]),
+        C.OBS_JOINT_POS: ("float32", [len(C.JOINT_NAMES)]),
+    }
     cams = C.camera_names(feats)
     if not cams:
         rep.add("meta/info.json", None, C.OBS_IMAGES, "no camera image features")
@@ -98,13 +107,17 @@ def _check_schema(info: dict, rep: _Report) -> None:
         if feats[dk].get("dtype") != "video" or not dinfo.get("is_depth_map"):
             rep.add("meta/info.json", None, dk, "depth must be a LeRobot depth-map video (info.is_depth_map)")
         if dinfo.get("depth_unit", "m") != "m":
-            rep.add("meta/info.json", None, dk, f"depth stored in '{dinfo.get('depth_unit')}', expected metres")
+            rep.add(
+                "meta/info.json", None, dk, f"depth stored in '{dinfo.get('depth_unit')}', expected metres"
+            )
     for key, (dtype, shape) in expected.items():
         f = feats.get(key)
         if f is None:
             rep.add("meta/info.json", None, key, "missing feature")
         elif f.get("dtype") != dtype or list(f.get("shape", [])) != shape:
-            rep.add("meta/info.json", None, key, f"is {f.get('dtype')} {f.get('shape')}, expected {dtype} {shape}")
+            rep.add(
+                "meta/info.json", None, key, f"is {f.get('dtype')} {f.get('shape')}, expected {dtype} {shape}"
+            )
     if not info.get("fps") or info["fps"] <= 0:
         rep.add("meta/info.json", None, "fps", f"invalid fps {info.get('fps')}")
 
@@ -119,16 +132,34 @@ def _check_frames(df, rel: str, info: dict, rep: _Report) -> None:
     ts = df["timestamp"].to_numpy(dtype=np.float64)
     bad = np.flatnonzero(np.abs(ts - df["frame_index"].to_numpy() / fps) > 1e-4)
     for i in bad:
-        rep.add(rel, int(ep[i]), "timestamp", f"frame {int(df['frame_index'].iloc[i])}: timestamp {ts[i]:.4f} "
-                f"s is not frame_index / fps ({fps} Hz)", "timestamp")
+        rep.add(
+            rel,
+            int(ep[i]),
+            "timestamp",
+            f"frame {int(df['frame_index'].iloc[i])}: timestamp {ts[i]:.4f} "
+            f"s is not frame_index / fps ({fps} Hz)",
+            "timestamp",
+        )
     if C.ACTION in df:
         a = _stack(df[C.ACTION])
         for i in np.flatnonzero(~np.isfinite(a).all(1) | (np.abs(a) > 1 + 1e-6).any(1)):
-            rep.add(rel, int(ep[i]), C.ACTION, f"row {i}: not finite or outside [-1, 1]: {a[i].round(3)}", "action")
+            rep.add(
+                rel,
+                int(ep[i]),
+                C.ACTION,
+                f"row {i}: not finite or outside [-1, 1]: {a[i].round(3)}",
+                "action",
+            )
     if C.OBS_STATE in df:
         q = _stack(df[C.OBS_STATE])[:, 3:7]
         for i in np.flatnonzero(np.abs(np.linalg.norm(q, axis=1) - 1) > 1e-3):
-            rep.add(rel, int(ep[i]), C.OBS_STATE, f"row {i}: eef quaternion norm {np.linalg.norm(q[i]):.4f}", "quat")
+            rep.add(
+                rel,
+                int(ep[i]),
+                C.OBS_STATE,
+                f"row {i}: eef quaternion norm {np.linalg.norm(q[i]):.4f}",
+                "quat",
+            )
     for cam in C.camera_names(feats):
         h, w = feats[C.image_key(cam)]["shape"][:2]
         if C.intrinsics_key(cam) in df:
@@ -137,8 +168,13 @@ def _check_frames(df, rel: str, info: dict, rep: _Report) -> None:
             ok &= np.abs(K[:, 0, 0] - K[:, 1, 1]) < 1e-3
             ok &= np.all(np.abs(K[:, 2] - [0, 0, 1]) < 1e-9, axis=1) & (np.abs(K[:, 0, 1]) < 1e-9)
             for i in np.flatnonzero(~ok):
-                rep.add(rel, int(ep[i]), C.intrinsics_key(cam),
-                        f"row {i}: K inconsistent with a {w}x{h} image: {K[i].round(2).tolist()}", "K")
+                rep.add(
+                    rel,
+                    int(ep[i]),
+                    C.intrinsics_key(cam),
+                    f"row {i}: K inconsistent with a {w}x{h} image: {K[i].round(2).tolist()}",
+                    "K",
+                )
         if C.extrinsics_key(cam) in df:
             T = _stack(df[C.extrinsics_key(cam)]).reshape(-1, 4, 4)
             R = T[:, :3, :3]
@@ -146,8 +182,13 @@ def _check_frames(df, rel: str, info: dict, rep: _Report) -> None:
             ok = (err < 1e-4) & (np.abs(np.linalg.det(R) - 1) < 1e-4)
             ok &= np.all(np.abs(T[:, 3] - [0, 0, 0, 1]) < 1e-6, axis=1)
             for i in np.flatnonzero(~ok):
-                rep.add(rel, int(ep[i]), C.extrinsics_key(cam),
-                        f"row {i}: not a rigid camera-to-world pose (|RR^T - I| = {err[i]:.2e})", "T")
+                rep.add(
+                    rel,
+                    int(ep[i]),
+                    C.extrinsics_key(cam),
+                    f"row {i}: not a rigid camera-to-world pose (|RR^T - I| = {err[i]:.2e})",
+                    "T",
+                )
 
 
 def _check_chunks(df, rel: str, fps: float, rep: _Report) -> None:
@@ -160,7 +201,9 @@ def _check_chunks(df, rel: str, fps: float, rep: _Report) -> None:
         dt = g[CHUNK_DT].to_numpy(dtype=np.float64)
         left = g[CHUNK_TIME_LEFT].to_numpy(dtype=np.float64)
         if not start[0] or np.any(np.diff(idx) != start[1:].astype(int)) or idx[0] != 0:
-            rep.add(rel, int(ep), CHUNK_INDEX, "chunks do not partition the episode (index/start flags disagree)")
+            rep.add(
+                rel, int(ep), CHUNK_INDEX, "chunks do not partition the episode (index/start flags disagree)"
+            )
             continue
         lengths = np.bincount(idx)
         want_dt = lengths[idx] / fps
@@ -170,8 +213,13 @@ def _check_chunks(df, rel: str, fps: float, rep: _Report) -> None:
             bad = np.flatnonzero(np.abs(got - want) > 1e-4)
             if len(bad):
                 i = bad[0]
-                rep.add(rel, int(ep), name, f"frame {i} (chunk {idx[i]}): {got[i]:.4f} s, but the chunk's length / "
-                        f"fps gives {want[i]:.4f} s ({len(bad)} frames wrong)")
+                rep.add(
+                    rel,
+                    int(ep),
+                    name,
+                    f"frame {i} (chunk {idx[i]}): {got[i]:.4f} s, but the chunk's length / "
+                    f"fps gives {want[i]:.4f} s ({len(bad)} frames wrong)",
+                )
 
 
 def _video_frame_counts(path: Path, ranges: list[tuple[int, float, float]], fps: float) -> dict[int, int]:
@@ -180,7 +228,9 @@ def _video_frame_counts(path: Path, ranges: list[tuple[int, float, float]], fps:
 
     with av.open(str(path)) as container:
         stream = container.streams.video[0]
-        times = np.array(sorted(float(p.pts * p.time_base) for p in container.demux(stream) if p.pts is not None))
+        times = np.array(
+            sorted(float(p.pts * p.time_base) for p in container.demux(stream) if p.pts is not None)
+        )
     half = 0.5 / fps
     return {ep: int(((times >= a - half) & (times < b - half)).sum()) for ep, a, b in ranges}
 
@@ -191,10 +241,19 @@ def _check_videos(root: Path, meta, rep: _Report) -> None:
         groups: dict[Path, list] = {}
         for _, row in eps.iterrows():
             ep = int(row["episode_index"])
-            path = root / meta.video_path.format(video_key=key, chunk_index=int(row[f"videos/{key}/chunk_index"]),
-                                                 file_index=int(row[f"videos/{key}/file_index"]))
-            groups.setdefault(path, []).append((ep, float(row[f"videos/{key}/from_timestamp"]),
-                                                float(row[f"videos/{key}/to_timestamp"]), int(row["length"])))
+            path = root / meta.video_path.format(
+                video_key=key,
+                chunk_index=int(row[f"videos/{key}/chunk_index"]),
+                file_index=int(row[f"videos/{key}/file_index"]),
+            )
+            groups.setdefault(path, []).append(
+                (
+                    ep,
+                    float(row[f"videos/{key}/from_timestamp"]),
+                    float(row[f"videos/{key}/to_timestamp"]),
+                    int(row["length"]),
+                )
+            )
         for path, rows in groups.items():
             rel = str(path.relative_to(root))
             if not path.exists():
@@ -226,7 +285,13 @@ def _check_decoded(root: Path, info: dict, cfg: ValidateConfig, broken: set[int]
             try:
                 item = ds[int(i)]
             except Exception as err:  # noqa: BLE001 - a frame that does not decode is the finding
-                rep.add("videos", ep, None, f"frame {i - lo} does not decode: {type(err).__name__}: {err}", "decode")
+                rep.add(
+                    "videos",
+                    ep,
+                    None,
+                    f"frame {i - lo} does not decode: {type(err).__name__}: {err}",
+                    "decode",
+                )
                 continue
             for cam in cams:
                 rgb = item[C.image_key(cam)].numpy()
@@ -238,13 +303,21 @@ def _check_decoded(root: Path, info: dict, cfg: ValidateConfig, broken: set[int]
                     sat = float(((d <= DEPTH_RANGE_M[0] + 1e-3) | (d >= DEPTH_RANGE_M[1] - 1e-2)).mean())
                     med = float(np.median(d))
                     if sat > 0.5 or not 0.02 < med < 5.0:
-                        rep.add("videos", ep, dk, f"frame {i - lo}: depth median {med:.3f} m, {sat:.0%} at the "
-                                f"range limits: not metric depth in metres?", "depth range")
+                        rep.add(
+                            "videos",
+                            ep,
+                            dk,
+                            f"frame {i - lo}: depth median {med:.3f} m, {sat:.0%} at the "
+                            f"range limits: not metric depth in metres?",
+                            "depth range",
+                        )
 
 
 def _check_manifest(path: Path, root: Path, eps_df, rep: _Report, held_only: bool = False) -> None:
-    """Per-task counts (and content hashes) against a manifest. A task of the dataset that the manifest lacks is a
-    problem; a task of the manifest that the dataset lacks is one too, unless ``held_only`` (checking a subset)."""
+    """Per-task counts (and content hashes) against a manifest. A task of the dataset that the manifest lacks
+    is a
+    problem; a task of the manifest that the dataset lacks is one too, unless ``held_only`` (checking a
+    subset)."""
 
     try:
         want = read_manifest(path).get("tasks", {})
@@ -258,8 +331,12 @@ def _check_manifest(path: Path, root: Path, eps_df, rep: _Report, held_only: boo
             g["episodes"] += 1
             g["frames"] += int(row["length"])
     for task in sorted(set(got) - set(want)):
-        rep.add(str(path), None, None, f"task '{task}': {got[task]['episodes']} episodes in the dataset, not in the "
-                "manifest")
+        rep.add(
+            str(path),
+            None,
+            None,
+            f"task '{task}': {got[task]['episodes']} episodes in the dataset, not in the manifest",
+        )
     for task, counts in want.items():
         if held_only and task not in got:
             continue
@@ -275,7 +352,6 @@ def _check_manifest(path: Path, root: Path, eps_df, rep: _Report, held_only: boo
 def held_tasks_note(cfg: ValidateConfig) -> str:
     """With ``held_tasks_only``, how much of the manifest was compared (for the CLI's verdict), else ''."""
     import pyarrow.parquet as pq
-
 
     if not cfg.held_tasks_only:  # (held_tasks_only implies a manifest: ValidateConfig checks it)
         return ""
@@ -297,8 +373,13 @@ def _check_content_hashes(path: Path, root: Path, want: dict[str, str], rep: _Re
         return
     for task, h in want.items():
         if have.get(task) != h:
-            rep.add(str(path), None, None, f"task '{task}': content differs from the manifest's content_hash (rows "
-                    "or video packets; a dataset rendered from demos generated on another platform differs too)")
+            rep.add(
+                str(path),
+                None,
+                None,
+                f"task '{task}': content differs from the manifest's content_hash (rows "
+                "or video packets; a dataset rendered from demos generated on another platform differs too)",
+            )
 
 
 def _check_complete(root: Path, rep: _Report) -> None:
@@ -313,7 +394,9 @@ def _check_complete(root: Path, rep: _Report) -> None:
         rep.add(C.RUN_FILE, None, None, "unreadable JSON")
         return
     if built and not (root / COMPLETE_FILE).is_file():
-        rep.add(COMPLETE_FILE, None, None, "missing: this vla4d build output was not finished (rerun the build)")
+        rep.add(
+            COMPLETE_FILE, None, None, "missing: this vla4d build output was not finished (rerun the build)"
+        )
 
 
 def run(cfg: ValidateConfig) -> list[Problem]:
@@ -347,8 +430,10 @@ def run(cfg: ValidateConfig) -> list[Problem]:
             df = pq.read_table(path).to_pandas()
         except Exception as err:  # noqa: BLE001 - a truncated/corrupt parquet is the finding
             rep.add(rel, None, None, f"parquet file cannot be read ({type(err).__name__}: {err})")
-            in_file = eps_df[(eps_df["data/chunk_index"] == int(path.parent.name.split("-")[1]))
-                             & (eps_df["data/file_index"] == int(path.stem.split("-")[1]))]
+            in_file = eps_df[
+                (eps_df["data/chunk_index"] == int(path.parent.name.split("-")[1]))
+                & (eps_df["data/file_index"] == int(path.stem.split("-")[1]))
+            ]
             broken |= {int(e) for e in in_file["episode_index"]}
             continue
         frames += len(df)
@@ -358,11 +443,18 @@ def run(cfg: ValidateConfig) -> list[Problem]:
         for ep, n in lengths.items():
             want = eps_df.loc[eps_df["episode_index"] == ep, "length"]
             if len(want) and int(want.iloc[0]) != int(n):
-                rep.add(rel, int(ep), None, f"{n} frames in the data file, episode metadata says {int(want.iloc[0])}")
+                rep.add(
+                    rel,
+                    int(ep),
+                    None,
+                    f"{n} frames in the data file, episode metadata says {int(want.iloc[0])}",
+                )
     if not broken and frames != info.get("total_frames"):
         rep.add("meta/info.json", None, "total_frames", f"says {info.get('total_frames')}, data has {frames}")
     _check_videos(root, meta, rep)
-    files_broken = any(p.message == "video file is missing" or "cannot be read" in p.message for p in rep.problems)
+    files_broken = any(
+        p.message == "video file is missing" or "cannot be read" in p.message for p in rep.problems
+    )
     if cfg.sample_frames and files_broken:
         # LeRobotDataset would try to download missing files from the hub: never go online from validate.
         rep.add("videos", None, None, "frames not decoded: fix the missing/unreadable files above first")

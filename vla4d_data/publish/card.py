@@ -23,7 +23,9 @@ from typing import Any
 
 from vla4d_data import schema as C
 
-ANNOTATION_FILE = f"{C.VLA4D_META_DIR}/annotation.json"  # vla4d_data.schema.ANNOTATION_FILE (annotate is optional)
+ANNOTATION_FILE = (
+    f"{C.VLA4D_META_DIR}/annotation.json"  # vla4d_data.schema.ANNOTATION_FILE (annotate is optional)
+)
 MAX_ROWS = 50  # longest table of episodes / files written into the card; the rest is counted
 
 LEROBOT_KEYS = {  # LeRobot's bookkeeping columns (lerobot/datasets/utils.py DEFAULT_FEATURES)
@@ -46,15 +48,19 @@ def _module_comments(path: Path, namespace: dict[str, Any]) -> dict[str, str]:
     """
     source = path.read_text()
     lines = source.splitlines()
-    trailing = {tok.start[0]: tok.string.lstrip("#").strip()
-                for tok in tokenize.generate_tokens(io.StringIO(source).readline)
-                if tok.type == tokenize.COMMENT and lines[tok.start[0] - 1].lstrip()[:1] != "#"}
+    trailing = {
+        tok.start[0]: tok.string.lstrip("#").strip()
+        for tok in tokenize.generate_tokens(io.StringIO(source).readline)
+        if tok.type == tokenize.COMMENT and lines[tok.start[0] - 1].lstrip()[:1] != "#"
+    }
     out: dict[str, str] = {}
     for node in ast.parse(source).body:
         if not (isinstance(node, ast.Assign | ast.AnnAssign)):
             continue
         targets = node.targets if isinstance(node, ast.Assign) else [node.target]
-        names = [t.id for t in targets if isinstance(t, ast.Name) and isinstance(namespace.get(t.id), str | int)]
+        names = [
+            t.id for t in targets if isinstance(t, ast.Name) and isinstance(namespace.get(t.id), str | int)
+        ]
         if not names:
             continue
         text = trailing.get(node.end_lineno)
@@ -75,7 +81,9 @@ def key_conventions() -> dict[str, str]:
     source = Path(C.__file__)
     conv = _module_comments(source, vars(C))
     comments = "\n".join(line[2:] for line in source.read_text().splitlines() if line.startswith("# "))
-    for key, text in re.findall(r"^\* ``([a-z_.]+)`` (.+?)(?=^\*|^\S|\Z)", comments, flags=re.MULTILINE | re.DOTALL):
+    for key, text in re.findall(
+        r"^\* ``([a-z_.]+)`` (.+?)(?=^\*|^\S|\Z)", comments, flags=re.MULTILINE | re.DOTALL
+    ):
         conv[key] = " ".join(text.split())
     return conv
 
@@ -88,9 +96,11 @@ def convention(key: str, conv: dict[str, str]) -> str:
         return LEROBOT_KEYS[key]
     for prefix in (C.OBS_IMAGES, C.OBS_DEPTH):
         if key.startswith(prefix + "."):
-            return f"camera `{key[len(prefix) + 1:]}`: " + conv.get(prefix, "").removeprefix('+ ".<camera>": ')
+            return f"camera `{key[len(prefix) + 1 :]}`: " + conv.get(prefix, "").removeprefix(
+                '+ ".<camera>": '
+            )
     if key.startswith(C.OBS_CAMERA + ".") and key.endswith((".intrinsics", ".extrinsics")):
-        cam = key[len(C.OBS_CAMERA) + 1:].rsplit(".", 1)[0]
+        cam = key[len(C.OBS_CAMERA) + 1 :].rsplit(".", 1)[0]
         which = "INTRINSICS_DIM" if key.endswith(".intrinsics") else "EXTRINSICS_DIM"
         return f"camera `{cam}`, per frame: " + conv.get(which, "")
     return ""
@@ -115,7 +125,11 @@ def _features_section(info: dict[str, Any]) -> str:
         extra = ft.get("info") or {}
         if dtype == "video":
             codec = extra.get("video.codec")
-            dtype = "video" + (f" ({codec})" if codec else "") + (", depth map" if extra.get("is_depth_map") else "")
+            dtype = (
+                "video"
+                + (f" ({codec})" if codec else "")
+                + (", depth map" if extra.get("is_depth_map") else "")
+            )
         names = ft.get("names")
         names = ", ".join(names) if isinstance(names, list) and len(names) <= 16 else ""
         rows.append((f"`{key}`", dtype, tuple(ft.get("shape", ())), names, convention(key, conv)))
@@ -129,14 +143,29 @@ def _conventions_section() -> str:
 
 
 def _summary_section(info: dict[str, Any], repo_id: str) -> str:
-    rows = [(k, info.get(k)) for k in ("codebase_version", "robot_type", "fps", "total_episodes", "total_frames",
-                                       "total_tasks", "chunks_size", "data_path", "video_path") if k in info]
-    return (f"## Summary\n\n{_table(('field', 'value'), rows)}\n"
-            "Load it with LeRobot:\n\n```python\nfrom lerobot.datasets.lerobot_dataset import LeRobotDataset\n\n"
-            f"ds = LeRobotDataset(\"{repo_id}\")\n```\n")
+    rows = [
+        (k, info.get(k))
+        for k in (
+            "codebase_version",
+            "robot_type",
+            "fps",
+            "total_episodes",
+            "total_frames",
+            "total_tasks",
+            "chunks_size",
+            "data_path",
+            "video_path",
+        )
+        if k in info
+    ]
+    return (
+        f"## Summary\n\n{_table(('field', 'value'), rows)}\n"
+        "Load it with LeRobot:\n\n```python\nfrom lerobot.datasets.lerobot_dataset import LeRobotDataset\n\n"
+        f'ds = LeRobotDataset("{repo_id}")\n```\n'
+    )
 
 
-POINTS_SNIPPET = '''\
+POINTS_SNIPPET = """\
 import numpy as np
 
 item = ds[0]
@@ -148,24 +177,34 @@ u, v = np.meshgrid(np.arange(depth.shape[1]) + {ou}, np.arange(depth.shape[0]) +
 xyz = np.stack([(u - K[0, 2]) / K[0, 0] * depth, (v - K[1, 2]) / K[1, 1] * depth, depth], axis=-1)
 points = xyz @ T[:3, :3].T + T[:3, 3]  # (H, W, 3) world frame, metres
 colors = item[f"observation.images.{{cam}}"].numpy().transpose(1, 2, 0)  # (H, W, 3) RGB in [0, 1]
-'''
+"""
 
 
 def _points_section(root: Path, info: dict[str, Any]) -> str:
-    """A recipe with numpy alone (no vla4d) for a frame's world point cloud, when the dataset has a camera with
+    """A recipe with numpy alone (no vla4d) for a frame's world point cloud, when the dataset has a camera
+    with
     depth and both matrices; the depth sample offset is the one its first episode's provenance records."""
     feats = info.get("features", {})
-    cams = [c for c in C.camera_names(feats, C.OBS_DEPTH)
-            if C.intrinsics_key(c) in feats and C.extrinsics_key(c) in feats]
+    cams = [
+        c
+        for c in C.camera_names(feats, C.OBS_DEPTH)
+        if C.intrinsics_key(c) in feats and C.extrinsics_key(c) in feats
+    ]
     if not cams:
         return ""
-    ou, ov = (_read_json(root, C.EPISODE_META_FILE.format(index=0)) or {}).get("depth_sample_offset", (0.5, 0.5))
+    ou, ov = (_read_json(root, C.EPISODE_META_FILE.format(index=0)) or {}).get(
+        "depth_sample_offset", (0.5, 0.5)
+    )
     code = POINTS_SNIPPET.format(camera=cams[0], ou=ou, ov=ov)
-    return ("### A frame as a world point cloud\n\n"
-            "Depth in metres, `K` and the camera-to-world pose `T` of the same frame give each pixel's world point. "
-            f"A depth pixel (u, v) was sampled at (u + {ou}, v + {ov}) (the renderer's MSAA depth resolve; the pixel "
-            "centre puts the table top ~1-2 mm off):\n\n"
-            f"<!-- card-snippet: points -->\n```python\n{code}```\n")
+    return (
+        "### A frame as a world point cloud\n\n"
+        "Depth in metres, `K` and the camera-to-world pose `T` of the same frame give each pixel's world "
+        "point. "
+        f"A depth pixel (u, v) was sampled at (u + {ou}, v + {ov}) (the renderer's MSAA depth resolve; the "
+        "pixel "
+        "centre puts the table top ~1-2 mm off):\n\n"
+        f"<!-- card-snippet: points -->\n```python\n{code}```\n"
+    )
 
 
 def _provenance_section(run: dict[str, Any] | None, report: dict[str, Any] | None) -> str:
@@ -175,7 +214,11 @@ def _provenance_section(run: dict[str, Any] | None, report: dict[str, Any] | Non
     if run is not None:
         config = run.get("config") or {}
         if config:
-            out += f"Render config (`{C.RUN_FILE}`):\n\n" + _table(("field", "value"), sorted(config.items())) + "\n"
+            out += (
+                f"Render config (`{C.RUN_FILE}`):\n\n"
+                + _table(("field", "value"), sorted(config.items()))
+                + "\n"
+            )
         versions = run.get("versions") or {}
         if versions:
             out += "Versions:\n\n" + _table(("package", "version"), sorted(versions.items())) + "\n"
@@ -184,8 +227,18 @@ def _provenance_section(run: dict[str, Any] | None, report: dict[str, Any] | Non
             out += f"Source demo files ({len(files)}):\n\n" + "".join(f"- `{f}`\n" for f in files[:MAX_ROWS])
             out += f"- ... {len(files) - MAX_ROWS} more\n\n" if len(files) > MAX_ROWS else "\n"
     if report is not None:
-        names = ("episodes_in", "episodes_out", "frames_out", "source_steps_in", "noops_removed", "actions_clipped",
-                 "invalid_actions_rejected", "replays_flagged", "errors", "wall_s")
+        names = (
+            "episodes_in",
+            "episodes_out",
+            "frames_out",
+            "source_steps_in",
+            "noops_removed",
+            "actions_clipped",
+            "invalid_actions_rejected",
+            "replays_flagged",
+            "errors",
+            "wall_s",
+        )
         counts = [(k, report[k]) for k in names if k in report]
         kinds: dict[str, int] = {}
         for d in report.get("dropped") or []:
@@ -204,11 +257,17 @@ def _episodes_section(root: Path) -> str:
         rec = json.loads(f.read_text())
         index = int(f.stem.split("_")[-1])
         h = rec.get(C.EP_SOURCE_HASH, "")
-        digest.update(f"{index}\t{rec.get(C.EP_SOURCE_FILE, '')}\t{rec.get(C.EP_SOURCE_DEMO, '')}\t{h}\n".encode())
+        digest.update(
+            f"{index}\t{rec.get(C.EP_SOURCE_FILE, '')}\t{rec.get(C.EP_SOURCE_DEMO, '')}\t{h}\n".encode()
+        )
         if len(rows) < MAX_ROWS:
-            rows.append((index, Path(str(rec.get(C.EP_SOURCE_FILE, ""))).name, rec.get(C.EP_SOURCE_DEMO, ""), h))
-    out = (f"## Source demos\n\n{len(files)} episode sidecars (`{C.EPISODE_META_DIR}/`); manifest digest "
-           f"(sha256 over index, file, demo, content hash lines): `{digest.hexdigest()}`\n\n")
+            rows.append(
+                (index, Path(str(rec.get(C.EP_SOURCE_FILE, ""))).name, rec.get(C.EP_SOURCE_DEMO, ""), h)
+            )
+    out = (
+        f"## Source demos\n\n{len(files)} episode sidecars (`{C.EPISODE_META_DIR}/`); manifest digest "
+        f"(sha256 over index, file, demo, content hash lines): `{digest.hexdigest()}`\n\n"
+    )
     out += _table(("episode", "source file", "demo", "source content hash"), rows)
     return out + (f"\n... {len(files) - MAX_ROWS} more episodes\n" if len(files) > MAX_ROWS else "")
 
@@ -221,12 +280,17 @@ def _annotation_section(ann: dict[str, Any] | None) -> str:
 
 
 def front_matter(license: str, pretty_name: str) -> str:
-    """The card's YAML header, like LeRobot's own card (configs point the dataset viewer at data/*/*.parquet)."""
+    """The card's YAML header, like LeRobot's own card (configs point the dataset viewer at
+    data/*/*.parquet)."""
     from huggingface_hub import DatasetCardData
 
-    data = DatasetCardData(license=license, task_categories=["robotics"], tags=["LeRobot", "LIBERO", "vla4d"],
-                           pretty_name=pretty_name,
-                           configs=[{"config_name": "default", "data_files": "data/*/*.parquet"}])
+    data = DatasetCardData(
+        license=license,
+        task_categories=["robotics"],
+        tags=["LeRobot", "LIBERO", "vla4d"],
+        pretty_name=pretty_name,
+        configs=[{"config_name": "default", "data_files": "data/*/*.parquet"}],
+    )
     return f"---\n{data.to_yaml()}\n---\n"
 
 
@@ -242,10 +306,13 @@ def build_card(root: str | Path, repo_id: str, license: str = "apache-2.0") -> s
         raise FileNotFoundError(f"{root} is not a LeRobot dataset: meta/info.json is missing")
     run, report = _read_json(root, C.RUN_FILE), _read_json(root, C.REPORT_FILE)
     body = [
-        (f"# {repo_id}\n\nLIBERO demonstrations re-rendered by vla4d (VLA-4D): multi-view RGB-D video with "
-         "per-frame camera matrices, stored as a LeRobot "
-         f"{info.get('codebase_version', '')} dataset: {info.get('total_episodes')} episodes, "
-         f"{info.get('total_frames')} frames at {info.get('fps')} fps, {info.get('total_tasks')} tasks.\n"),
+        (
+            f"# {repo_id}\n\nLIBERO demonstrations re-rendered by vla4d (VLA-4D): multi-view RGB-D video "
+            "with "
+            "per-frame camera matrices, stored as a LeRobot "
+            f"{info.get('codebase_version', '')} dataset: {info.get('total_episodes')} episodes, "
+            f"{info.get('total_frames')} frames at {info.get('fps')} fps, {info.get('total_tasks')} tasks.\n"
+        ),
         _summary_section(info, repo_id),
         _points_section(root, info),
         _features_section(info),

@@ -1,21 +1,26 @@
 """Publishing a vla4d dataset to a Hugging Face Hub and fetching it back, through huggingface_hub's own API.
 
 ``push`` commits every file of the dataset folder that the hub does not already hold with the same content,
-plus the dataset card (``README.md``, see :mod:`vla4d_data.publish.card`), removes files under ``data/``, ``meta/``,
-``videos/`` that the hub has and the folder no longer has, checks the hub's file hashes against the local ones,
+plus the dataset card (``README.md``, see :mod:`vla4d_data.publish.card`), removes files under ``data/``,
+``meta/``,
+``videos/`` that the hub has and the folder no longer has, checks the hub's file hashes against the local
+ones,
 then tags the final commit with the LeRobot codebase version (``v3.0``), as ``LeRobotDataset.push_to_hub``
-does (LeRobot picks the revision to load from that tag). It does not call ``push_to_hub`` itself: that makes two
+does (LeRobot picks the revision to load from that tag). It does not call ``push_to_hub`` itself: that makes
+two
 commits and writes LeRobot's generic card. The Hub asks for commits of fewer than ~100 files (larger ones time
 out; its ``upload_large_folder`` commits 75 regular files at a time), and the full dataset has ~4,000 (two
 provenance files per episode), so the files go in commits of at most ``files_per_commit``, with
 ``meta/info.json`` and the card in the last one: while a first push is under way the repo holds no
-``meta/info.json`` (nothing loads it as a dataset), and the version tag that LeRobot loads only moves once every
+``meta/info.json`` (nothing loads it as a dataset), and the version tag that LeRobot loads only moves once
+every
 commit has landed and been verified. A push that stopped between commits is resumed by running it again: the
 files already committed are skipped.
 
 ``pull`` resolves the revision to a commit, downloads that commit with ``snapshot_download`` and checks every
 file against the hub's tree listing: sha256 for LFS files, the git blob sha1 for the others. A commit without
-``meta/info.json`` is refused before anything is downloaded, and pulling the default branch when it is not where
+``meta/info.json`` is refused before anything is downloaded, and pulling the default branch when it is not
+where
 the codebase-version tag points (an update that stopped part way) gives a warning.
 
 Both go wherever ``endpoint`` (or ``HF_ENDPOINT``) points, with a token from ``token``, ``HF_TOKEN`` or
@@ -46,11 +51,17 @@ if TYPE_CHECKING:
 logger = logging.getLogger(__name__)
 
 DEFAULT_ENDPOINT = "https://huggingface.co"
-MIRRORED_DIRS = ("data/", "meta/", "videos/")  # on the hub, files here that the local folder lacks are deleted
+MIRRORED_DIRS = (
+    "data/",
+    "meta/",
+    "videos/",
+)  # on the hub, files here that the local folder lacks are deleted
 SKIPPED = ("images/", ".cache/", ".git/", ".huggingface/")  # LeRobot's frame staging, hub download metadata
 _READS = ("resolve revision", "list the hub's files", "download")
-TOKEN_HELP = ("set the HF_TOKEN environment variable, or run `hf auth login` (it stores the token in "
-              "$HF_HOME/token, by default ~/.cache/huggingface/token)")
+TOKEN_HELP = (
+    "set the HF_TOKEN environment variable, or run `hf auth login` (it stores the token in "
+    "$HF_HOME/token, by default ~/.cache/huggingface/token)"
+)
 
 
 class HubError(RuntimeError):
@@ -92,7 +103,9 @@ class HubTarget:
         except HFValidationError as err:
             raise ValueError(f"bad repo id {self.repo_id!r}: {err}") from None
         if "/" not in self.repo_id:
-            raise ValueError(f"bad repo id {self.repo_id!r}: use namespace/name, e.g. my-user/libero_spatial_vla4d")
+            raise ValueError(
+                f"bad repo id {self.repo_id!r}: use namespace/name, e.g. my-user/libero_spatial_vla4d"
+            )
         if self.retries < 1:
             raise ValueError(f"retries must be >= 1 (1 = no retry), got {self.retries}")
         if self.backoff_s < 0:
@@ -123,11 +136,15 @@ class PushConfig(HubTarget):
         super().__post_init__()
         object.__setattr__(self, "dataset", Path(self.dataset))
         if self.files_per_commit < 2:
-            raise ValueError(f"files_per_commit must be >= 2 (meta/info.json and the card go together), "
-                             f"got {self.files_per_commit}")
+            raise ValueError(
+                f"files_per_commit must be >= 2 (meta/info.json and the card go together), "
+                f"got {self.files_per_commit}"
+            )
         if not (self.dataset / "meta" / "info.json").is_file():
-            raise FileNotFoundError(f"{self.dataset} is not a LeRobot dataset (no meta/info.json); pass the folder"
-                                    " that `vla4d render` wrote")
+            raise FileNotFoundError(
+                f"{self.dataset} is not a LeRobot dataset (no meta/info.json); pass the folder"
+                " that `vla4d render` wrote"
+            )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -142,8 +159,14 @@ class PullConfig(HubTarget):
         object.__setattr__(self, "out", Path(self.out))
         if self.out.is_file():
             raise FileExistsError(f"--out {self.out} is a file; pass a folder")
-        if self.out.is_dir() and any(self.out.iterdir()) and not (self.out / ".cache" / "huggingface").is_dir():
-            raise FileExistsError(f"--out {self.out} is not empty and was not written by a pull; choose a new folder")
+        if (
+            self.out.is_dir()
+            and any(self.out.iterdir())
+            and not (self.out / ".cache" / "huggingface").is_dir()
+        ):
+            raise FileExistsError(
+                f"--out {self.out} is not empty and was not written by a pull; choose a new folder"
+            )
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
 
@@ -172,7 +195,7 @@ class PullResult:
     files: int
     bytes: int
     extra_files: list[str]  # local files the commit does not have (left by an earlier pull of another commit)
-    behind_tag: str | None = None  # a warning: the default branch is not where the codebase-version tag points
+    behind_tag: str | None = None
 
 
 @dataclass(frozen=True)
@@ -222,7 +245,13 @@ def mismatches(root: Path, remote: dict[str, RemoteFile]) -> list[str]:
     bad = []
     for rel, rf in sorted(remote.items()):
         path = root / rel
-        if not path.is_file() or path.stat().st_size != rf.size or ((sha256_file(path) != rf.lfs_sha256) if rf.lfs_sha256 else (git_blob_sha1(path) != rf.blob_id)):
+        if (
+            not path.is_file()
+            or path.stat().st_size != rf.size
+            or (
+                (sha256_file(path) != rf.lfs_sha256) if rf.lfs_sha256 else (git_blob_sha1(path) != rf.blob_id)
+            )
+        ):
             bad.append(rel)
     return bad
 
@@ -231,9 +260,11 @@ def remote_files(api: HfApi, repo_id: str, revision: str) -> dict[str, RemoteFil
     """Every file of the repo at ``revision`` with its size and hashes, from the hub's tree listing."""
     from huggingface_hub.hf_api import RepoFile
 
-    return {f.path: RemoteFile(f.size, f.blob_id, f.lfs.sha256 if f.lfs else None)
-            for f in api.list_repo_tree(repo_id, repo_type="dataset", revision=revision, recursive=True)
-            if isinstance(f, RepoFile)}
+    return {
+        f.path: RemoteFile(f.size, f.blob_id, f.lfs.sha256 if f.lfs else None)
+        for f in api.list_repo_tree(repo_id, repo_type="dataset", revision=revision, recursive=True)
+        if isinstance(f, RepoFile)
+    }
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -247,7 +278,8 @@ def _status(err: BaseException) -> int | None:
 
 
 def _causes(err: BaseException) -> list[BaseException]:
-    """``err`` and what it was raised from (huggingface_hub wraps e.g. LFS upload errors in a RuntimeError)."""
+    """``err`` and what it was raised from (huggingface_hub wraps e.g. LFS upload errors in a
+    RuntimeError)."""
     chain: list[BaseException] = []
     while err is not None and err not in chain:
         chain.append(err)
@@ -288,30 +320,42 @@ def explain(err: BaseException, target: HubTarget, what: str, attempts: int = 1)
     if isinstance(err, httpx.ConnectError | httpx.ConnectTimeout):
         return HubUnreachableError(
             f"{what}: cannot reach the hub endpoint {target.url}{tries} ({type(err).__name__}: {err}); check"
-            " --endpoint / HF_ENDPOINT and the network")
+            " --endpoint / HF_ENDPOINT and the network"
+        )
     if isinstance(err, httpx.TransportError):
         return HubUnreachableError(
             f"{what}: the connection to {target.url} failed{tries} ({type(err).__name__}: {err}); nothing was"
-            " committed unless a later step says so; run the same command again to resume")
+            " committed unless a later step says so; run the same command again to resume"
+        )
     if isinstance(err, RevisionNotFoundError):
         return HubNotFoundError(f"{what}: revision {target.rev!r} not found on {where}")
     if isinstance(err, RepositoryNotFoundError):
-        hint = "no token was sent: " + TOKEN_HELP if _token(target) is None else "check the token's read access"
-        return HubNotFoundError(f"{what}: dataset repo {target.repo_id} not found on {target.url} (if it is"
-                                f" private, {hint})")
+        hint = (
+            "no token was sent: " + TOKEN_HELP if _token(target) is None else "check the token's read access"
+        )
+        return HubNotFoundError(
+            f"{what}: dataset repo {target.repo_id} not found on {target.url} (if it is private, {hint})"
+        )
     status = _status(err)
     if status in (401, 403):
-        return HubAuthError(f"{what}: {target.url} refused the token (HTTP {status}); use a token that may"
-                            f" {'read' if what in _READS else 'write to'} {target.repo_id}: {TOKEN_HELP}")
+        return HubAuthError(
+            f"{what}: {target.url} refused the token (HTTP {status}); use a token that may"
+            f" {'read' if what in _READS else 'write to'} {target.repo_id}: {TOKEN_HELP}"
+        )
     if isinstance(err, HfHubHTTPError):
         msg = str(err).splitlines()
-        xet = " (set HF_HUB_DISABLE_XET=1 for endpoints without Xet storage)" if "xet" in str(err).lower() else ""
+        xet = (
+            " (set HF_HUB_DISABLE_XET=1 for endpoints without Xet storage)"
+            if "xet" in str(err).lower()
+            else ""
+        )
         return HubError(f"{what} failed on {where}{tries}: {' '.join(m for m in msg if m)}{xet}")
     return HubError(f"{what} failed on {where}: {type(err).__name__}: {err}")
 
 
 def with_retries[T](fn: Callable[[], T], target: HubTarget, what: str) -> T:
-    """Calls ``fn`` up to ``target.retries`` times while it fails with a transient error (see `_transient`)."""
+    """Calls ``fn`` up to ``target.retries`` times while it fails with a transient error (see
+    `_transient`)."""
     wait = target.backoff_s
     for attempt in range(1, target.retries + 1):
         try:
@@ -320,8 +364,14 @@ def with_retries[T](fn: Callable[[], T], target: HubTarget, what: str) -> T:
             cause = _transient(err)
             if cause is None or attempt == target.retries:
                 raise explain(cause or err, target, what, attempt) from err
-            logger.warning("%s: %s (attempt %d/%d), retrying in %.1f s", what, type(cause).__name__, attempt,
-                           target.retries, wait)
+            logger.warning(
+                "%s: %s (attempt %d/%d), retrying in %.1f s",
+                what,
+                type(cause).__name__,
+                attempt,
+                target.retries,
+                wait,
+            )
             time.sleep(wait)
             wait *= 2
     raise AssertionError("unreachable")
@@ -342,7 +392,9 @@ def _api(target: HubTarget, token: str | None) -> HfApi:
         ours = version("vla4d")
     except PackageNotFoundError:
         ours = None
-    return HfApi(endpoint=target.url, token=token if token else False, library_name="vla4d", library_version=ours)
+    return HfApi(
+        endpoint=target.url, token=token if token else False, library_name="vla4d", library_version=ours
+    )
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -382,41 +434,67 @@ def push(cfg: PushConfig) -> PushResult:
     if (cfg.dataset / "README.md").is_file():
         logger.warning("%s/README.md is replaced by the generated dataset card on the hub", cfg.dataset)
 
-    repo_url = with_retries(lambda: api.create_repo(cfg.repo_id, repo_type="dataset", private=cfg.private,
-                                                    exist_ok=True), cfg, "create repo")
+    repo_url = with_retries(
+        lambda: api.create_repo(cfg.repo_id, repo_type="dataset", private=cfg.private, exist_ok=True),
+        cfg,
+        "create repo",
+    )
     if cfg.rev != "main":
-        with_retries(lambda: api.create_branch(cfg.repo_id, repo_type="dataset", branch=cfg.rev, exist_ok=True),
-                     cfg, f"create branch {cfg.rev}")
+        with_retries(
+            lambda: api.create_branch(cfg.repo_id, repo_type="dataset", branch=cfg.rev, exist_ok=True),
+            cfg,
+            f"create branch {cfg.rev}",
+        )
     before = with_retries(lambda: remote_files(api, cfg.repo_id, cfg.rev), cfg, "list the hub's files")
 
     local = set(files)
-    deletions = [CommitOperationDelete(path_in_repo=p) for p in sorted(before)
-                 if p.startswith(MIRRORED_DIRS) and p not in local]
+    deletions = [
+        CommitOperationDelete(path_in_repo=p)
+        for p in sorted(before)
+        if p.startswith(MIRRORED_DIRS) and p not in local
+    ]
     additions = [CommitOperationAdd(path_in_repo=p, path_or_fileobj=str(cfg.dataset / p)) for p in files]
     additions.append(CommitOperationAdd(path_in_repo="README.md", path_or_fileobj=readme))
-    message = cfg.commit_message or (f"Upload {cfg.dataset.name} ({info.get('total_episodes')} episodes, "
-                                     f"{info.get('total_frames')} frames) with vla4d")
-    batches = commit_batches([op for op in additions if not _same(op, before.get(op.path_in_repo))], deletions,
-                             cfg.files_per_commit)
+    message = cfg.commit_message or (
+        f"Upload {cfg.dataset.name} ({info.get('total_episodes')} episodes, "
+        f"{info.get('total_frames')} frames) with vla4d"
+    )
+    batches = commit_batches(
+        [op for op in additions if not _same(op, before.get(op.path_in_repo))],
+        deletions,
+        cfg.files_per_commit,
+    )
     commit_oid = None
     for i, ops in enumerate(batches, 1):
         title = message if len(batches) == 1 else f"{message} ({i}/{len(batches)})"
         what = "commit" if len(batches) == 1 else f"commit {i} of {len(batches)}"
         # The same operation objects are reused across attempts: huggingface_hub marks the LFS files it has
         # uploaded, so a retry only sends what is missing.
-        commit_oid = with_retries(lambda ops=ops, title=title: api.create_commit(
-            cfg.repo_id, operations=ops, commit_message=title, repo_type="dataset", revision=cfg.rev).oid, cfg, what)
+        commit_oid = with_retries(
+            lambda ops=ops, title=title: (
+                api.create_commit(
+                    cfg.repo_id, operations=ops, commit_message=title, repo_type="dataset", revision=cfg.rev
+                ).oid
+            ),
+            cfg,
+            what,
+        )
         if len(batches) > 1:
             logger.info("%s: commit %d of %d (%d files) landed", cfg.repo_id, i, len(batches), len(ops))
     if commit_oid is None:  # the hub already holds exactly this dataset
-        commit_oid = with_retries(lambda: api.repo_info(cfg.repo_id, repo_type="dataset", revision=cfg.rev).sha,
-                                  cfg, "read the head commit")
+        commit_oid = with_retries(
+            lambda: api.repo_info(cfg.repo_id, repo_type="dataset", revision=cfg.rev).sha,
+            cfg,
+            "read the head commit",
+        )
 
     after = with_retries(lambda: remote_files(api, cfg.repo_id, commit_oid), cfg, "list the pushed files")
     bad = [op.path_in_repo for op in additions if not _same(op, after.get(op.path_in_repo))]
     if bad:
-        raise HubVerifyError(f"push to {cfg.url}: commit {commit_oid} does not hold the local content of "
-                             f"{len(bad)} files ({', '.join(bad[:5])}); run the push again")
+        raise HubVerifyError(
+            f"push to {cfg.url}: commit {commit_oid} does not hold the local content of "
+            f"{len(bad)} files ({', '.join(bad[:5])}); run the push again"
+        )
 
     tag = None
     if cfg.tag_version and cfg.rev == "main" and info.get("codebase_version"):
@@ -432,9 +510,18 @@ def push(cfg: PushConfig) -> PushResult:
         with_retries(retag, cfg, f"tag {tag}")
 
     changed = [op for op in additions if before.get(op.path_in_repo) != after[op.path_in_repo]]
-    return PushResult(repo_id=cfg.repo_id, endpoint=cfg.url, revision=cfg.rev, commit=commit_oid, url=str(repo_url),
-                      files=len(additions), changed_bytes=sum(op.upload_info.size for op in changed),
-                      deleted=[d.path_in_repo for d in deletions], tag=tag, commits=len(batches))
+    return PushResult(
+        repo_id=cfg.repo_id,
+        endpoint=cfg.url,
+        revision=cfg.rev,
+        commit=commit_oid,
+        url=str(repo_url),
+        files=len(additions),
+        changed_bytes=sum(op.upload_info.size for op in changed),
+        deleted=[d.path_in_repo for d in deletions],
+        tag=tag,
+        commits=len(batches),
+    )
 
 
 FINAL_FILES = ("meta/info.json", "README.md")  # committed last: a dataset without info.json is not loadable
@@ -445,7 +532,7 @@ def commit_batches(additions: list, deletions: list, size: int) -> list[list]:
     :data:`FINAL_FILES` among ``additions`` in the last commit (beside the others when they fit)."""
     final = [op for op in additions if op.path_in_repo in FINAL_FILES]
     rest = [op for op in additions if op.path_in_repo not in FINAL_FILES] + deletions
-    batches = [rest[i:i + size] for i in range(0, len(rest), size)]
+    batches = [rest[i : i + size] for i in range(0, len(rest), size)]
     if final and batches and len(batches[-1]) + len(final) <= size:
         batches[-1] += final  # still the last commit (and a small push stays one commit)
     elif final:
@@ -473,38 +560,67 @@ def pull(cfg: PullConfig) -> PullResult:
     api = _api(cfg, token)
     # Resolve to a commit first: snapshot_download falls back to whatever is on disk when the hub is down,
     # and a pinned commit keeps the listing and the files consistent.
-    commit = with_retries(lambda: api.repo_info(cfg.repo_id, repo_type="dataset", revision=cfg.rev).sha, cfg,
-                          "resolve revision")
+    commit = with_retries(
+        lambda: api.repo_info(cfg.repo_id, repo_type="dataset", revision=cfg.rev).sha, cfg, "resolve revision"
+    )
     remote = with_retries(lambda: remote_files(api, cfg.repo_id, commit), cfg, "list the hub's files")
     if "meta/info.json" not in remote:  # push writes it last: without it the commit is not a whole dataset
-        raise HubError(f"pull from {cfg.url}: {cfg.repo_id} @ {cfg.rev} (commit {commit}) holds no meta/info.json:"
-                       " not a LeRobot dataset, or the first `vla4d push` to it stopped part way (run that push "
-                       "again); nothing was downloaded")
+        raise HubError(
+            f"pull from {cfg.url}: {cfg.repo_id} @ {cfg.rev} (commit {commit}) holds no meta/info.json:"
+            " not a LeRobot dataset, or the first `vla4d push` to it stopped part way (run that push "
+            "again); nothing was downloaded"
+        )
     cfg.out.mkdir(parents=True, exist_ok=True)
-    with_retries(lambda: snapshot_download(cfg.repo_id, repo_type="dataset", revision=commit, local_dir=cfg.out,
-                                           endpoint=cfg.url, token=token if token else False,
-                                           max_workers=cfg.workers, library_name="vla4d"), cfg, "download")
+    with_retries(
+        lambda: snapshot_download(
+            cfg.repo_id,
+            repo_type="dataset",
+            revision=commit,
+            local_dir=cfg.out,
+            endpoint=cfg.url,
+            token=token if token else False,
+            max_workers=cfg.workers,
+            library_name="vla4d",
+        ),
+        cfg,
+        "download",
+    )
     bad = mismatches(cfg.out, remote)
     if bad:
         for rel in bad:  # drop them with their download metadata so that the next pull fetches them again
             (cfg.out / rel).unlink(missing_ok=True)
             (cfg.out / ".cache" / "huggingface" / "download" / f"{rel}.metadata").unlink(missing_ok=True)
-        raise HubVerifyError(f"pull from {cfg.url}: {len(bad)} downloaded files do not match the hub's hashes at"
-                             f" commit {commit} ({', '.join(bad[:5])}); they were removed, pull again")
+        raise HubVerifyError(
+            f"pull from {cfg.url}: {len(bad)} downloaded files do not match the hub's hashes at"
+            f" commit {commit} ({', '.join(bad[:5])}); they were removed, pull again"
+        )
     extra = sorted(set(local_files(cfg.out)) - remote.keys())
     if extra:
-        logger.warning("%s holds %d files that commit %s does not have (e.g. %s)", cfg.out, len(extra), commit,
-                       extra[0])
+        logger.warning(
+            "%s holds %d files that commit %s does not have (e.g. %s)", cfg.out, len(extra), commit, extra[0]
+        )
     behind = None
     version = json.loads((cfg.out / "meta" / "info.json").read_text()).get("codebase_version")
     if cfg.revision is None and version:
-        refs = with_retries(lambda: api.list_repo_refs(cfg.repo_id, repo_type="dataset"), cfg, "list the tags")
+        refs = with_retries(
+            lambda: api.list_repo_refs(cfg.repo_id, repo_type="dataset"), cfg, "list the tags"
+        )
         tagged = {t.name: t.target_commit for t in refs.tags}.get(version)
         if tagged is not None and tagged != commit:
-            behind = (f"{cfg.rev} (commit {commit}) is not where tag {version} points ({tagged}), the revision "
-                      f"LeRobot loads: a push may be under way or have stopped part way; --revision {version} "
-                      "pulls the last complete push")
+            behind = (
+                f"{cfg.rev} (commit {commit}) is not where tag {version} points ({tagged}), the revision "
+                f"LeRobot loads: a push may be under way or have stopped part way; --revision {version} "
+                "pulls the last complete push"
+            )
             logger.warning("%s: %s", cfg.repo_id, behind)
-    return PullResult(repo_id=cfg.repo_id, endpoint=cfg.url, revision=cfg.rev, commit=commit, out=cfg.out,
-                      files=len(remote), bytes=sum(r.size for r in remote.values()), extra_files=extra,
-                      behind_tag=behind)
+    return PullResult(
+        repo_id=cfg.repo_id,
+        endpoint=cfg.url,
+        revision=cfg.rev,
+        commit=commit,
+        out=cfg.out,
+        files=len(remote),
+        bytes=sum(r.size for r in remote.values()),
+        extra_files=extra,
+        behind_tag=behind,
+    )

@@ -44,7 +44,8 @@ class RenderConfig:
     max_state_error: float | None = None
     drop_noops: bool = True  # OpenVLA's rule: drop step t if ||a_t[:6]|| < 1e-4 and gripper == last kept one
     depth: bool = True  # also write metric depth videos
-    reflection: bool = True  # mirror reflections (sim.SimConfig.reflection); False: ~2x faster in stove scenes, depth identical
+    # mirror reflections (sim.SimConfig.reflection); False: ~2x faster in stove scenes, depth identical
+    reflection: bool = True
     max_demos: int | None = None  # render at most this many demos in total (for quick looks); None = all
     overwrite: bool = False  # replace an existing *vla4d-written or empty* output folder
     parallel_encoding: bool = False  # LeRobot's one-process-per-video encoding (off: 2-core shared machines)
@@ -79,12 +80,14 @@ class RenderConfig:
             if self.replay != "actions":
                 raise ValueError(
                     f"fps={self.fps} is above the {CONTROL_FREQ_HZ} Hz control rate: frames between control"
-                    f" steps exist only when the actions are re-simulated; use replay='actions' (--replay actions)"
+                    " steps exist only when the actions are re-simulated; use replay='actions' (--replay "
+                    "actions)"
                     f" (recorded states are only at control steps)"
                 )
         elif self.fps not in SUPPORTED_FPS:
             raise ValueError(
-                f"fps={self.fps} does not divide the {CONTROL_FREQ_HZ} Hz control rate, so frames would not sit"
+                f"fps={self.fps} does not divide the {CONTROL_FREQ_HZ} Hz control rate, so frames would not "
+                "sit"
                 f" on control steps; use one of {SUPPORTED_FPS} (or, with replay='actions', {SUBSTEP_FPS})"
             )
         if self.max_state_error is not None and not self.max_state_error > 0:

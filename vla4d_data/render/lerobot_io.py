@@ -27,18 +27,23 @@ if TYPE_CHECKING:
 
 logger = logging.getLogger(__name__)
 
-# x265 options of the depth videos. LeRobot's default, "lossless=1", leaves x265's open GOPs: keyframes are CRA
+# x265 options of the depth videos. LeRobot's default, "lossless=1", leaves x265's open GOPs: keyframes are
+# CRA
 # pictures, and the 8-bit picture order count runs on across them and wraps every 256 frames. LeRobot reads a
-# frame by seeking to the keyframe before it and decoding forward; from that seek PyAV's HEVC decoder drops the
+# frame by seeking to the keyframe before it and decoding forward; from that seek PyAV's HEVC decoder drops
+# the
 # first frame of an episode that follows one of 256k + 3 frames (259, 515, ...), and LeRobotDataset raises
 # FrameTimestampError on it (7 of the 2,000 episodes of the first full build). Closed GOPs make every keyframe
-# an IDR picture, which resets the count, so every seek starts a clean decode. Still lossless; 3.8% larger in a
+# an IDR picture, which resets the count, so every seek starts a clean decode. Still lossless; 3.8% larger in
+# a
 # synthetic test (tests/test_depth_seek.py reproduces the loss with LeRobot's default and checks this fix).
 DEPTH_X265_PARAMS = "lossless=1:open-gop=0"
 # Fewest frames of an episode with depth: LeRobot's concatenation of depth episodes fails ("Invalid argument"
 # from the muxer) after one of 1 or 2 frames, or loses the next episode's first frame (measured, with these
-# options and with LeRobot's defaults); from 3 frames every frame reads back with these options (with LeRobot's
-# defaults the frame after a 3-frame episode is lost too: tests/test_depth_seek.py). The renderer drops shorter
+# options and with LeRobot's defaults); from 3 frames every frame reads back with these options (with
+# LeRobot's
+# defaults the frame after a 3-frame episode is lost too: tests/test_depth_seek.py). The renderer drops
+# shorter
 # episodes.
 MIN_DEPTH_FRAMES = 3
 
@@ -98,11 +103,13 @@ def prepare_output(cfg: RenderConfig) -> Path:
             )
         if not cfg.overwrite:
             raise OutputExistsError(
-                f"output folder {out} already holds a LeRobot dataset; choose another --output or pass --overwrite"
+                f"output folder {out} already holds a LeRobot dataset; choose another --output or pass "
+                "--overwrite"
             )
         if not (out / C.RUN_FILE).is_file():
             raise OutputExistsError(
-                f"output folder {out} holds a LeRobot dataset that vla4d did not write ({C.RUN_FILE} is missing);"
+                f"output folder {out} holds a LeRobot dataset that vla4d did not write ({C.RUN_FILE} is "
+                "missing);"
                 " refusing to delete it even with --overwrite"
             )
         logger.warning("overwriting the dataset in %s", out)
@@ -205,13 +212,17 @@ def write_json(root: Path, rel: str, payload: dict[str, Any]) -> Path:
 
 
 def dataset_fingerprint(root: str | Path) -> str:
-    """The one fingerprint of a dataset's content: sha256 over ``meta/info.json``, the data parquet files and the
+    """The one fingerprint of a dataset's content: sha256 over ``meta/info.json``, the data parquet files and
+    the
     videos (relative path + bytes, sorted), so that re-rendered frames change it as much as changed labels do.
     Used as the training cache's key and as the input record of ``annotate chunk``."""
     root = Path(root)
     h = hashlib.sha256()
-    files = [root / "meta" / "info.json", *sorted((root / "data").rglob("*.parquet")),
-             *sorted((root / "videos").rglob("*.mp4"))]
+    files = [
+        root / "meta" / "info.json",
+        *sorted((root / "data").rglob("*.parquet")),
+        *sorted((root / "videos").rglob("*.mp4")),
+    ]
     for path in files:
         h.update(path.relative_to(root).as_posix().encode() + b"\0")
         with path.open("rb") as fh:
@@ -226,13 +237,15 @@ class EpisodeReadError(ValueError):
 
 def read_episode(ds: LeRobotDataset, episode: int) -> dict[str, Any]:
     """Every frame of episode ``episode`` of an open ``LeRobotDataset`` (all episodes selected): per key, what
-    ``ds[i]`` gives for each of its frames, stacked along a first dimension of frames (tensors), and ``task`` (the
+    ``ds[i]`` gives for each of its frames, stacked along a first dimension of frames (tensors), and ``task``
+    (the
     instruction, a string). The same values as frame-by-frame reads (tested), but each video is decoded in one
     forward pass over the episode instead of one seek back to a keyframe per frame: 6.8x faster on this CPU
     (``benchmarks/decode.py``).
 
     This is the one place vla4d reaches into LeRobot's reader (``DatasetReader._query_videos``, lerobot 0.6.1,
-    pinned), so that the videos are decoded and depth converted exactly as ``LeRobotDataset.__getitem__`` does.
+    pinned), so that the videos are decoded and depth converted exactly as ``LeRobotDataset.__getitem__``
+    does.
 
     Raises:
         EpisodeReadError: the dataset's rows for the episode are not the ones its metadata names.
@@ -246,9 +259,15 @@ def read_episode(ds: LeRobotDataset, episode: int) -> dict[str, Any]:
     rows = ds.hf_dataset[lo:hi]
     out: dict[str, Any] = {k: torch.stack(v) for k, v in rows.items()}
     n = hi - lo
-    if n < 1 or out["index"].tolist() != list(range(lo, hi)) or set(out["episode_index"].tolist()) != {episode}:
-        raise EpisodeReadError(f"{ds.root}: episode {episode}: rows {lo}-{hi} of its data files are not its frames "
-                               f"(key episode_index / index)")
+    if (
+        n < 1
+        or out["index"].tolist() != list(range(lo, hi))
+        or set(out["episode_index"].tolist()) != {episode}
+    ):
+        raise EpisodeReadError(
+            f"{ds.root}: episode {episode}: rows {lo}-{hi} of its data files are not its frames "
+            f"(key episode_index / index)"
+        )
     timestamps = [float(t) for t in out[C.TIMESTAMP]]
     videos = ds._ensure_reader()._query_videos({k: timestamps for k in ds.meta.video_keys}, episode)
     for k, v in videos.items():

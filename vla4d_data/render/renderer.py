@@ -106,7 +106,8 @@ def render_demo(env: sim.LiberoSim, demo: Demo, cfg: RenderConfig) -> RenderedEp
     """Renders one demo at ``cfg.fps`` with ``cfg.replay``; ``env`` must be built for the demo's task.
 
     Raises:
-        DemoDropped: all steps are no-ops, too few frames for depth video, or (actions mode) the replay does not
+        DemoDropped: all steps are no-ops, too few frames for depth video, or (actions mode) the replay does
+        not
             end in success.
         ValueError / sim.SimError: the demo does not fit the scene (wrong state size, broken model).
     """
@@ -124,8 +125,11 @@ def render_demo(env: sim.LiberoSim, demo: Demo, cfg: RenderConfig) -> RenderedEp
     if len(frame_steps) == 0:
         raise DemoDropped("all_noops", f"all {demo.num_samples} steps are no-ops")
     if cfg.depth and len(frame_steps) < lerobot_io.MIN_DEPTH_FRAMES:
-        raise DemoDropped("too_short", f"{len(frame_steps)} frame(s) after cleaning at {cfg.fps} fps: LeRobot's depth "
-                          f"video needs at least {lerobot_io.MIN_DEPTH_FRAMES} per episode")
+        raise DemoDropped(
+            "too_short",
+            f"{len(frame_steps)} frame(s) after cleaning at {cfg.fps} fps: LeRobot's depth "
+            f"video needs at least {lerobot_io.MIN_DEPTH_FRAMES} per episode",
+        )
     state_error, success = None, None
     if cfg.replay == "actions":
         capture: dict[int, list[int]] = {}
@@ -156,8 +160,10 @@ def render_demo(env: sim.LiberoSim, demo: Demo, cfg: RenderConfig) -> RenderedEp
     if substeps is None:
         frame_states = [states[s] for s in frame_steps]
     else:
-        frame_states = [states[t] if r == 0 else sub_states[(t, r)]
-                        for t, r in zip(frame_steps.tolist(), substeps.tolist(), strict=True)]
+        frame_states = [
+            states[t] if r == 0 else sub_states[(t, r)]
+            for t, r in zip(frame_steps.tolist(), substeps.tolist(), strict=True)
+        ]
     F = len(frame_steps)
     rgb: dict[str, list] = {c: [] for c in cfg.cameras}
     depth: dict[str, list] = {c: [] for c in cfg.cameras}
@@ -382,8 +388,13 @@ def run(cfg: RenderConfig, *, encoder_threads: int | None = None) -> RunReport:
                     entry["flagged"] = entry["max_state_error"] > LIBERO_STATE_ERROR_WARN
                     report.replays_flagged += int(entry["flagged"])
                     if entry["flagged"]:
-                        logger.warning("%s %s: kept, but its action replay drifted (max state error %.4g > %g)",
-                                       path, key, entry["max_state_error"], LIBERO_STATE_ERROR_WARN)
+                        logger.warning(
+                            "%s %s: kept, but its action replay drifted (max state error %.4g > %g)",
+                            path,
+                            key,
+                            entry["max_state_error"],
+                            LIBERO_STATE_ERROR_WARN,
+                        )
                 report.episodes.append(entry)
                 bar.set_postfix(
                     episodes=report.episodes_out, frames=report.frames_out, dropped=len(report.dropped)

@@ -1,4 +1,5 @@
-"""Camera geometry with the stored matrices: upright images, metric z-depth, ``K`` and the camera-to-world pose
+"""Camera geometry with the stored matrices: upright images, metric z-depth, ``K`` and the camera-to-world
+pose
 in OpenCV axes (the conventions of :class:`vla4d_data.sim.env.CameraFrame`)."""
 
 from __future__ import annotations
@@ -12,7 +13,10 @@ DEPTH_SAMPLE_OFFSET: tuple[float, float] = (0.375, 0.875)
 
 
 def backproject(
-    depth: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray, offset: tuple[float, float] = DEPTH_SAMPLE_OFFSET
+    depth: np.ndarray,
+    K: np.ndarray,
+    T_world_cam: np.ndarray,
+    offset: tuple[float, float] = DEPTH_SAMPLE_OFFSET,
 ) -> np.ndarray:
     """World points (H, W, 3) of an upright metric depth image: X_world = T (z K^-1 [u, v, 1]).
 

@@ -2,7 +2,8 @@
 
 One shard per task: ``<out>/<suite>/<task>_demo.hdf5`` (LIBERO's layout, drop-in for official files) and
 ``<out>/<suite>/<task>_report.json``. A task's attempts run in order with seeds derived from
-(base seed, suite, task index, attempt), and the first ``num`` successes are kept, so the output does not depend
+(base seed, suite, task index, attempt), and the first ``num`` successes are kept, so the output does not
+depend
 on the number of workers. Files are written atomically (``.partial`` then rename) and the report is written
 last, so a task with a report is complete; a rerun skips complete tasks and redoes the others.
 """
@@ -134,8 +135,9 @@ def generate_task(task: sim.TaskSpec, cfg: DemosConfig, progress=None) -> TaskRe
 
     h5_path, report_path = shard_paths(cfg.out, task)
     h5_path.parent.mkdir(parents=True, exist_ok=True)
-    report = TaskReport(suite=task.suite, task=task.name, index=task.index, file=h5_path.name,
-                        platform=platform_info())
+    report = TaskReport(
+        suite=task.suite, task=task.name, index=task.index, file=h5_path.name, platform=platform_info()
+    )
     t0 = time.perf_counter()
     env = sim.LiberoSim(task, sim.SimConfig(render=False))
     kept = []
@@ -166,7 +168,11 @@ def generate_task(task: sim.TaskSpec, cfg: DemosConfig, progress=None) -> TaskRe
         "seeds": {f"demo_{i}": s for i, s in enumerate(report.seeds)},
         "versions": sim.versions(),
     }
-    problem_info = {"problem_name": task.scene, "domain_name": "robosuite", "language_instruction": task.language}
+    problem_info = {
+        "problem_name": task.scene,
+        "domain_name": "robosuite",
+        "language_instruction": task.language,
+    }
     with libero_hdf5.DemoWriter(
         h5_path,
         problem_info=problem_info,
@@ -217,8 +223,15 @@ def run(cfg: DemosConfig, on_event=None) -> dict:
     todo = [t for t in tasks if not is_complete(cfg.out, t, cfg.num)]
     skipped = [t for t in tasks if t not in todo]
     if on_event:
-        on_event("start", {"tasks": len(tasks), "todo": len(todo), "skipped": len(skipped),
-                           "attempts_upper": len(todo) * cfg.num})
+        on_event(
+            "start",
+            {
+                "tasks": len(tasks),
+                "todo": len(todo),
+                "skipped": len(skipped),
+                "attempts_upper": len(todo) * cfg.num,
+            },
+        )
     workers = cfg.workers or procs.cpu_count()
     reports: dict[str, dict] = {}
     for t in skipped:
@@ -238,8 +251,12 @@ def run(cfg: DemosConfig, on_event=None) -> dict:
             if on_event:
                 on_event("attempt", {"task": f"{suite}/{name}", "success": ok})
 
-    with ProcessPoolExecutor(max_workers=min(workers, max(len(todo), 1)), mp_context=ctx,
-                             initializer=_init_worker, initargs=(os.getpid(), queue)) as pool:
+    with ProcessPoolExecutor(
+        max_workers=min(workers, max(len(todo), 1)),
+        mp_context=ctx,
+        initializer=_init_worker,
+        initargs=(os.getpid(), queue),
+    ) as pool:
         futures = {pool.submit(_worker, t, cfg): t for t in todo}
         pending = set(futures)
         while pending:

@@ -1,6 +1,7 @@
 """Side insertion into a roofed container (a microwave's cavity), selected from the region's geometry.
 
-A region "in" a fixture whose ceiling is lower than a top-down hand holding the object above the cavity's floor
+A region "in" a fixture whose ceiling is lower than a top-down hand holding the object above the cavity's
+floor
 cannot be reached from above: the object goes in horizontally through the open side. The hand pinches a thin
 bar on the object's outward-facing side (a mug's handle) with its closing axis horizontal across the opening
 and its fingers tilted forward (pointing into the cavity and down, ``TILT`` from vertical), so the whole hand
@@ -36,7 +37,9 @@ class Cavity:
     top: float  # highest point of the fixture body
 
 
-def _ray_hit(lo: np.ndarray, hi: np.ndarray, p: np.ndarray, d: np.ndarray, reach: float = 0.5) -> float | None:
+def _ray_hit(
+    lo: np.ndarray, hi: np.ndarray, p: np.ndarray, d: np.ndarray, reach: float = 0.5
+) -> float | None:
     """Distance along the horizontal ray p + t d (t > 0) to the first AABB it enters, or None."""
     best = None
     for t in np.arange(0.0, reach, 0.002):
@@ -72,8 +75,9 @@ def cavity(ctx: P.Context, site: str) -> Cavity | None:
     ceil, floor = float(lo[above, 2].min()), float(hi[below, 2].max())
     mid = np.array([c[0], c[1], 0.5 * (floor + ceil)])
     hits = {}
-    for k, dirn in enumerate((np.array([1.0, 0, 0]), np.array([-1.0, 0, 0]), np.array([0, 1.0, 0]),
-                              np.array([0, -1.0, 0]))):
+    for k, dirn in enumerate(
+        (np.array([1.0, 0, 0]), np.array([-1.0, 0, 0]), np.array([0, 1.0, 0]), np.array([0, -1.0, 0]))
+    ):
         hits[k] = (dirn, _ray_hit(lo, hi, mid, dirn))
     open_sides = [v[0] for v in hits.values() if v[1] is None]
     if len(open_sides) != 1:
@@ -95,7 +99,8 @@ def cavity(ctx: P.Context, site: str) -> Cavity | None:
 
 
 def needs_side_insert(ctx: P.Context, obj: str, cav: Cavity) -> bool:
-    """A top-down hand (its palm ~10 cm tall above the object's top) holding ``obj`` on the floor would not fit
+    """A top-down hand (its palm ~10 cm tall above the object's top) holding ``obj`` on the floor would not
+    fit
     under the ceiling, while the object alone does (with room to carry it a little above the floor)."""
     h = float(np.ptp(ctx.scene.points(obj)[:, 2]))
     hand_above_top = HAND_BOX[2][1] - 0.022
@@ -103,7 +108,8 @@ def needs_side_insert(ctx: P.Context, obj: str, cav: Cavity) -> bool:
 
 
 def outer_bar(ctx: P.Context, obj: str, d: np.ndarray, lat: np.ndarray) -> np.ndarray | None:
-    """Grip point (world) on a thin vertical bar on the object's side facing ``d`` (a mug's handle), or None."""
+    """Grip point (world) on a thin vertical bar on the object's side facing ``d`` (a mug's handle), or
+    None."""
     pts = ctx.scene.points(obj)
     s = pts @ d
     bar = pts[s > s.max() - 0.012]
@@ -112,7 +118,9 @@ def outer_bar(ctx: P.Context, obj: str, d: np.ndarray, lat: np.ndarray) -> np.nd
     return 0.5 * (bar.min(0) + bar.max(0))
 
 
-def tilted_R(ctx: P.Context, into: np.ndarray, lat: np.ndarray, tilt: float = TILT) -> tuple[np.ndarray, np.ndarray]:
+def tilted_R(
+    ctx: P.Context, into: np.ndarray, lat: np.ndarray, tilt: float = TILT
+) -> tuple[np.ndarray, np.ndarray]:
     """(hand rotation, approach) pointing ``tilt`` from straight down toward ``into``, closing axis along
     ``lat`` (the sign that needs the smaller turn from the current hand)."""
     a = np.array([into[0] * np.sin(tilt), into[1] * np.sin(tilt), -np.cos(tilt)])
@@ -131,8 +139,12 @@ def hand_points_R(pos: np.ndarray, R: np.ndarray, width: float = 0.02) -> np.nda
     c, a = R[:, 1], R[:, 2]
     o = np.cross(a, c)
     back = -a
-    pts = [pos + u * c + v * o + w * back for u in np.linspace(*HAND_BOX[0], 9)
-           for v in np.linspace(*HAND_BOX[1], 3) for w in np.linspace(*HAND_BOX[2], 4)]
+    pts = [
+        pos + u * c + v * o + w * back
+        for u in np.linspace(*HAND_BOX[0], 9)
+        for v in np.linspace(*HAND_BOX[1], 3)
+        for w in np.linspace(*HAND_BOX[2], 4)
+    ]
     for side in (-1, 1):
         for u in (width / 2, width / 2 + FINGER_THICK):
             for v in (-FINGER_HALF_O, FINGER_HALF_O):
@@ -142,7 +154,8 @@ def hand_points_R(pos: np.ndarray, R: np.ndarray, width: float = 0.02) -> np.nda
 
 
 def obstacle_obbs(ctx: P.Context, exclude: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(centres (N, 3), rotations (N, 3, 3), half sizes (N, 3)) of the obstacle geoms: box geoms as their oriented
+    """(centres (N, 3), rotations (N, 3, 3), half sizes (N, 3)) of the obstacle geoms: box geoms as their
+    oriented
     boxes (a door swung open at an angle), the others as their world AABBs."""
     sc = ctx.scene
     m, d = sc.m, sc.d
@@ -182,7 +195,8 @@ def door_joint(ctx: P.Context, site: str) -> str | None:
 
 
 def door_mask(ctx: P.Context, site: str, exclude: tuple[str, ...]) -> np.ndarray | None:
-    """Which obstacle geoms (in ``obstacle_obbs`` order) move with the site's hinge joint (a door), or None."""
+    """Which obstacle geoms (in ``obstacle_obbs`` order) move with the site's hinge joint (a door), or
+    None."""
     sc = ctx.scene
     joint = door_joint(ctx, site)
     if joint is None:
@@ -213,8 +227,10 @@ def plan_side_insert(ctx: P.Context, obj: str, site: str) -> dict | None:
     info = env.site_info(site)
     half = np.abs(info["xmat"] @ info["size"])
     rc = np.asarray(info["pos"], dtype=np.float64)
-    l_reg = (float(rc @ cav.lat) - float(np.abs(cav.lat) @ half) + 0.01,
-             float(rc @ cav.lat) + float(np.abs(cav.lat) @ half) - 0.01)
+    l_reg = (
+        float(rc @ cav.lat) - float(np.abs(cav.lat) @ half) + 0.01,
+        float(rc @ cav.lat) + float(np.abs(cav.lat) @ half) - 0.01,
+    )
     l_lo = max(cav.lat_lo + 0.008 - float(l_rel.min()), l_reg[0])
     l_hi = min(cav.lat_hi - 0.008 - float(l_rel.max()), l_reg[1])
     if l_lo > l_hi:
@@ -249,9 +265,19 @@ def plan_side_insert(ctx: P.Context, obj: str, site: str) -> dict | None:
     if any(b[7] == 0 for b in ok):
         ok = [b for b in ok if b[7] == 0]
     n, k, l_o, final_o, stage_o, R, a, n_door = ok[len(ok) // 2]
-    return {"cavity": cav, "R": R, "approach": a, "grip": grip, "lift": lift, "stage_o": stage_o, "final_o": final_o,
-            "collisions": n, "door_hits": n_door, "lat": round(float(l_o), 3),
-            "tilt_deg": round(float(np.degrees(np.arccos(-a[2]))))}
+    return {
+        "cavity": cav,
+        "R": R,
+        "approach": a,
+        "grip": grip,
+        "lift": lift,
+        "stage_o": stage_o,
+        "final_o": final_o,
+        "collisions": n,
+        "door_hits": n_door,
+        "lat": round(float(l_o), 3),
+        "tilt_deg": round(float(np.degrees(np.arccos(-a[2])))),
+    }
 
 
 def insert_from_side(ctx: P.Context, obj: str, site: str, plan: dict) -> None:
@@ -290,7 +316,8 @@ def insert_from_side(ctx: P.Context, obj: str, site: str, plan: dict) -> None:
 
 def push_door_open(ctx: P.Context, site: str, frac: float = 0.9, lead: float = 0.3) -> None:
     """Swings a vertical-axis hinged door further open (to ``frac`` of its range) when it is in the way of the
-    insertion: the closed fingers, pointing down, press on its inner face (the side it closes toward) about 60 %
+    insertion: the closed fingers, pointing down, press on its inner face (the side it closes toward) about
+    60 %
     of the way out from the hinge and follow it around (close_door's sweep, the other way)."""
     env, sc = ctx.env, ctx.scene
     joint = door_joint(ctx, site)

@@ -45,7 +45,8 @@ def _object_contacts(env, bodies: dict[str, str], allowed: set[frozenset]) -> fl
 
 
 def region_rects(env) -> dict[str, tuple[str, np.ndarray]]:
-    """Object -> (region name, [x0, y0, x1, y1] world rect) for init predicates On(obj, region-with-ranges)."""
+    """Object -> (region name, [x0, y0, x1, y1] world rect) for init predicates On(obj,
+    region-with-ranges)."""
     regions = env.regions()
     bodies = {**env.fixture_bodies(), **env.object_bodies()}
     out = {}
@@ -75,8 +76,9 @@ def stacked_on(env) -> dict[str, list[str]]:
     return out
 
 
-def prepare_layout(env, seed: int, rng: np.random.Generator, perturb: bool = True,
-                   max_tries: int = 12) -> dict:
+def prepare_layout(
+    env, seed: int, rng: np.random.Generator, perturb: bool = True, max_tries: int = 12
+) -> dict:
     """Resets ``env`` to a new seeded layout, perturbs it, settles it; returns the layout info."""
     env.reset(seed)
     objs = env.object_bodies()
@@ -118,7 +120,12 @@ def prepare_layout(env, seed: int, rng: np.random.Generator, perturb: bool = Tru
         worst = max(moved_far.values()) if moved_far else 0.0
         if worst > MAX_SETTLE_SHIFT and attempt < max_tries - 1:
             info.setdefault("rejected", []).append(
-                {"reason": "settle_shift", "object": max(moved_far, key=moved_far.get), "shift": round(worst, 4)})
+                {
+                    "reason": "settle_shift",
+                    "object": max(moved_far, key=moved_far.get),
+                    "shift": round(worst, 4),
+                }
+            )
             env.set_state(base_state)
             continue
         info["perturbed"] = shifts

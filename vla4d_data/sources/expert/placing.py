@@ -1,4 +1,5 @@
-"""Placements that a top-down carry cannot do, selected from the target region's geometry: laying a tall object
+"""Placements that a top-down carry cannot do, selected from the target region's geometry: laying a tall
+object
 down on a sloped shelf (a wine bottle on a rack), leaning a flat object in a narrow compartment (a book in a
 caddy), pulling an already open drawer further out from inside.
 
@@ -74,8 +75,10 @@ def board_z(surf: np.ndarray, n: np.ndarray, xy: np.ndarray) -> float:
 
 def lay_on_slope(ctx: P.Context, obj: str, site: str, pitch: float = np.deg2rad(60)) -> bool:
     """Lays a tall object (a bottle) down on a sloped board, along the board, a few cm above the board's lip,
-    and lets it roll against the lip. The top (the neck) is taken from above; the hand then pitches back toward
-    the robot by ``pitch`` (the Panda's wrist bends that way far more easily than forward), so the bottle hangs
+    and lets it roll against the lip. The top (the neck) is taken from above; the hand then pitches back
+    toward
+    the robot by ``pitch`` (the Panda's wrist bends that way far more easily than forward), so the bottle
+    hangs
     tilted, its bottom toward the robot; its bottom is set down just above the board and the hand opens: the
     bottle tips down onto the board along its horizontal direction. Returns False (nothing done) when the
     site has no sloped board."""
@@ -91,7 +94,9 @@ def lay_on_slope(ctx: P.Context, obj: str, site: str, pitch: float = np.deg2rad(
     uphill /= np.linalg.norm(uphill)
     lay = np.cross(n, uphill)  # horizontal, along the board
     if float(lay[:2] @ (site_pos[:2] - robot_base_xy(ctx))) < 0:
-        lay = -lay  # away from the robot: the bottle's bottom goes toward the robot (-lay), its top along +lay
+        lay = (
+            -lay
+        )  # away from the robot: the bottle's bottom goes toward the robot (-lay), its top along +lay
     surf = site_pos - n * (float((site_pos - c) @ n) - half_t)  # the site dropped onto the board's surface
     P.pick(ctx, obj)
     # the tilted hand: its approach axis (down) turned by ``pitch`` toward -lay, about the horizontal axis
@@ -114,9 +119,18 @@ def lay_on_slope(ctx: P.Context, obj: str, site: str, pitch: float = np.deg2rad(
     with ctx.phase("carry", obj=obj, mode="lay"):
         eef = sc.eef_pos()
         hang = eef[2] - sc.box(obj).lo[2]
-        z_travel = max(P.travel_height(ctx, eef, dest, hang=hang, exclude=(obj,), margin=0.03), dest[2] + 0.05)
-        P.move_R(ctx, [eef[0], eef[1], max(eef[2], z_travel)], R_t, tol=0.02, rot_tol=0.08, settle=False,
-                 max_steps=60)
+        z_travel = max(
+            P.travel_height(ctx, eef, dest, hang=hang, exclude=(obj,), margin=0.03), dest[2] + 0.05
+        )
+        P.move_R(
+            ctx,
+            [eef[0], eef[1], max(eef[2], z_travel)],
+            R_t,
+            tol=0.02,
+            rot_tol=0.08,
+            settle=False,
+            max_steps=60,
+        )
         P.move_R(ctx, [dest[0], dest[1], max(eef[2], z_travel)], R_t, tol=0.015, settle=False, max_steps=80)
         # re-aim with the offsets measured now
         rel = sc.points(obj) - sc.eef_pos()
@@ -130,7 +144,9 @@ def lay_on_slope(ctx: P.Context, obj: str, site: str, pitch: float = np.deg2rad(
     with ctx.phase("release", obj=obj):
         P.hold_R(ctx, R_t, 8, P.OPEN)
     with ctx.phase("retreat", obj=obj):
-        P.move_R(ctx, sc.eef_pos() - R_t[:, 2] * 0.04 + [0, 0, 0.06], R_t, tol=0.02, settle=False, max_steps=25)
+        P.move_R(
+            ctx, sc.eef_pos() - R_t[:, 2] * 0.04 + [0, 0, 0.06], R_t, tol=0.02, settle=False, max_steps=25
+        )
     return True
 
 
@@ -179,7 +195,8 @@ def slot_walls(ctx: P.Context, info: dict, floor: float) -> dict | None:
 
 
 def lean_in_slot(ctx: P.Context, obj: str, site: str) -> bool:
-    """Puts a flat object (a book) into a narrow compartment leaning on the lower of its two walls (a divider):
+    """Puts a flat object (a book) into a narrow compartment leaning on the lower of its two walls (a
+    divider):
     its bottom edge against the other wall, tilted so its origin rises into the region (a book standing
     straight on the floor leaves its origin, at its bottom edge, below the region). The object is tilted in
     the hand (wrist bent back toward the robot), set down just above the floor and let go; it settles on the
@@ -235,7 +252,9 @@ def lean_in_slot(ctx: P.Context, obj: str, site: str) -> bool:
         eef = sc.eef_pos()
         dest = aim(sc.hand_R(), R_t)
         hang = eef[2] - sc.box(obj).lo[2]
-        z_travel = max(P.travel_height(ctx, eef, dest, hang=hang, exclude=(obj,), margin=0.035), dest[2] + 0.06)
+        z_travel = max(
+            P.travel_height(ctx, eef, dest, hang=hang, exclude=(obj,), margin=0.035), dest[2] + 0.06
+        )
         if eef[2] < z_travel - 0.01:
             ctx.move([eef[0], eef[1], z_travel], None, tol=0.03, settle=False, max_steps=40)
         ctx.move([dest[0], dest[1], z_travel], yaw, tol=0.02, settle=False, max_steps=80)
@@ -281,7 +300,9 @@ def pull_drawer_from_inside(ctx: P.Context, joint: str, q_goal: float) -> None:
     lat = np.array([-pull[1], pull[0], 0.0])
     width = float(np.ptp(dpts @ lat))
     panels = [G.geoms_points(m, d, [g]) for g in geoms]
-    panel = max((p for p in panels if float(np.ptp(p @ lat)) > 0.6 * width), key=lambda p: float((p @ pull).max()))
+    panel = max(
+        (p for p in panels if float(np.ptp(p @ lat)) > 0.6 * width), key=lambda p: float((p @ pull).max())
+    )
     s_in = float((panel @ pull).min())
     top = float(panel[:, 2].max())
     l_mid = 0.5 * float((dpts @ lat).min() + (dpts @ lat).max())

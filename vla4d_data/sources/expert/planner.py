@@ -11,7 +11,8 @@ from .goals import Step
 
 
 def place_target(ctx: P.Context, st: Step) -> tuple[np.ndarray, float, float, tuple[str, ...]]:
-    """(xy, support_z, min grip-site z, names to ignore as obstacles) for placing ``st.obj`` on/in ``st.target``."""
+    """(xy, support_z, min grip-site z, names to ignore as obstacles) for placing ``st.obj`` on/in
+    ``st.target``."""
     sc = ctx.scene
     env = ctx.env
     if st.target in sc.objects or st.target in sc.fixtures:
@@ -43,14 +44,18 @@ def place_target(ctx: P.Context, st: Step) -> tuple[np.ndarray, float, float, tu
     return pos[:2], float(pos[2] - size[2]) + 0.01, min_z, ignore
 
 
-def drawer_place_target(ctx: P.Context, st: Step, info: dict) -> tuple[np.ndarray, float, float, tuple[str, ...]]:
-    """Where to drop an object into an open drawer: in the part pulled out of the cabinet (the rest is under the
+def drawer_place_target(
+    ctx: P.Context, st: Step, info: dict
+) -> tuple[np.ndarray, float, float, tuple[str, ...]]:
+    """Where to drop an object into an open drawer: in the part pulled out of the cabinet (the rest is under
+    the
     cabinet's next shelf), inside the BDDL region box, on the drawer's floor."""
     return _drawer_place(ctx, st, info)[0]
 
 
 def drawer_room(ctx: P.Context, st: Step, info: dict) -> float:
-    """Free length (m) along the pull for ``st.obj`` in the open drawer's pulled-out part (< 0: it does not fit)."""
+    """Free length (m) along the pull for ``st.obj`` in the open drawer's pulled-out part (< 0: it does not
+    fit)."""
     return _drawer_place(ctx, st, info)[1]
 
 
@@ -65,8 +70,11 @@ def _drawer_place(ctx: P.Context, st: Step, info: dict) -> tuple[tuple, float]:
     lat = np.array([-pull[1], pull[0], 0.0])
     width = float(np.ptp(dpts @ lat))
     # the front panel: the outermost geom spanning the drawer's width (the handle sticks out further)
-    front = max(float((p @ pull).max()) for p in (G.geoms_points(m, sc.d, [g]) for g in geoms)
-                if float(np.ptp(p @ lat)) > 0.6 * width)
+    front = max(
+        float((p @ pull).max())
+        for p in (G.geoms_points(m, sc.d, [g]) for g in geoms)
+        if float(np.ptp(p @ lat)) > 0.6 * width
+    )
     face = front - abs(q)  # the cabinet's front (where the drawer front sits when closed)
     _, ext, _, _ = P.footprint(sc.points(st.obj))
     radius = 0.5 * float(ext[1])
@@ -97,7 +105,11 @@ def _drawer_place(ctx: P.Context, st: Step, info: dict) -> tuple[tuple, float]:
             s_lo = max(s_lo, over + back + 0.008)
     s_reg = float(centre @ pull)
     s_box = (s_reg - float(np.abs(pull) @ half) + 0.01, s_reg + float(np.abs(pull) @ half) - 0.01)
-    s = float(np.clip(0.5 * (s_lo + s_hi), max(s_lo, s_box[0]), min(s_hi, s_box[1]))) if s_lo <= s_hi else s_lo
+    s = (
+        float(np.clip(0.5 * (s_lo + s_hi), max(s_lo, s_box[0]), min(s_hi, s_box[1])))
+        if s_lo <= s_hi
+        else s_lo
+    )
     xy = centre[:2] + pull[:2] * (s - s_reg)
     floor = sc.world_geom_top(xy, 0.004, exclude=(st.obj,))
     return (xy, float(floor), -np.inf, ((parent,) if parent else ())), s_hi - s_lo
@@ -122,7 +134,9 @@ def is_pushable(ctx: P.Context, obj: str) -> bool:
     return ext[0] > 0.09 and (pts[:, 2].max() - pts[:, 2].min()) < 0.03
 
 
-def under_opening_drawer(ctx: P.Context, joint: str, travel: float = 0.17) -> list[tuple[str, np.ndarray, float]]:
+def under_opening_drawer(
+    ctx: P.Context, joint: str, travel: float = 0.17
+) -> list[tuple[str, np.ndarray, float]]:
     """Objects on the table right under where a drawer will be pulled out (their top below the drawer's
     bottom): (name, push direction, distance) that clears them sideways, toward the robot where possible.
     A hand cannot reach down to them past the open drawer."""
@@ -145,12 +159,20 @@ def under_opening_drawer(ctx: P.Context, joint: str, travel: float = 0.17) -> li
             continue
         ps, pl = pts @ pull, pts @ lat
         margin = 0.012
-        if ps.max() < s_lo - margin or ps.min() > s_hi + margin or pl.max() < l_lo - margin or pl.min() > l_hi + margin:
+        if (
+            ps.max() < s_lo - margin
+            or ps.min() > s_hi + margin
+            or pl.max() < l_lo - margin
+            or pl.min() > l_hi + margin
+        ):
             continue
         # clear sideways (either lateral side) or out past the drawer's front: the shortest that is not away
         # from the robot (+x)
-        options = [(l_lo - margin - 0.012 - pl.max(), -lat), (pl.min() - l_hi - margin - 0.012, lat),
-                   (ps.min() - s_hi - margin - 0.012, pull)]
+        options = [
+            (l_lo - margin - 0.012 - pl.max(), -lat),
+            (pl.min() - l_hi - margin - 0.012, lat),
+            (ps.min() - s_hi - margin - 0.012, pull),
+        ]
         best = None
         for gap, direction in options:
             dist = -gap if gap < 0 else 0.0
@@ -175,8 +197,10 @@ def run_step(ctx: P.Context, st: Step) -> None:
                         with ctx.phase("clear_drawer_path", obj=name, dist=round(dist, 3)):
                             P.push_straight(ctx, name, direction, dist)
                     P.open_drawer(ctx, st.obj)
-                elif (abs(q) < 0.97 * max(abs(rng[0]), abs(rng[1]))
-                      and (room := drawer_too_short(ctx, st.obj)) is not None):
+                elif (
+                    abs(q) < 0.97 * max(abs(rng[0]), abs(rng[1]))
+                    and (room := drawer_too_short(ctx, st.obj)) is not None
+                ):
                     # already open, but not far enough for what goes in: pulled out to its end
                     with ctx.phase("open_further", room=round(float(room), 3)):
                         full = rng[0] if abs(rng[0]) > abs(rng[1]) else rng[1]
@@ -197,7 +221,12 @@ def run_step(ctx: P.Context, st: Step) -> None:
         with ctx.phase("step", step=st.describe()):
             P.turn_knob(ctx, st.obj)
         return
-    if st.kind == "place" and st.mode == "on" and is_pushable(ctx, st.obj) and st.target not in ctx.scene.objects:
+    if (
+        st.kind == "place"
+        and st.mode == "on"
+        and is_pushable(ctx, st.obj)
+        and st.target not in ctx.scene.objects
+    ):
         with ctx.phase("step", step=st.describe(), how="push"):
             xy, _, _, _ = place_target(ctx, st)
             if not P.slide_pinched(ctx, st.obj, xy):
@@ -209,24 +238,41 @@ def run_step(ctx: P.Context, st: Step) -> None:
                 if not P.slide_pinched(ctx, st.obj, xy):
                     break
         return
-    if (st.kind == "place" and st.mode == "on" and st.target in env.site_names()
-            and placing.tilted_site(env.site_info(st.target)) and placing.is_tall(ctx, st.obj)
-            and placing.sloped_support(ctx, env.site_info(st.target)) is not None):
+    if (
+        st.kind == "place"
+        and st.mode == "on"
+        and st.target in env.site_names()
+        and placing.tilted_site(env.site_info(st.target))
+        and placing.is_tall(ctx, st.obj)
+        and placing.sloped_support(ctx, env.site_info(st.target)) is not None
+    ):
         # a tall object onto a sloped shelf's region (a bottle on a wine rack): laid down along the shelf
         with ctx.phase("step", step=st.describe(), how="lay"):
             placing.lay_on_slope(ctx, st.obj, st.target)
         return
-    if (st.kind == "place" and st.mode == "in" and st.target in env.site_names()
-            and env.site_info(st.target)["parent"] and placing.needs_lean(ctx, st.obj, st.target)
-            and placing.slot_walls(ctx, env.site_info(st.target),
-                                   ctx.scene.world_geom_top(env.site_info(st.target)["pos"][:2], 0.004,
-                                                            exclude=(st.obj,))) is not None):
+    if (
+        st.kind == "place"
+        and st.mode == "in"
+        and st.target in env.site_names()
+        and env.site_info(st.target)["parent"]
+        and placing.needs_lean(ctx, st.obj, st.target)
+        and placing.slot_walls(
+            ctx,
+            env.site_info(st.target),
+            ctx.scene.world_geom_top(env.site_info(st.target)["pos"][:2], 0.004, exclude=(st.obj,)),
+        )
+        is not None
+    ):
         # upright on the compartment's floor its origin would stay below the region: leaned on a divider
         with ctx.phase("step", step=st.describe(), how="lean"):
             placing.lean_in_slot(ctx, st.obj, st.target)
         return
-    if (st.kind == "place" and st.mode == "in" and st.target in env.site_names()
-            and (side := inserting.plan_side_insert(ctx, st.obj, st.target)) is not None):
+    if (
+        st.kind == "place"
+        and st.mode == "in"
+        and st.target in env.site_names()
+        and (side := inserting.plan_side_insert(ctx, st.obj, st.target)) is not None
+    ):
         # a roofed cavity (a microwave's) too low for a hand above the object: pushed in through the open side
         with ctx.phase("step", step=st.describe(), how="side_insert"):
             if side["door_hits"] > 0 and inserting.door_joint(ctx, st.target) is not None:

@@ -149,7 +149,8 @@ def yaw_for_axis(axis_xy: np.ndarray, ref_yaw: float = 0.0) -> float:
 
 
 def footprint(points: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
-    """Narrowest horizontal direction of a point set: (angle, extents (narrow, wide), centre xy, narrow axis)."""
+    """Narrowest horizontal direction of a point set: (angle, extents (narrow, wide), centre xy, narrow
+    axis)."""
     xy = points[:, :2]
     best = None
     for ang in np.deg2rad(np.arange(0, 180, 3)):
@@ -190,10 +191,12 @@ def near_failed(g: Grasp, avoid: tuple[Grasp, ...], dist: float = 0.012, dyaw: f
     """Whether ``g`` is (about) a grasp that already failed: the same place, the same closing axis. Rim grasps
     at the same yaw count as the same anywhere around the rim: the hand, 21 cm long across the rim, covers
     about the same ground (the walls of a drawer the bowl stands in)."""
+
     def same(a: Grasp) -> bool:
         if abs(G.wrap_half_pi(g.yaw - a.yaw)) >= dyaw:
             return False
         return (a.kind == g.kind == "rim") or np.linalg.norm(g.pos[:2] - a.pos[:2]) < dist
+
     return any(same(a) for a in avoid)
 
 
@@ -220,7 +223,8 @@ def plan_grasp(ctx: Context, obj: str, max_width: float = 0.072, avoid: tuple[Gr
                 continue
             cands.append((0.02 * k, Grasp(pos, yaw_for_axis(axis, ref), "centre", 0)))
         if avoid and ext[1] > max_width:
-            # re-grasp of a long box (the hand met a neighbour): off-centre along its length, turned up to 20 deg
+            # re-grasp of a long box (the hand met a neighbour): off-centre along its length, turned up to 20
+            # deg
             w = np.array([-u[1], u[0]])
             lim = max(0.0, 0.5 * ext[1] - 0.02)
             for s in (-0.024, -0.012, 0.0, 0.012, 0.024):
@@ -229,7 +233,9 @@ def plan_grasp(ctx: Context, obj: str, max_width: float = 0.072, avoid: tuple[Gr
                 for off in np.deg2rad([0, 10, -10, 20, -20]):
                     axis = G.rot_z(off)[:2, :2] @ u
                     p2 = np.array([c[0] + s * w[0], c[1] + s * w[1], z])
-                    cands.append((0.1 + 2.0 * abs(s) + 0.2 * abs(off), Grasp(p2, yaw_for_axis(axis, ref), "centre", 0)))
+                    cands.append(
+                        (0.1 + 2.0 * abs(s) + 0.2 * abs(off), Grasp(p2, yaw_for_axis(axis, ref), "centre", 0))
+                    )
     knob = top_knob(ctx, obj)
     if ext[0] > max_width and knob is not None:
         # a small protrusion on top (a moka pot's lid knob): pinch it, the object hangs straight below
@@ -272,15 +278,23 @@ def plan_grasp(ctx: Context, obj: str, max_width: float = 0.072, avoid: tuple[Gr
 # ------------------------------------------------------------------------------------------------------
 
 
-def travel_height(ctx: Context, a: np.ndarray, b: np.ndarray, hang: float, exclude: tuple[str, ...],
-                  margin: float = 0.04) -> float:
+def travel_height(
+    ctx: Context, a: np.ndarray, b: np.ndarray, hang: float, exclude: tuple[str, ...], margin: float = 0.04
+) -> float:
     """Grip-site height that carries ``hang`` metres of hand+object below the site over the path a -> b."""
     top = ctx.scene.corridor_top(a, b, radius=0.06, exclude=exclude)
     return float(np.clip(top + hang + margin, 0.0, a[2] + 0.6))
 
 
-def segment_clear(ctx: Context, a: np.ndarray, b: np.ndarray, hang: float, exclude: tuple[str, ...],
-                  margin: float = 0.03, radius: float = 0.06) -> bool:
+def segment_clear(
+    ctx: Context,
+    a: np.ndarray,
+    b: np.ndarray,
+    hang: float,
+    exclude: tuple[str, ...],
+    margin: float = 0.03,
+    radius: float = 0.06,
+) -> bool:
     """Whether the straight 3-D path a -> b keeps ``hang`` metres below the grip site ``margin`` above every
     obstacle near it (then a diagonal move replaces "up, across, down")."""
     sc = ctx.scene
@@ -294,8 +308,15 @@ def segment_clear(ctx: Context, a: np.ndarray, b: np.ndarray, hang: float, exclu
     return True
 
 
-def via_point(ctx: Context, a: np.ndarray, b: np.ndarray, hang: float, exclude: tuple[str, ...], z_max: float,
-              margin: float = 0.03) -> np.ndarray | None:
+def via_point(
+    ctx: Context,
+    a: np.ndarray,
+    b: np.ndarray,
+    hang: float,
+    exclude: tuple[str, ...],
+    z_max: float,
+    margin: float = 0.03,
+) -> np.ndarray | None:
     """A waypoint w such that both straight legs a -> w -> b are clear (:func:`segment_clear`), the shortest
     such two-leg path (around the side of an obstacle, or over it only as high as needed), or None. Candidates
     lie between a and b along the way, beside the line by up to 8 cm, from the lower end's height up to
@@ -316,14 +337,24 @@ def via_point(ctx: Context, a: np.ndarray, b: np.ndarray, hang: float, exclude: 
                 cost = float(np.linalg.norm(w - a) + np.linalg.norm(b - w))
                 if best is not None and cost >= best[0]:
                     continue
-                if segment_clear(ctx, a, w, hang, exclude, margin) and segment_clear(ctx, w, b, hang, exclude, margin):
+                if segment_clear(ctx, a, w, hang, exclude, margin) and segment_clear(
+                    ctx, w, b, hang, exclude, margin
+                ):
                     best = (cost, w)
     return None if best is None else best[1]
 
 
-def descend_to(ctx: Context, target, yaw: float, block_z: float, tol: float = 0.004, vmax: float = 0.007,
-               max_steps: int = 60) -> bool:
-    """``ctx.move`` down to the grasp pose, except that it gives up (returns False) when the hand stops sinking
+def descend_to(
+    ctx: Context,
+    target,
+    yaw: float,
+    block_z: float,
+    tol: float = 0.004,
+    vmax: float = 0.007,
+    max_steps: int = 60,
+) -> bool:
+    """``ctx.move`` down to the grasp pose, except that it gives up (returns False) when the hand stops
+    sinking
     with the grip site still above ``block_z``: it sits on something (a neighbour, a wall) and the fingers
     would close over the object."""
     target = np.asarray(target, dtype=np.float64)
@@ -384,9 +415,17 @@ def _try_grasp(ctx: Context, obj: str, g: Grasp) -> tuple[bool, str]:
                 ctx.move(via, g.yaw, tol=0.03, rot_tol=np.pi, settle=False, max_steps=50)
             else:
                 if start[2] < z_travel - 0.02:
-                    ctx.move([start[0], start[1], z_travel], g.yaw, tol=0.03, rot_tol=np.pi, settle=False,
-                             max_steps=40)
-                ctx.move([above[0], above[1], max(above[2], z_travel)], g.yaw, tol=0.03, rot_tol=0.3, settle=False)
+                    ctx.move(
+                        [start[0], start[1], z_travel],
+                        g.yaw,
+                        tol=0.03,
+                        rot_tol=np.pi,
+                        settle=False,
+                        max_steps=40,
+                    )
+                ctx.move(
+                    [above[0], above[1], max(above[2], z_travel)], g.yaw, tol=0.03, rot_tol=0.3, settle=False
+                )
         ctx.move(above, g.yaw, tol=0.006, max_steps=60)
     with ctx.phase("descend", obj=obj) as ph:
         # blocked: the grip site stays above the object's top (the finger pads barely reach it)
@@ -411,8 +450,9 @@ def _try_grasp(ctx: Context, obj: str, g: Grasp) -> tuple[bool, str]:
     return True, ""
 
 
-def lower_until_supported(ctx: Context, dest: np.ndarray, yaw: float, obj: str, support_z: float,
-                          max_steps: int = 60) -> None:
+def lower_until_supported(
+    ctx: Context, dest: np.ndarray, yaw: float, obj: str, support_z: float, max_steps: int = 60
+) -> None:
     """Lowers the held object toward ``dest`` and stops early once it rests on its support (it stops sinking
     within 6 cm of ``support_z`` although the hand is still being driven down). Stalled higher up, it keeps
     pressing, which seats an object that caught on a rim."""
@@ -426,13 +466,26 @@ def lower_until_supported(ctx: Context, dest: np.ndarray, yaw: float, obj: str, 
             return
         ctx.servo_step(dest, yaw, 0.007)
         zs.append(float(sc.pos(obj)[2]))
-        if (len(zs) >= 6 and zs[-5] - zs[-1] < 0.001 and sc.eef_pos()[2] > dest[2] + 0.004
-                and sc.box(obj).lo[2] < support_z + 0.06):
+        if (
+            len(zs) >= 6
+            and zs[-5] - zs[-1] < 0.001
+            and sc.eef_pos()[2] > dest[2] + 0.004
+            and sc.box(obj).lo[2] < support_z + 0.06
+        ):
             return
 
 
-def place(ctx: Context, obj: str, xy: np.ndarray, support_z: float, mode: str, exclude: tuple[str, ...],
-          drop: float = 0.01, min_z: float = -np.inf, region_half: np.ndarray | None = None) -> None:
+def place(
+    ctx: Context,
+    obj: str,
+    xy: np.ndarray,
+    support_z: float,
+    mode: str,
+    exclude: tuple[str, ...],
+    drop: float = 0.01,
+    min_z: float = -np.inf,
+    region_half: np.ndarray | None = None,
+) -> None:
     """Carries the held ``obj`` so its origin ends above ``xy`` and releases it with its bottom ``drop``
     above ``support_z``. With ``region_half`` (the target box's world x/y half extents) the hand turns a
     quarter turn on the way when that makes the object's footprint fit the box (a book into a slot)."""
@@ -488,8 +541,16 @@ def horizontal_R(approach: np.ndarray) -> np.ndarray:
     return np.stack([x, y, z], axis=1)
 
 
-def move_R(ctx: Context, target_pos, target_R: np.ndarray, tol: float = 0.006, rot_tol: float = 0.06,
-           max_steps: int = 90, vmax: float | None = None, settle: bool = True) -> bool:
+def move_R(
+    ctx: Context,
+    target_pos,
+    target_R: np.ndarray,
+    tol: float = 0.006,
+    rot_tol: float = 0.06,
+    max_steps: int = 90,
+    vmax: float | None = None,
+    settle: bool = True,
+) -> bool:
     target_pos = np.asarray(target_pos, dtype=np.float64)
     for _ in range(max_steps):
         sc = ctx.scene
@@ -569,8 +630,15 @@ def open_drawer(ctx: Context, name: str, travel: float = 0.17) -> None:
         pre = handle + pull * 0.06
         with fast_rotation(ctx):
             if start[2] < pre[2] - 0.03:
-                move_R(ctx, [start[0], start[1], pre[2] + 0.02], R, tol=0.03, rot_tol=0.5, settle=False,
-                       max_steps=40)
+                move_R(
+                    ctx,
+                    [start[0], start[1], pre[2] + 0.02],
+                    R,
+                    tol=0.03,
+                    rot_tol=0.5,
+                    settle=False,
+                    max_steps=40,
+                )
             move_R(ctx, pre, R, tol=0.02, rot_tol=0.1, settle=False, max_steps=70)
             move_R(ctx, handle + pull * 0.005, R, tol=0.005, vmax=0.008, max_steps=40)
     with ctx.phase("grasp_handle", joint=joint):
@@ -581,7 +649,11 @@ def open_drawer(ctx: Context, name: str, travel: float = 0.17) -> None:
             q = ctx.env.joint_info(joint)["qpos"]
             if abs(q) >= abs(q_open):
                 break
-            ctx.step(ctx.servo.action(sc.eef_pos(), sc.hand_R(), goal, R, ctx.grip_cmd, vmax=0.011 * ctx.speed_scale))
+            ctx.step(
+                ctx.servo.action(
+                    sc.eef_pos(), sc.hand_R(), goal, R, ctx.grip_cmd, vmax=0.011 * ctx.speed_scale
+                )
+            )
     with ctx.phase("release_handle", joint=joint):
         hold_R(ctx, R, 4, OPEN)
         # back along the pull, clear of the handle (where the next reach may start from)
@@ -627,14 +699,18 @@ def close_drawer(ctx: Context, name: str, tilt: float = np.deg2rad(45)) -> None:
         for _ in range(70):
             if ctx.env.joint_info(joint)["qpos"] > -0.002:
                 break
-            ctx.step(ctx.servo.action(sc.eef_pos(), sc.hand_R(), push_to, R, ctx.grip_cmd,
-                                      vmax=0.009 * ctx.speed_scale))
+            ctx.step(
+                ctx.servo.action(
+                    sc.eef_pos(), sc.hand_R(), push_to, R, ctx.grip_cmd, vmax=0.009 * ctx.speed_scale
+                )
+            )
     with ctx.phase("retreat", joint=joint):
         move_R(ctx, sc.eef_pos() + pull * 0.05 + [0, 0, 0.04], R, tol=0.02, settle=False, max_steps=20)
 
 
 def door_geometry(ctx: Context, joint: str) -> tuple[np.ndarray, np.ndarray, float, float, float, float]:
-    """(hinge xy, door direction u (unit xy, hinge -> door centre), door length, z_lo, z_hi, closing sign) of a
+    """(hinge xy, door direction u (unit xy, hinge -> door centre), door length, z_lo, z_hi, closing sign) of
+    a
     vertical-axis hinged door; the closing sign is the direction q must move toward 0."""
     env, m, d = ctx.env, ctx.scene.m, ctx.scene.d
     info = env.joint_info(joint)
@@ -659,7 +735,8 @@ def door_frame(u: np.ndarray, sign: float, q0: float, q: float) -> tuple[np.ndar
 
 
 def close_door(ctx: Context, name: str, lead: float = 0.3, tol: float = 0.004) -> None:
-    """Sweeps a vertical-axis hinged door (a microwave's) shut: the closed fingers, pointing down, press on the
+    """Sweeps a vertical-axis hinged door (a microwave's) shut: the closed fingers, pointing down, press on
+    the
     door's face about 60 % of the way out from the hinge and follow it around the hinge as it turns."""
     env = ctx.env
     joint = slide_target_joint(ctx, name)
@@ -697,7 +774,9 @@ def close_door(ctx: Context, name: str, lead: float = 0.3, tol: float = 0.004) -
             ctx.servo_step(pusher(q, lead, 0.02), yaw, vmax=0.009)
     with ctx.phase("retreat", joint=joint):
         _, vq = frame(env.joint_info(joint)["qpos"])
-        ctx.move(sc.eef_pos() - np.r_[vq * 0.04, 0] + [0, 0, 0.04], None, tol=0.02, settle=False, max_steps=20)
+        ctx.move(
+            sc.eef_pos() - np.r_[vq * 0.04, 0] + [0, 0, 0.04], None, tol=0.02, settle=False, max_steps=20
+        )
 
 
 def turn_knob(ctx: Context, name: str, angle: float = 0.9) -> None:
@@ -731,7 +810,8 @@ def turn_knob(ctx: Context, name: str, angle: float = 0.9) -> None:
 
 
 def push_straight(ctx: Context, obj: str, d: np.ndarray, dist: float) -> None:
-    """Pushes ``obj`` by ``dist`` metres along the horizontal unit vector ``d``: closed fingers against its side
+    """Pushes ``obj`` by ``dist`` metres along the horizontal unit vector ``d``: closed fingers against its
+    side
     at mid-height, the hand's wide side across the push."""
     sc = ctx.scene
     d = np.asarray(d, dtype=np.float64)[:2]
@@ -790,8 +870,11 @@ def slide_pinched(ctx: Context, obj: str, xy: np.ndarray, tol: float = 0.012) ->
         yaw = yaw_for_axis(d, ref)
         # the hand moves with the dish: check it at the start and at the goal
         end = pos + np.r_[e0, 0.0]
-        n = sum(sc.hand_collisions(q + [0, 0, dz], yaw, exclude=(obj,), boxes=boxes)
-                for q in (pos, end) for dz in (0.006, 0.04, 0.10))
+        n = sum(
+            sc.hand_collisions(q + [0, 0, dz], yaw, exclude=(obj,), boxes=boxes)
+            for q in (pos, end)
+            for dz in (0.006, 0.04, 0.10)
+        )
         # prefer the rim facing the robot (-x), short wrist turns, and the side the dish moves away from
         cost = 0.3 * (d[0] + 1) + 0.2 * abs(yaw - ref) + 0.2 * float(d @ d_goal)
         cands.append((n > 0, cost, pos, yaw, k))
@@ -846,8 +929,10 @@ def push(ctx: Context, obj: str, xy: np.ndarray, tol: float = 0.012, legs: int =
             d = G.rot_z(th)[:2, :2] @ d0
             start = np.array([p0[0] - d[0] * (r + 0.02), p0[1] - d[1] * (r + 0.02), z])
             yaw = yaw_for_axis(np.array([-d[1], d[0]]), ctx.current_yaw())
-            n = sum(sc.hand_collisions(start + [0, 0, dz], yaw, exclude=(obj,), width=0.0, boxes=boxes)
-                    for dz in (0.0, 0.05, 0.10))
+            n = sum(
+                sc.hand_collisions(start + [0, 0, dz], yaw, exclude=(obj,), width=0.0, boxes=boxes)
+                for dz in (0.0, 0.05, 0.10)
+            )
             if n == 0:
                 choice = (d, start, yaw, th)
                 break
@@ -868,4 +953,6 @@ def push(ctx: Context, obj: str, xy: np.ndarray, tol: float = 0.012, legs: int =
                 tgt = np.array([behind[0] + d[0] * 0.06, behind[1] + d[1] * 0.06, z])
                 ctx.servo_step(tgt, yaw, vmax=0.007)
         with ctx.phase("push_retreat", obj=obj, leg=leg):
-            ctx.move(sc.eef_pos() - np.r_[d * 0.02, 0] + [0, 0, 0.08], yaw, tol=0.02, settle=False, max_steps=20)
+            ctx.move(
+                sc.eef_pos() - np.r_[d * 0.02, 0] + [0, 0, 0.08], yaw, tol=0.02, settle=False, max_steps=20
+            )

@@ -87,7 +87,9 @@ class Scene:
         pts = G.geoms_points(self.m, self.d, geoms).reshape(len(geoms), 8, 3)
         return pts.min(1), pts.max(1)
 
-    def world_geom_top(self, xy: np.ndarray, radius: float, exclude: tuple[str, ...] = (), boxes=None) -> float:
+    def world_geom_top(
+        self, xy: np.ndarray, radius: float, exclude: tuple[str, ...] = (), boxes=None
+    ) -> float:
         """Highest obstacle top whose AABB comes within ``radius`` of ``xy`` (floor/table included)."""
         lo, hi = boxes if boxes is not None else self.obstacle_boxes(exclude)
         dx = np.maximum(0, np.maximum(lo[:, 0] - xy[0], xy[0] - hi[:, 0]))
@@ -95,7 +97,9 @@ class Scene:
         near = np.hypot(dx, dy) < radius
         return float(hi[near, 2].max()) if near.any() else -np.inf
 
-    def corridor_top(self, a: np.ndarray, b: np.ndarray, radius: float, exclude: tuple[str, ...] = ()) -> float:
+    def corridor_top(
+        self, a: np.ndarray, b: np.ndarray, radius: float, exclude: tuple[str, ...] = ()
+    ) -> float:
         """Highest obstacle top near the straight xy segment a -> b."""
         top = -np.inf
         boxes = self.obstacle_boxes(exclude)
@@ -123,8 +127,15 @@ class Scene:
                         pts.append(pos + side * u * c + v * o + w * z)
         return np.array(pts)
 
-    def hand_collisions(self, pos: np.ndarray, yaw: float, exclude: tuple[str, ...], margin: float = 0.004,
-                        width: float = 0.08, boxes=None) -> int:
+    def hand_collisions(
+        self,
+        pos: np.ndarray,
+        yaw: float,
+        exclude: tuple[str, ...],
+        margin: float = 0.004,
+        width: float = 0.08,
+        boxes=None,
+    ) -> int:
         lo, hi = boxes if boxes is not None else self.obstacle_boxes(exclude)
         pts = self.hand_points(pos, yaw, width)
         inside = np.all((pts[:, None, :] > lo[None] - margin) & (pts[:, None, :] < hi[None] + margin), axis=2)

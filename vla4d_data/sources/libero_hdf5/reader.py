@@ -1,4 +1,5 @@
-"""Reads and validates LIBERO demo files, lazily, one demo at a time (layout: :mod:`vla4d_data.sources.libero_hdf5`)."""
+"""Reads and validates LIBERO demo files, lazily, one demo at a time (layout:
+:mod:`vla4d_data.sources.libero_hdf5`)."""
 
 import json
 import logging
@@ -407,5 +408,3 @@ def open_demo_file(path: str | os.PathLike[str], expected_state_dim: int | None 
             the ``data`` group or a required attribute is missing or invalid.
     """
     return DemoFile(path, expected_state_dim)
-
-

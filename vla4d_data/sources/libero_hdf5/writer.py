@@ -1,4 +1,5 @@
-"""Writes LIBERO demo files, atomically and deterministically (layout: :mod:`vla4d_data.sources.libero_hdf5`)."""
+"""Writes LIBERO demo files, atomically and deterministically (layout:
+:mod:`vla4d_data.sources.libero_hdf5`)."""
 
 import json
 import os
@@ -299,5 +300,3 @@ def _fsync_file(path: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
-
-
