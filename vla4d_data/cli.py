@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Annotated
@@ -375,18 +376,16 @@ def pull(
 def _render_options(
     camera, height, width, fps, replay, drop_noops, max_state_error, depth, reflection
 ) -> dict:
-    """The render options `render` and `build` share, as RenderConfig / BuildConfig keyword arguments."""
-    return {
-        "cameras": tuple(camera) if camera else sim.DEFAULT_CAMERAS,
-        "height": height,
-        "width": width,
-        "fps": fps,
-        "replay": replay,
-        "drop_noops": drop_noops,
-        "max_state_error": max_state_error,
-        "depth": depth,
-        "reflection": reflection,
-    }
+    """The options `render` and `build` share, checked by RenderOptions (one definition for both commands), as
+    RenderConfig / BuildConfig keyword arguments."""
+    from vla4d_data.render.config import RenderOptions  # lazy: fast CLI start
+
+    opts = RenderOptions(
+        cameras=tuple(camera) if camera else sim.DEFAULT_CAMERAS, height=height, width=width, fps=fps,
+        replay=replay, drop_noops=drop_noops, max_state_error=max_state_error, depth=depth,
+        reflection=reflection,
+    )
+    return dataclasses.asdict(opts)
 
 
 @app.command()

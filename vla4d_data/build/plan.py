@@ -17,8 +17,7 @@ from vla4d_data import procs, sim
 from vla4d_data import schema as C
 from vla4d_data.provenance import package_versions, sha256_json
 from vla4d_data.render import lerobot_io
-from vla4d_data.render.config import RenderConfig, ReplayMode
-from vla4d_data.schema import CONTROL_FREQ_HZ
+from vla4d_data.render.config import RenderConfig, RenderOptions
 from vla4d_data.sources.libero_hdf5 import DemoFormatError, demo_content_hash, open_demo_file
 
 logger = logging.getLogger(__name__)
@@ -40,9 +39,15 @@ class BuildError(RuntimeError):
         self.summary = summary
 
 
-@dataclass(frozen=True)
-class BuildConfig:
-    """What ``vla4d build`` renders, how it is split, and where it goes."""
+def _plain(value: Any) -> Any:
+    """JSON-ready: paths as strings, tuples as lists."""
+    return str(value) if isinstance(value, Path) else list(value) if isinstance(value, tuple) else value
+
+
+@dataclass(frozen=True, kw_only=True)
+class BuildConfig(RenderOptions):
+    """What ``vla4d build`` renders (its :class:`RenderOptions`, shared with ``vla4d render``), how it is
+    split, and where it goes."""
 
     input: Path = Path("data/demos")  # folder of LIBERO files <input>/<suite>/<task>_demo.hdf5
     output: Path = Path("data/vla4d_libero")  # merged dataset root (built in <output>.partial, then renamed)
@@ -53,22 +58,12 @@ class BuildConfig:
     shard_size: int = 10  # demos per shard
     workers: int = 0  # rendering processes (about 2 GB of memory and one core each); 0 = one per CPU
     # Mesa llvmpipe rasteriser threads per rendering process (LP_NUM_THREADS; None: llvmpipe's default, one
-    # per
-    # CPU). 1 with one process per core: the scenes are vertex-bound (single-threaded in llvmpipe), extra
+    # per CPU). 1 with one process per core: the scenes are vertex-bound (single-threaded in llvmpipe), extra
     # rasteriser threads only contend (benchmarks/results/render.md, section 2). No effect on a GPU (EGL).
     gl_threads: int | None = 1
     engine: Engine = "local"  # "local": worker processes; "ray": Ray tasks
     address: str | None = None  # Ray cluster address (e.g. "auto"); None = a local instance of `workers` CPUs
     repo_id: str = "vla4d/libero"  # LeRobot repo id recorded in the dataset
-    cameras: tuple[str, ...] = sim.DEFAULT_CAMERAS  # as in RenderConfig
-    height: int = 128  # image height, px
-    width: int = 128  # image width, px
-    fps: int = CONTROL_FREQ_HZ  # as in RenderConfig: divides 20, or divides 500 with replay="actions"
-    replay: ReplayMode = "states"  # "states" (exact) or "actions" (re-simulate, keep successes)
-    drop_noops: bool = True  # OpenVLA's no-op rule
-    max_state_error: float | None = None  # actions replay: drop demos drifting further (RenderConfig)
-    depth: bool = True  # metric depth videos
-    reflection: bool = True
     encoder_threads: int = 1  # pinned for byte-identical videos on every machine (see the module doc)
     overwrite: bool = False  # replace a different dataset vla4d built at `output`
     manifest_out: Path | None = None  # write the per-task manifest here (None: do not write one)
@@ -84,7 +79,7 @@ class BuildConfig:
                 object.__setattr__(self, name, Path(getattr(self, name)))
         object.__setattr__(self, "suites", tuple(self.suites))
         object.__setattr__(self, "tasks", tuple(str(t) for t in self.tasks))
-        object.__setattr__(self, "cameras", tuple(self.cameras))
+        super().__post_init__()  # the render options
         unknown = [s for s in self.suites if s not in sim.SUITES]
         if unknown or not self.suites:
             raise ValueError(f"unknown or no suites {unknown}; valid suites: {', '.join(sim.SUITES)}")
@@ -106,7 +101,6 @@ class BuildConfig:
             raise ValueError(
                 f"encoder_threads must be >= 1 (pinned for determinism), got {self.encoder_threads}"
             )
-        self.render_config(Path("shard"), ())  # checks the render options (fps, cameras, size, replay)
 
     @property
     def work(self) -> Path:
@@ -122,18 +116,10 @@ class BuildConfig:
             inputs=(source or self.input,),
             output=output,
             repo_id=self.repo_id,
-            cameras=self.cameras,
-            height=self.height,
-            width=self.width,
-            fps=self.fps,
-            replay=self.replay,
-            drop_noops=self.drop_noops,
-            depth=self.depth,
-            reflection=self.reflection,
             overwrite=True,
             progress=False,
             demo_keys=demo_keys,
-            max_state_error=self.max_state_error,
+            **dataclasses.asdict(self.options()),
         )
 
     def render_options(self) -> dict[str, Any]:
@@ -156,12 +142,14 @@ class BuildConfig:
             options["max_state_error"] = self.max_state_error
         return options
 
+    _ORDER = ("input", "output", "work_dir", "suites", "tasks", "demos_per_task", "shard_size", "workers",
+              "gl_threads", "engine", "address", "repo_id", "cameras", "height", "width", "fps", "replay",
+              "drop_noops", "max_state_error", "depth", "reflection", "encoder_threads", "overwrite",
+              "manifest_out", "check_manifest", "scope", "progress")
+
     def to_dict(self) -> dict[str, Any]:
-        out = dataclasses.asdict(self)
-        return {
-            k: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v)
-            for k, v in out.items()
-        }
+        out = self._ordered_dict(self._ORDER)
+        return {k: _plain(v) for k, v in out.items()}
 
 
 # --------------------------------------------------------------------------------------------------
