@@ -5,14 +5,12 @@ once
 Each ``LeRobotDataset[i]`` seeks each of the frame's four videos (two RGB, two depth) back to a keyframe and
 decodes forward to its frame; ``read_episode`` decodes each video once over the episode, with the same values
 (checked here on every frame read, and in ``tests/test_model.py``). The two run on the same episodes,
-alternated
-in ``--rounds`` rounds so that both see the same machine load; the medians and their ratio are printed from
-the
-one run. The ``cache_*`` columns add the model's per-view preprocessing
+alternated in ``--rounds`` rounds so that both see the same machine load; the medians and their ratio are
+printed from the one run. The ``cache_*`` columns add the model's per-view preprocessing
 (``vla4d_model.features.view_inputs``):
 ``cache_by_episode`` is ``vla4d_model.data.EpisodeFeatures``, what a ``vla4d-model train`` cache build runs
-per
-process; ``cache_frame_by_frame`` the same from ``LeRobotDataset[i]`` reads (how the cache was built before).
+per process; ``cache_frame_by_frame`` the same from ``LeRobotDataset[i]`` reads (how the cache was built
+before).
 
     .venv/bin/python benchmarks/decode.py data/vla4d_libero_spatial_task0_chunked --episodes 0 1 2 --rounds 3
 """

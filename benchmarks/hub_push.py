@@ -2,9 +2,8 @@
 (``tests/hub_server.py``,
 the same one the tests use; the public hub cannot be reached from here): how many files and commits a real
 dataset needs, the wall time of each step on this machine, and that the pulled copy is byte-identical and
-opens
-with ``LeRobotDataset``. The stand-in keeps its repos under ``--work`` (about the dataset's size again, twice
-with the pull; removed at the end unless ``--keep``).
+opens with ``LeRobotDataset``. The stand-in keeps its repos under ``--work`` (about the dataset's size again,
+twice with the pull; removed at the end unless ``--keep``).
 
     .venv/bin/python benchmarks/hub_push.py data/vla4d_libero_20tasks --json benchmarks/results/hub_push.json
 """

@@ -2,13 +2,10 @@
 (``pipeline_merge.aggregate``).
 
 LeRobot's ``aggregate_datasets`` appends each source's mp4 to the destination file by rewriting that file, so
-a
-one-level merge of many shards is quadratic while the 200 MB files fill; the build merges in two levels
-(groups
-of ``group_size`` shards, then the groups). This script merges the same N sources both ways in one run and
-prints CPU and wall times and their ratio, and checks that the two outputs hold the same episodes (rows and
-video
-packets, ``pipeline_manifest.episode_hashes``) and whether their files are also byte-identical.
+a one-level merge of many shards is quadratic while the 200 MB files fill; the build merges in two levels
+(groups of ``group_size`` shards, then the groups). This script merges the same N sources both ways in one run
+and prints CPU and wall times and their ratio, and checks that the two outputs hold the same episodes (rows
+and video packets, ``pipeline_manifest.episode_hashes``) and whether their files are also byte-identical.
 
 The sources are finished shards of a build's work folder, repeated in order up to N (the full build has 200
 shards of 10 demos). Example (shards of the full build's libero_spatial tasks, copied away from a running

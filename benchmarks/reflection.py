@@ -1,18 +1,14 @@
 """Why some LIBERO scenes render ~2x slower than others: MuJoCo's mirror pass.
 
 With the reflection flag on (LIBERO's default and ours), MuJoCo draws the whole scene once more, mirrored in
-the
-top of the plane and box geoms whose material has reflectance > 0; reflective meshes (bowls, plates) get no
-mirror
-image and cost no extra pass. In LIBERO, the only such geoms are the flat stove's base (two box geoms,
-``flat_stove_1_base`` and ``flat_stove_1_base_vis``, one extra pass between them), present in every
-libero_spatial
-and libero_goal scene and in libero_10 tasks 2 and 8; libero_object has none. This script lists, per task,
-the reflective planes and boxes and measures the CPU time of one
+the top of the plane and box geoms whose material has reflectance > 0; reflective meshes (bowls, plates) get
+no mirror image and cost no extra pass. In LIBERO, the only such geoms are the flat stove's base (two box
+geoms, ``flat_stove_1_base`` and ``flat_stove_1_base_vis``, one extra pass between them), present in every
+libero_spatial and libero_goal scene and in libero_10 tasks 2 and 8; libero_object has none. This script
+lists, per task, the reflective planes and boxes and measures the CPU time of one
 ``LiberoSim.render()`` (the dataset's views, RGB + depth) with reflections as they are, with those geoms'
 reflectance set to 0, and with the reflection flag off (``--no-reflection``); medians of ``--n`` renders, the
-three
-alternated, in one run.
+three alternated, in one run.
 
     LP_NUM_THREADS=1 .venv/bin/python benchmarks/reflection.py --tasks libero_spatial:0 libero_object:0 \\
         libero_goal:0 libero_10:0 libero_10:2 --json benchmarks/results/reflection.json

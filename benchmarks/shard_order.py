@@ -7,8 +7,7 @@ shard), and the makespan of both orders is printed with the lower bound max(tota
 key of "longest" is what a build would know before rendering, the shards' recorded control steps (their
 ``source_steps``, read from the plan of the same demos), not the measured times. Measured on the 60 shards of
 12 tasks (``benchmarks/results/shard_order.json``): at most 1.023x (a suite, 4 workers), 1.002x for two tasks
-on
-2 workers, 0.998x for one task: shards of 10 demos are too close in cost for the order to matter, so the
+on 2 workers, 0.998x for one task: shards of 10 demos are too close in cost for the order to matter, so the
 build keeps plan order. Units are the builds a user runs: one task (5 shards of 10 demos), two tasks, a
 suite, all.
 

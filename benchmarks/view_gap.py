@@ -1,14 +1,11 @@
 """How well a dataset's views agree in 3D: per sampled frame, the median distance from the wrist camera's
 back-projected depth pixels to the nearest agentview point (``vla4d_data.inspect.preview.view_agreement``,
-the "gap"
-that ``vla4d preview`` prints on its point-cloud figure), from the stored dataset alone.
+the "gap" that ``vla4d preview`` prints on its point-cloud figure), from the stored dataset alone.
 
 With right camera matrices the gap is about the agentview's point spacing (a few mm at 128 px); frames where
-the
-wrist camera sees mostly what the agentview cannot (the inside of a basket it hovers over) raise it; a camera
-pose off across the surfaces it sees raises it on every frame. Prints the quantiles over ``--frames`` random
-frames
-(seeded) and the worst frames (episode, frame, task) to look at.
+the wrist camera sees mostly what the agentview cannot (the inside of a basket it hovers over) raise it; a
+camera pose off across the surfaces it sees raises it on every frame. Prints the quantiles over ``--frames``
+random frames (seeded) and the worst frames (episode, frame, task) to look at.
 
     .venv/bin/python benchmarks/view_gap.py data/vla4d_libero_20tasks --frames 150 \\
         --json benchmarks/results/view_gap.json

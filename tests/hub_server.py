@@ -29,8 +29,7 @@ The protocol was read from the installed ``huggingface_hub`` (1.x) source, which
 * ``POST /api/datasets/{repo}/paths-info/{rev}`` (get_paths_info): form-encoded ``paths`` / ``expand``.
 * ``HEAD``/``GET /datasets/{repo}/resolve/{rev}/{path}`` (file_download.get_hf_file_metadata / http_get):
   ``X-Repo-Commit``, ``ETag`` (git sha1, or the sha256 for LFS), ``X-Linked-Etag`` / ``X-Linked-Size`` for
-  LFS,
-  ``Content-Length``, ``Accept-Ranges``; ``Range: bytes=a-[b]`` answers 206 with ``Content-Range``.
+  LFS, ``Content-Length``, ``Accept-Ranges``; ``Range: bytes=a-[b]`` answers 206 with ``Content-Range``.
 * Errors as the Hub sends them: JSON ``{"error": ...}`` and ``X-Error-Code`` (RepoNotFound, RevisionNotFound,
   EntryNotFound) / ``X-Error-Message`` headers, which hf_raise_for_status maps to its exception classes.
 

@@ -1,11 +1,10 @@
 """Every depth frame is readable through LeRobot's random access, also at episode boundaries.
 
 LeRobot reads a frame by seeking to the keyframe before it and decoding forward (PyAV, the only depth
-decoder).
-With LeRobot's default x265 options (open GOPs) the first frame of an episode that follows one of 259 frames
-is
-lost by that seek (FrameTimestampError), as 7 episodes of the first full build were; the depth encoder options
-of ``lerobot_io.create_dataset`` (closed GOPs) must keep it. No simulator: synthetic episodes, 32x32.
+decoder). With LeRobot's default x265 options (open GOPs) the first frame of an episode that follows one of
+259 frames is lost by that seek (FrameTimestampError), as 7 episodes of the first full build were; the depth
+encoder options of ``lerobot_io.create_dataset`` (closed GOPs) must keep it. No simulator: synthetic episodes,
+32x32.
 """
 
 from __future__ import annotations

@@ -152,8 +152,7 @@ def test_pieces_built_on_other_machines_keep_their_hashes_with_the_platform_that
     assert out["totals"] == {"tasks": 3, "episodes": 150, "frames": 711}
     assert "2 on the one in their entry" in out["scope"]
     # Combined again (the result as the base of the next piece, or as a part): entries keep their platforms,
-    # and
-    # an entry whose platform becomes the manifest's drops its own.
+    # and an entry whose platform becomes the manifest's drops its own.
     nxt = write(tmp_path, "b.json", manifest([entry("libero_10", 1, 310, "t1")]))
     again = pm.combine([nxt], base=write(tmp_path, "out.json", out))
     assert (

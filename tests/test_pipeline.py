@@ -320,8 +320,7 @@ def test_manifest_check_passes_on_a_rerun_and_fails_with_a_readable_diff(referen
         _cfg(demos, out), pipeline_manifest.task_entries(out, build_plan.plan(_cfg(demos, out))), other
     )[-1].startswith("note: the manifest was made on another platform")
     # A partial entry (frames and hashes not measured on the manifest's platform, null) is still checked on
-    # the
-    # rest, and counted.
+    # the rest, and counted.
     partial = json.loads(manifest.read_text())
     partial["tasks"][language].update(frames=None, content_hash=None, source_hash=None)
     partial_path = tmp_path / "partial.json"

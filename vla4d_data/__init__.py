@@ -27,17 +27,15 @@ def _pin_numeric_kernels() -> None:
     """The same floating-point kernels on every x86-64 machine with AVX2, so that demos can hash alike across
     them
     (checked on two: libero_goal task 0's 50 demos, and the dataset rendered from them, hash alike on an AMD
-    EPYC
-    with AVX2 and an Intel Xeon with AVX-512).
+    EPYC with AVX2 and an Intel Xeon with AVX-512).
 
     robosuite's controller runs on numpy and OpenBLAS, which pick kernels by CPU at load time; another kernel
     gives other demos in the last bits (measured: OpenBLAS's Sandybridge kernels instead of Haswell change the
     demo hashes, not their lengths). OpenBLAS is pinned to its Haswell kernels (what AVX2 machines such as
-    this
-    project's take by themselves) and numpy's AVX-512 paths are switched off. Only environment defaults, read
-    when numpy loads: a variable the user set wins, and a process that loaded numpy before importing
-    vla4d_data
-    keeps its kernels (its spawned workers get the pin). ``pipeline_manifest.platform_info`` records what ran.
+    this project's take by themselves) and numpy's AVX-512 paths are switched off. Only environment defaults,
+    read when numpy loads: a variable the user set wins, and a process that loaded numpy before importing
+    vla4d_data keeps its kernels (its spawned workers get the pin). ``pipeline_manifest.platform_info``
+    records what ran.
     """
     if has_avx2_fma():  # Haswell kernels need both; older CPUs keep their own
         _os.environ.setdefault("OPENBLAS_CORETYPE", "Haswell")

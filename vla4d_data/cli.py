@@ -515,8 +515,8 @@ def build(
     dataset.
 
     A killed run resumes with only its unfinished shards; the result has the same bytes for any number of
-    workers.
-    Writes a per-task manifest (counts, content hashes); --check-manifest compares against a checked-in one.
+    workers. Writes a per-task manifest (counts, content hashes); --check-manifest compares against a
+    checked-in one.
     """
     from vla4d_data.build import pipeline as pl  # lazy: fast CLI start
     from vla4d_data.build import plan as build_plan  # lazy: fast CLI start
@@ -525,8 +525,7 @@ def build(
 
     if manifest_out is None and check_manifest is None:
         # Beside the output, never the checked-in manifests/dataset.json (only `make render` writes that
-        # one): a
-        # subset build must not replace the full run's manifest.
+        # one): a subset build must not replace the full run's manifest.
         manifest_out = output.with_name(output.name + ".manifest.json")
     try:
         cfg = build_plan.BuildConfig(
@@ -606,11 +605,9 @@ def manifest_combine(
     """One manifest from the builds of a dataset made in pieces (e.g. task by task into one --work-dir).
 
     The parts must share config and versions; an entry measured on another machine than the combined
-    manifest's
-    platform (the base's, else the first part's) records its own. `make render` writes the whole manifest
-    itself;
-    this is for the checked-in manifest while a full build is still under way, or for datasets built as
-    pieces.
+    manifest's platform (the base's, else the first part's) records its own. `make render` writes the whole
+    manifest itself; this is for the checked-in manifest while a full build is still under way, or for
+    datasets built as pieces.
     """
     from vla4d_data.build import manifest as pm  # lazy: fast CLI start
 

@@ -4,8 +4,8 @@ The runs must have played the same episodes (suite, tasks, benchmark init states
 states are fixed, so each episode of one run has a twin in the other, and two runs are compared on those pairs
 with an exact McNemar test (the episodes only one of the two solved: under "no difference" each is equally
 likely to be either's, so the count is Binomial(n, 1/2)). With 50 episodes per run, two success rates 20
-points
-apart can still be chance; the test says how likely, the per-run 95% intervals say how wide each estimate is.
+points apart can still be chance; the test says how likely, the per-run 95% intervals say how wide each
+estimate is.
 
 Each run is labelled by how its policy's config differs from the other runs' (e.g. ``fusion=none``), or by its
 folder when the configs are the same or its checkpoint is gone.

@@ -4,8 +4,7 @@ dataclass.
 Every switch the paper ablates is a field (``docs/methods.md``): the spatial and temporal embeddings
 (``spatial``, ``temporal``), the fusion (``fusion``: ``attention`` as in the paper, ``concat``, ``weight``, or
 ``none``: no 4D cues), actions with or without the duration ``dt`` (``use_dt``), and the inputs (``history``
-> 1:
-video instead of a single image; ``proprio``).
+> 1: video instead of a single image; ``proprio``).
 """
 
 from __future__ import annotations

@@ -7,19 +7,17 @@ the values ``LeRobotDataset[i]`` gives, depth in metres, each video decoded in o
 in a feature cache: per frame the resized images, the per-patch world points (:mod:`vla4d_model.features`),
 proprioception, time and the action targets. The cache is a folder of ``.npy`` arrays (memory-mapped at
 training time) written as ``<cache>.partial`` and renamed when complete; its ``meta.json`` records the
-dataset's
-fingerprint and the preprocessing, and a cache that does not match the dataset or the model's inputs is
-rebuilt
-rather than used. A build that is killed resumes: after the first episode that ends ``PROGRESS_EVERY`` frames
-or more past the last checkpoint, the arrays are flushed and ``<cache>.partial/progress.json`` records how
+dataset's fingerprint and the preprocessing, and a cache that does not match the dataset or the model's inputs
+is rebuilt rather than used. A build that is killed resumes: after the first episode that ends
+``PROGRESS_EVERY`` frames or more past the last checkpoint, the arrays are flushed and
+``<cache>.partial/progress.json`` records how
 many
 episodes (and frames) are written, and the next build of the same dataset and preprocessing continues from
 there.
 
 Targets per frame (VLA-4D's A = [dx, dtheta, grip, dt]): the spatial part and gripper are its chunk's command
 (``annotate.chunking.labels.chunk_actions``: the mean recorded delta over the chunk, the chunk's gripper
-command),
-which held for the chunk's duration reproduces the chunk's motion; dt is the time left in the chunk
+command), which held for the chunk's duration reproduces the chunk's motion; dt is the time left in the chunk
 (``chunk.time_left``, the default) or the chunk's whole duration (``chunk.dt``, ``ModelConfig.dt_label``).
 """
 

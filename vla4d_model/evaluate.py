@@ -2,9 +2,9 @@
 
 LIBERO's protocol (``docs/methods.md``): per task, episodes start from the benchmark's fixed init
 states; ~10 no-op steps let the objects settle; then the policy runs up to the suite's step limit (spatial
-220,
-object 280, goal 300, libero_10 520 control steps at 20 Hz) and an episode succeeds when ``check_success()``
-holds after any step. Completion time (CT) is the simulated time from the policy's first step to success.
+220, object 280, goal 300, libero_10 520 control steps at 20 Hz) and an episode succeeds when
+``check_success()`` holds after any step. Completion time (CT) is the simulated time from the policy's first
+step to success.
 
 The policy is asked for an action, holds its command for the predicted duration dt (rounded to control
 steps, at least one, at most ``max_hold`` steps; one step when the model has no dt), checking success after

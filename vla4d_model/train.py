@@ -9,9 +9,8 @@ Episodes can be held out for validation (``val_episodes``), evaluated every ``va
 Long runs resume: every ``save_every`` steps the whole training state (weights, optimiser, step, log, RNG) is
 written to ``<out>/train_state.pt`` (atomically), and a run started again with the same config continues from
 it, ending with the same bytes as an uninterrupted run (tested). A state of another config is refused; the
-file
-is removed when training completes. A run into a folder that already holds the policy of the same config and
-data returns its summary without training again (another config retrains and replaces it).
+file is removed when training completes. A run into a folder that already holds the policy of the same config
+and data returns its summary without training again (another config retrains and replaces it).
 """
 
 from __future__ import annotations

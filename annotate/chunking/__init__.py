@@ -1,7 +1,6 @@
 """Chunking methods: pure algorithms on numpy arrays, no simulator and no I/O (an import-linter contract in
 ``pyproject.toml`` keeps it so). A partition of a T-step episode is a sorted int64 array `starts` (starts[0]
-== 0,
-all < T); see `annotate.chunking.labels`.
+== 0, all < T); see `annotate.chunking.labels`.
 
 Methods: `trend` (VLA-4D's consistent-trend merge, the default), `awe` (AWE waypoints) and `keyframe`
 (PerAct keyframes), reachable by name through `compute_starts`.

@@ -24,10 +24,9 @@ def _init_worker(parent: int, log_dir: Path | None) -> None:
     """Worker initializer: dies with the driver, and writes its output to a log file.
 
     SIGKILL on the driver's death (Linux ``prctl(PR_SET_PDEATHSIG)``), so a killed run leaves no orphan
-    writing
-    into the work folder while its rerun starts. stdout/stderr (x265's and LeRobot's chatter, which would
-    break the progress bar) go to ``<work>/logs/worker-<pid>.log``; failures still reach the driver with their
-    traceback.
+    writing into the work folder while its rerun starts. stdout/stderr (x265's and LeRobot's chatter, which
+    would break the progress bar) go to ``<work>/logs/worker-<pid>.log``; failures still reach the driver with
+    their traceback.
     """
     if log_dir is not None:
         log_dir.mkdir(parents=True, exist_ok=True)

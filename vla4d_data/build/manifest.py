@@ -10,18 +10,15 @@ size). ``source_hash`` covers the selected input demos (libero_hdf5 content hash
 the inputs or the rendering changed.
 
 The hashes are exact, so they reproduce on the same kind of machine: ``platform`` records the CPU, numpy's
-SIMD
-paths and OpenBLAS's kernel, because the physics of demo generation (robosuite's controller: numpy, OpenBLAS)
-differs in the last bits between them (measured: OpenBLAS's Sandybridge kernels instead of Haswell give other
-demos, the same lengths; across machines, frame counts after cleaning were seen to differ by a few frames
-too), and with it everything rendered from those demos. A diff made on another platform says so. A manifest
-made in pieces on several machines (``combine``), or rendered by workers on several (a Ray cluster, a work
-folder
-resumed on another machine), records, per entry measured on another platform than the manifest's, that entry's
-own ``platform`` (a list where one task's shards ran on several). A build records what its render workers
-report, not the process that started them. A manifest entry may hold ``null`` for a field not measured with
-the
-manifest's versions and encoding (see ``scope``): a check compares its other fields and counts it in
+SIMD paths and OpenBLAS's kernel, because the physics of demo generation (robosuite's controller: numpy,
+OpenBLAS) differs in the last bits between them (measured: OpenBLAS's Sandybridge kernels instead of Haswell
+give other demos, the same lengths; across machines, frame counts after cleaning were seen to differ by a few
+frames too), and with it everything rendered from those demos. A diff made on another platform says so. A
+manifest made in pieces on several machines (``combine``), or rendered by workers on several (a Ray cluster, a
+work folder resumed on another machine), records, per entry measured on another platform than the manifest's,
+that entry's own ``platform`` (a list where one task's shards ran on several). A build records what its render
+workers report, not the process that started them. A manifest entry may hold ``null`` for a field not measured
+with the manifest's versions and encoding (see ``scope``): a check compares its other fields and counts it in
 ``manifest_tasks_partial``. The manifest's ``tasks`` block is also what ``vla4d validate --manifest`` reads
 (``{task string: {"episodes", "frames"}}``).
 """
@@ -154,9 +151,9 @@ def task_entries(
 
     ``markers`` are the shards' completion markers by shard id: each names the platform of the worker that
     rendered it (a Ray worker on another machine, a shard rendered by an earlier run elsewhere into the same
-    work
-    folder, or a worker pinned where this process, having loaded numpy before vla4d_data, is not). A shard
-    without one counts as rendered here. A task whose shards ran on several platforms gets the list of them.
+    work folder, or a worker pinned where this process, having loaded numpy before vla4d_data, is not). A
+    shard without one counts as rendered here. A task whose shards ran on several platforms gets the list of
+    them.
     """
     report = json.loads((root / C.REPORT_FILE).read_text())
     hashes = content_hashes(root, report)
@@ -314,16 +311,13 @@ def combine(parts: list[Path], base: Path | None = None, scope: str | None = Non
     the same work folder, over several sessions), optionally on top of an older ``base`` manifest.
 
     The parts must agree on ``config`` and ``versions`` (they describe one dataset made with one setup); a
-    task
-    in several parts must have the same entry in each. They may come from several machines (builds over
-    several
-    sessions): the combined manifest's ``platform`` is the base's (else the first part's), and an entry
-    measured
-    on another platform keeps that one as its own ``platform`` (:func:`entry_platform`), so a check knows
-    where
-    each hash was made. The base's entries for tasks that no part covers are kept; when the base was made with
-    other versions, their platform-dependent fields (``frames`` and the hashes) become ``null``, since nothing
-    with these versions measured them (a check then compares the rest, see :func:`partial_entries`). Tasks
+    task in several parts must have the same entry in each. They may come from several machines (builds over
+    several sessions): the combined manifest's ``platform`` is the base's (else the first part's), and an
+    entry measured on another platform keeps that one as its own ``platform`` (:func:`entry_platform`), so a
+    check knows where each hash was made. The base's entries for tasks that no part covers are kept; when the
+    base was made with other versions, their platform-dependent fields (``frames`` and the hashes) become
+    ``null``, since nothing with these versions measured them (a check then compares the rest, see
+    :func:`partial_entries`). Tasks
     come
     out in suite and task order.
 

@@ -146,14 +146,10 @@ def group_size(roots: list[Path], video_files_size_in_mb: float | None = None) -
     """How many sources :func:`aggregate` merges into each intermediate dataset.
 
     LeRobot's ``aggregate_datasets`` appends each source's mp4 to the current destination file by rewriting
-    that
-    file (a stream copy of everything in it) until it reaches the file size limit L (200 MB), so merging n
-    sources
-    of s MB per video stream rewrites ~L / 2 per append: quadratic in n while files fill. In two levels
-    (groups
-    of g, then the groups) the rewriting is ~(g / 2 + L / (2 g s)) x the data instead of ~L / (2 s) x,
-    smallest
-    at g = sqrt(L / s). Measured: ``benchmarks/merge.py`` (200 shards: 3.7x less CPU).
+    that file (a stream copy of everything in it) until it reaches the file size limit L (200 MB), so merging
+    n sources of s MB per video stream rewrites ~L / 2 per append: quadratic in n while files fill. In two
+    levels (groups of g, then the groups) the rewriting is ~(g / 2 + L / (2 g s)) x the data instead of ~L /
+    (2 s) x, smallest at g = sqrt(L / s). Measured: ``benchmarks/merge.py`` (200 shards: 3.7x less CPU).
     """
     from lerobot.datasets.utils import DEFAULT_VIDEO_FILE_SIZE_IN_MB
 

@@ -13,11 +13,9 @@ sidecars, the merged run record and report, and a ``meta/vla4d/COMPLETE`` marker
 
 Determinism (measured, see the module tests): rendering the same demo twice gives byte-identical parquet and
 mp4 files; SVT-AV1 (RGB) gives identical bytes for every encoder thread count, and x265 (depth) identical
-coded
-frames but records its ``frame-threads`` option in an SEI string, so the encoder thread count is pinned
+coded frames but records its ``frame-threads`` option in an SEI string, so the encoder thread count is pinned
 (``encoder_threads``). Timings are kept out of the dataset (they go into ``<work>/build_summary.json``), so
-the
-output has the same bytes whatever the number of workers, the engine, or the interruptions.
+the output has the same bytes whatever the number of workers, the engine, or the interruptions.
 
 Engines: local worker processes (spawned, each dies with the driver) or Ray (``engine="ray"``, an existing
 cluster at ``address`` or a local instance with ``workers`` CPUs). With a multi-node cluster the work
@@ -119,9 +117,8 @@ def estimate_cost_left(rows: dict[str, dict[str, Any]]) -> float | None:
     step.
 
     A suite's own measured cost per step is used once one of its shards is timed (suites differ:
-    libero_object's
-    scenes render ~1.6x faster than libero_spatial's); a suite with none uses the pooled cost of all timed
-    shards. Both are None until some shard anywhere has a CPU time.
+    libero_object's scenes render ~1.6x faster than libero_spatial's); a suite with none uses the pooled cost
+    of all timed shards. Both are None until some shard anywhere has a CPU time.
     """
     cpu = sum(r["cpu_s_done"] for r in rows.values() if r["steps_timed"])
     steps = sum(r["steps_timed"] for r in rows.values())

@@ -3,16 +3,13 @@
 Writes ``episode_<N>.mp4`` (every camera's RGB beside its colour-mapped depth, one row per camera) and
 ``episode_<N>.png`` (a contact sheet: frames sampled over the episode, the 3D end-effector path, its per-axis
 plot, and chunk boundaries when the dataset carries ``annotate chunk`` labels) and, when the dataset has
-depth and
-camera matrices, ``episode_<N>_points.png``: every view's depth back-projected into one world frame at a few
-times, coloured by its RGB, with each view's median distance to the first view's points (the "gap": 4.2 mm
-median,
+depth and camera matrices, ``episode_<N>_points.png``: every view's depth back-projected into one world frame
+at a few times, coloured by its RGB, with each view's median distance to the first view's points (the "gap":
+4.2 mm median,
 6.6 mm at the 90th percentile over 150 random frames of libero_spatial + libero_object with the stored
-matrices,
-``benchmarks/view_gap.py``; up to ~3 cm on frames where the wrist camera sees mostly what the agentview
-cannot,
-such as the inside of the basket it is over; centimetres on every frame when a camera's pose is off across the
-surfaces it sees).
+matrices, ``benchmarks/view_gap.py``; up to ~3 cm on frames where the wrist camera sees mostly what the
+agentview cannot, such as the inside of the basket it is over; centimetres on every frame when a camera's pose
+is off across the surfaces it sees).
 """
 
 from __future__ import annotations
@@ -215,8 +212,7 @@ def view_agreement(points: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str
     are
     not used) to the nearest point of the first view: about the pixel spacing (a few mm at 128 px) when both
     views' matrices are right, far more when one is off across the surfaces it sees (a pose error that slides
-    a
-    view along the table top hides in it). Parts that only one view sees (occluded table, the inside of a
+    a view along the table top hides in it). Parts that only one view sees (occluded table, the inside of a
     basket)
     raise it on the frames where they fill the view (module docstring)."""
     from scipy.spatial import cKDTree

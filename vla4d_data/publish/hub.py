@@ -2,26 +2,23 @@
 
 ``push`` commits every file of the dataset folder that the hub does not already hold with the same content,
 plus the dataset card (``README.md``, see :mod:`vla4d_data.publish.card`), removes files under ``data/``,
-``meta/``,
-``videos/`` that the hub has and the folder no longer has, checks the hub's file hashes against the local
-ones,
-then tags the final commit with the LeRobot codebase version (``v3.0``), as ``LeRobotDataset.push_to_hub``
-does (LeRobot picks the revision to load from that tag). It does not call ``push_to_hub`` itself: that makes
+``meta/``, ``videos/`` that the hub has and the folder no longer has, checks the hub's file hashes against the
+local ones, then tags the final commit with the LeRobot codebase version (``v3.0``), as
+``LeRobotDataset.push_to_hub`` does (LeRobot picks the revision to load from that tag). It does not call
+``push_to_hub`` itself: that makes
 two
 commits and writes LeRobot's generic card. The Hub asks for commits of fewer than ~100 files (larger ones time
 out; its ``upload_large_folder`` commits 75 regular files at a time), and the full dataset has ~4,000 (two
 provenance files per episode), so the files go in commits of at most ``files_per_commit``, with
 ``meta/info.json`` and the card in the last one: while a first push is under way the repo holds no
 ``meta/info.json`` (nothing loads it as a dataset), and the version tag that LeRobot loads only moves once
-every
-commit has landed and been verified. A push that stopped between commits is resumed by running it again: the
-files already committed are skipped.
+every commit has landed and been verified. A push that stopped between commits is resumed by running it again:
+the files already committed are skipped.
 
 ``pull`` resolves the revision to a commit, downloads that commit with ``snapshot_download`` and checks every
 file against the hub's tree listing: sha256 for LFS files, the git blob sha1 for the others. A commit without
 ``meta/info.json`` is refused before anything is downloaded, and pulling the default branch when it is not
-where
-the codebase-version tag points (an update that stopped part way) gives a warning.
+where the codebase-version tag points (an update that stopped part way) gives a warning.
 
 Both go wherever ``endpoint`` (or ``HF_ENDPOINT``) points, with a token from ``token``, ``HF_TOKEN`` or
 ``hf auth login`` (``huggingface_hub.get_token``); the token is never printed or logged. Connection errors

@@ -28,23 +28,19 @@ if TYPE_CHECKING:
 logger = logging.getLogger(__name__)
 
 # x265 options of the depth videos. LeRobot's default, "lossless=1", leaves x265's open GOPs: keyframes are
-# CRA
-# pictures, and the 8-bit picture order count runs on across them and wraps every 256 frames. LeRobot reads a
-# frame by seeking to the keyframe before it and decoding forward; from that seek PyAV's HEVC decoder drops
-# the
-# first frame of an episode that follows one of 256k + 3 frames (259, 515, ...), and LeRobotDataset raises
-# FrameTimestampError on it (7 of the 2,000 episodes of the first full build). Closed GOPs make every keyframe
-# an IDR picture, which resets the count, so every seek starts a clean decode. Still lossless; 3.8% larger in
-# a
-# synthetic test (tests/test_depth_seek.py reproduces the loss with LeRobot's default and checks this fix).
+# CRA pictures, and the 8-bit picture order count runs on across them and wraps every 256 frames. LeRobot
+# reads a frame by seeking to the keyframe before it and decoding forward; from that seek PyAV's HEVC decoder
+# drops the first frame of an episode that follows one of 256k + 3 frames (259, 515, ...), and LeRobotDataset
+# raises FrameTimestampError on it (7 of the 2,000 episodes of the first full build). Closed GOPs make every
+# keyframe an IDR picture, which resets the count, so every seek starts a clean decode. Still lossless; 3.8%
+# larger in a synthetic test (tests/test_depth_seek.py reproduces the loss with LeRobot's default and checks
+# this fix).
 DEPTH_X265_PARAMS = "lossless=1:open-gop=0"
 # Fewest frames of an episode with depth: LeRobot's concatenation of depth episodes fails ("Invalid argument"
 # from the muxer) after one of 1 or 2 frames, or loses the next episode's first frame (measured, with these
 # options and with LeRobot's defaults); from 3 frames every frame reads back with these options (with
-# LeRobot's
-# defaults the frame after a 3-frame episode is lost too: tests/test_depth_seek.py). The renderer drops
-# shorter
-# episodes.
+# LeRobot's defaults the frame after a 3-frame episode is lost too: tests/test_depth_seek.py). The renderer
+# drops shorter episodes.
 MIN_DEPTH_FRAMES = 3
 
 
@@ -238,10 +234,9 @@ class EpisodeReadError(ValueError):
 def read_episode(ds: LeRobotDataset, episode: int) -> dict[str, Any]:
     """Every frame of episode ``episode`` of an open ``LeRobotDataset`` (all episodes selected): per key, what
     ``ds[i]`` gives for each of its frames, stacked along a first dimension of frames (tensors), and ``task``
-    (the
-    instruction, a string). The same values as frame-by-frame reads (tested), but each video is decoded in one
-    forward pass over the episode instead of one seek back to a keyframe per frame: 6.8x faster on this CPU
-    (``benchmarks/decode.py``).
+    (the instruction, a string). The same values as frame-by-frame reads (tested), but each video is decoded
+    in one forward pass over the episode instead of one seek back to a keyframe per frame: 6.8x faster on this
+    CPU (``benchmarks/decode.py``).
 
     This is the one place vla4d reaches into LeRobot's reader (``DatasetReader._query_videos``, lerobot 0.6.1,
     pinned), so that the videos are decoded and depth converted exactly as ``LeRobotDataset.__getitem__``

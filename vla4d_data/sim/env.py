@@ -338,12 +338,10 @@ class SimConfig:
     render: bool = True  # False: physics only (no GL context; the scripted expert does not need one)
     depth: bool = True  # render metric depth beside RGB
     # Mirror reflections (MuJoCo's mjRND_REFLECTION scene flag, on by default as in LIBERO): MuJoCo draws the
-    # whole
-    # scene once more, mirrored in the top of each plane or box geom with a reflective material; in LIBERO
-    # that is
-    # only the flat stove's base (all libero_spatial and libero_goal scenes, libero_10 tasks 2 and 8). False
-    # is
-    # the documented fast option: ~2x more frames per CPU second in those scenes, no change in the others,
+    # whole scene once more, mirrored in the top of each plane or box geom with a reflective material; in
+    # LIBERO that is only the flat stove's base (all libero_spatial and libero_goal scenes, libero_10 tasks 2
+    # and 8). False is the documented fast option: ~2x more frames per CPU second in those scenes, no change
+    # in the others,
     # 0.8% of
     # RGB pixels change (mean |diff| 0.57 of 255, the stove top's mirror image gone), depth bit-identical
     # (benchmarks/results/render.md, sections 1 and 6).

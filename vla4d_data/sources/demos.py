@@ -3,9 +3,8 @@
 One shard per task: ``<out>/<suite>/<task>_demo.hdf5`` (LIBERO's layout, drop-in for official files) and
 ``<out>/<suite>/<task>_report.json``. A task's attempts run in order with seeds derived from
 (base seed, suite, task index, attempt), and the first ``num`` successes are kept, so the output does not
-depend
-on the number of workers. Files are written atomically (``.partial`` then rename) and the report is written
-last, so a task with a report is complete; a rerun skips complete tasks and redoes the others.
+depend on the number of workers. Files are written atomically (``.partial`` then rename) and the report is
+written last, so a task with a report is complete; a rerun skips complete tasks and redoes the others.
 """
 
 from __future__ import annotations

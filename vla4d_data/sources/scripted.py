@@ -21,8 +21,8 @@ def record_states(
     """Runs ``actions`` from a seeded reset per seed; returns (states before each action, model XML) per seed.
 
     Each episode runs in the model rebuilt from its own saved XML, as a replay restores it: the saved MJCF
-    does
-    not round-trip the BDDL-built model exactly, and ``reset_from_xml`` also zeroes robosuite's gripper level.
+    does not round-trip the BDDL-built model exactly, and ``reset_from_xml`` also zeroes robosuite's gripper
+    level.
     """
     out = []
     with sim.LiberoSim(task, sim.SimConfig(render=False)) as env:

@@ -1,12 +1,12 @@
 """Side insertion into a roofed container (a microwave's cavity), selected from the region's geometry.
 
 A region "in" a fixture whose ceiling is lower than a top-down hand holding the object above the cavity's
-floor
-cannot be reached from above: the object goes in horizontally through the open side. The hand pinches a thin
-bar on the object's outward-facing side (a mug's handle) with its closing axis horizontal across the opening
-and its fingers tilted forward (pointing into the cavity and down, ``TILT`` from vertical), so the whole hand
-stays outside the opening while the object is pushed in; the object is carried just above the cavity's floor,
-set down on it, released, and the hand backs out and rises clear of the fixture (a door may be closed next).
+floor cannot be reached from above: the object goes in horizontally through the open side. The hand pinches a
+thin bar on the object's outward-facing side (a mug's handle) with its closing axis horizontal across the
+opening and its fingers tilted forward (pointing into the cavity and down, ``TILT`` from vertical), so the
+whole hand stays outside the opening while the object is pushed in; the object is carried just above the
+cavity's floor, set down on it, released, and the hand backs out and rises clear of the fixture (a door may be
+closed next).
 
 LIBERO's ``In(obj, region)`` wants the object's origin inside the region box and a contact with the fixture.
 """

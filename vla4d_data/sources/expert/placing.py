@@ -76,11 +76,10 @@ def board_z(surf: np.ndarray, n: np.ndarray, xy: np.ndarray) -> float:
 def lay_on_slope(ctx: P.Context, obj: str, site: str, pitch: float = np.deg2rad(60)) -> bool:
     """Lays a tall object (a bottle) down on a sloped board, along the board, a few cm above the board's lip,
     and lets it roll against the lip. The top (the neck) is taken from above; the hand then pitches back
-    toward
-    the robot by ``pitch`` (the Panda's wrist bends that way far more easily than forward), so the bottle
-    hangs
-    tilted, its bottom toward the robot; its bottom is set down just above the board and the hand opens: the
-    bottle tips down onto the board along its horizontal direction. Returns False (nothing done) when the
+    toward the robot by ``pitch`` (the Panda's wrist bends that way far more easily than forward), so the
+    bottle hangs tilted, its bottom toward the robot; its bottom is set down just above the board and the hand
+    opens: the bottle tips down onto the board along its horizontal direction. Returns False (nothing done)
+    when the
     site has no sloped board."""
     env, sc = ctx.env, ctx.scene
     info = env.site_info(site)
