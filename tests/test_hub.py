@@ -475,3 +475,25 @@ def test_stand_in_resolve_headers_and_ranges(dataset, server):
     assert missing.status_code == 404 and missing.headers["X-Error-Code"] == "EntryNotFound"
     denied = httpx.post(f"{server.endpoint}/api/repos/create", json={"name": "x", "organization": "me"})
     assert denied.status_code == 401
+
+
+def test_credentials_in_the_endpoint_url_are_never_echoed(dataset, tmp_path, caplog, capfd):
+    """`--endpoint http://user:TOKEN@host` (a token pasted into the URL): every error printed names the host
+    with its credentials replaced, for an unreachable push and a pull (also a token-only userinfo)."""
+    caplog.set_level(logging.DEBUG)
+    runner = CliRunner()
+    secret = "hf_token_inside_the_url"
+    outputs = []
+    for userinfo in (f"user:{secret}", secret):
+        url = f"http://{userinfo}@127.0.0.1:{closed_port()}"
+        push = runner.invoke(app, ["push", str(dataset), "me/x", "--endpoint", url, "--retries", "1"])
+        pull_args = ["pull", "me/x", "--out", str(tmp_path / "p"), "--endpoint", url, "--retries", "1"]
+        pull = runner.invoke(app, pull_args)
+        assert push.exit_code == 2 and pull.exit_code == 2, (push.output, pull.output)
+        assert "http://***@127.0.0.1" in push.output and "http://***@127.0.0.1" in pull.output
+        outputs += [push.output, pull.output]
+    captured = capfd.readouterr()
+    assert secret not in "\n".join(outputs) + caplog.text + captured.out + captured.err
+    assert hub.redact("see https://a:b@hub.example/x and http://plain.host/y") == (
+        "see https://***@hub.example/x and http://plain.host/y"
+    )

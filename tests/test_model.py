@@ -410,7 +410,7 @@ def test_interrupted_training_resumes_to_the_same_weights(chunked, tmp_path, mon
     cut = TrainConfig(**{**cfg.__dict__, "out": tmp_path / "cut"})
     with pytest.raises(KeyboardInterrupt):
         train(cut)
-    assert torch.load(tmp_path / "cut" / STATE_FILE, weights_only=False)["step"] == 20
+    assert torch.load(tmp_path / "cut" / STATE_FILE, weights_only=True)["step"] == 20
     assert not (tmp_path / "cut" / "model.safetensors").exists()  # nothing that looks like a finished policy
     monkeypatch.setattr(train_mod, "action_loss", real)
     with pytest.raises(
@@ -428,6 +428,11 @@ def test_interrupted_training_resumes_to_the_same_weights(chunked, tmp_path, mon
     before = (tmp_path / "cut" / "model.safetensors").stat().st_mtime_ns
     again = train(cut)
     assert again["already_trained"] and again["final_loss"] == resumed["final_loss"]
+    assert (tmp_path / "cut" / "model.safetensors").stat().st_mtime_ns == before
+    # Another run's finished policy is never replaced (other lr; other steps), and is left intact.
+    for other in ({"lr": 1e-3}, {"steps": 31}):
+        with pytest.raises(ValueError, match=r"holds the policy of another training run .*differ"):
+            train(TrainConfig(**{**cut.__dict__, **other}))
     assert (tmp_path / "cut" / "model.safetensors").stat().st_mtime_ns == before
 
 

@@ -10,6 +10,7 @@ from typing import Annotated
 import numpy as np
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from vla4d_data import sim
@@ -46,7 +47,9 @@ ReflectionOpt = Annotated[
 
 
 def _fail(err: Exception) -> None:
-    console.print(f"[red]error:[/red] {err}", markup=True, highlight=False)
+    from vla4d_data.publish.hub import redact  # lazy: fast CLI start
+
+    console.print(f"[red]error:[/red] {escape(redact(str(err)))}", highlight=False)
     raise typer.Exit(code=2)
 
 

@@ -93,7 +93,7 @@ def train(
                 cache_workers=cache_workers,
             )
         )
-    except (ValueError, DatasetError, FileNotFoundError) as err:
+    except (ValueError, TypeError, DatasetError, FileNotFoundError) as err:
         console.print(f"[red]error:[/red] {err}", highlight=False)
         raise typer.Exit(code=2) from None
     console.print(json.dumps(summary, indent=1), markup=False, highlight=False)

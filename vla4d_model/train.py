@@ -120,7 +120,14 @@ def _state_key(cfg: TrainConfig, cache: Path) -> dict[str, Any]:
 def _load_state(path: Path, key: dict[str, Any]) -> dict[str, Any] | None:
     if not path.exists():
         return None
-    state = torch.load(path, weights_only=False)
+    try:  # weights_only: tensors, numbers, strings and containers only, so a crafted file cannot run code
+        state = torch.load(path, weights_only=True)
+    except Exception as err:  # UnpicklingError for foreign objects, and whatever a damaged file raises
+        raise ValueError(f"{path}: not a training state written by vla4d-model train (refused to load it: "
+                         f"{type(err).__name__}: {str(err).splitlines()[0][:200]}); delete it to start "
+                         f"over") from err
+    if not isinstance(state, dict):
+        raise TypeError(f"{path}: not a training state written by vla4d-model train; delete it to start over")
     if state.get("key") != key:
         old = state.get("key", {})
         diff = differing_keys(key, old)
@@ -129,6 +136,22 @@ def _load_state(path: Path, key: dict[str, Any]) -> dict[str, Any] | None:
             f"to start over, or train into another --out"
         )
     return state
+
+
+def _refuse_another_policy(out: Path, key: dict[str, Any]) -> None:
+    """A folder holding another run's policy is never replaced (as ``vla4d-model eval`` refuses another
+    evaluation's folder)."""
+    policy = out / POLICY_FILE
+    if not policy.is_file():
+        return
+    try:
+        saved = json.loads(policy.read_text()).get("provenance", {}).get("train_key")
+    except (json.JSONDecodeError, AttributeError):
+        saved = None
+    diff = differing_keys(json.loads(json.dumps(key)), saved) if isinstance(saved, dict) else ["train_key"]
+    if diff:
+        raise ValueError(f"{out}: holds the policy of another training run ({policy}: {', '.join(diff)} "
+                         f"differ); give another --out or delete that folder")
 
 
 def _finished(out: Path, key: dict[str, Any]) -> dict[str, Any] | None:
@@ -187,6 +210,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         cfg.dataset, cfg.cache_dir, cfg.model, workers=cfg.cache_workers, progress=cfg.progress
     )
     state_path, key = cfg.out / STATE_FILE, _state_key(cfg, cache)
+    _refuse_another_policy(cfg.out, key)
     finished = _finished(cfg.out, key)
     if finished is not None:  # before building samples, model and the sampling order: nothing to train
         return finished

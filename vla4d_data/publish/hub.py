@@ -34,6 +34,7 @@ import hashlib
 import json
 import logging
 import os
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -61,8 +62,20 @@ TOKEN_HELP = (
 )
 
 
+_URL_CREDENTIALS = re.compile(r"(?i)\b([a-z][a-z0-9+.-]*://)[^/\s@]+@")
+
+
+def redact(text: str) -> str:
+    """``text`` with the credentials of every URL in it replaced (``http://user:TOKEN@host`` ->
+    ``http://***@host``), so that no message or log line echoes a token passed inside ``--endpoint``."""
+    return _URL_CREDENTIALS.sub(r"\1***@", str(text))
+
+
 class HubError(RuntimeError):
-    """A push or pull that did not complete; the message says what to change."""
+    """A push or pull that did not complete; the message says what to change (URL credentials redacted)."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(redact(message))
 
 
 class HubAuthError(HubError):

@@ -292,9 +292,18 @@ def get_task(suite: str, task: int | str) -> TaskSpec:
 
 def load_init_states(task: TaskSpec) -> np.ndarray:
     """The benchmark's fixed init states for ``task`` (50, D): reserved for evaluation."""
-    import torch  # LIBERO stores plain numpy arrays pickled with torch.save
+    import torch  # lazy: LIBERO stores plain numpy arrays pickled with torch.save; torch is heavy to import
+    from numpy._core.multiarray import _reconstruct
 
-    states = torch.load(task.init_states_path, weights_only=False)
+    # Unpickle only what a numpy array needs (weights_only): a tampered file cannot run code.
+    allowed = [(_reconstruct, "numpy.core.multiarray._reconstruct"), _reconstruct, np.ndarray, np.dtype,
+               type(np.dtype(np.float64)), type(np.dtype(np.float32))]  # numpy 1 (LIBERO's files) and 2
+    try:
+        with torch.serialization.safe_globals(allowed):
+            states = torch.load(task.init_states_path, weights_only=True)
+    except Exception as err:  # UnpicklingError and whatever a damaged file raises
+        raise SimError(f"{task.init_states_path}: not a LIBERO init-state file of numpy arrays "
+                       f"({type(err).__name__}: {str(err).splitlines()[0][:200]})") from err
     return np.asarray(states, dtype=np.float64)
 
 

@@ -1,0 +1,73 @@
+"""Hostile inputs (no simulator): files that try to run code, folders that are not ours, secrets in URLs."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+
+class _Payload:
+    """Unpickling this runs ``os.system``-like code: here it only creates a marker file."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (self.marker,))
+
+
+def _crafted(path: Path, marker: Path, wrap=lambda p: {"key": {}, "step": 1, "payload": p}) -> Path:
+    torch.save(wrap(_Payload(marker)), path)
+    return path
+
+
+def test_a_crafted_training_state_is_refused_without_running_code(tmp_path):
+    from vla4d_model.train import _load_state
+
+    marker = tmp_path / "pwned"
+    state = _crafted(tmp_path / "train_state.pt", marker)
+    with pytest.raises(ValueError, match="train_state.pt: not a training state"):
+        _load_state(state, {"a": 1})
+    assert not marker.exists()
+    # a bare object at the top level (not even a dict) is refused the same way
+    bare = _crafted(tmp_path / "bare.pt", marker, wrap=lambda p: p)
+    with pytest.raises(ValueError, match="bare.pt"):
+        _load_state(bare, {"a": 1})
+    assert not marker.exists()
+
+
+def test_a_real_training_state_still_loads(tmp_path):
+    from vla4d_model.train import _load_state
+
+    key = {"model": {"cameras": ("agentview", "wrist"), "width": 64}, "lr": 3e-3, "cache": None}
+    net = torch.nn.Linear(3, 2)
+    opt = torch.optim.AdamW(net.parameters())
+    net(torch.ones(1, 3)).sum().backward()
+    opt.step()
+    saved = {"key": key, "step": 7, "model": net.state_dict(), "opt": opt.state_dict(),
+             "torch_rng": torch.get_rng_state(), "log": {"train": [{"step": 7, "total": 0.5}]},
+             "window": [{"total": 0.5}], "wall_s": 1.5}
+    torch.save(saved, tmp_path / "s.pt")
+    back = _load_state(tmp_path / "s.pt", key)
+    assert back["step"] == 7 and torch.equal(back["model"]["weight"], net.state_dict()["weight"])
+    with pytest.raises(ValueError, match="another training run"):
+        _load_state(tmp_path / "s.pt", {**key, "lr": 1e-3})
+
+
+def test_init_states_load_numpy_but_not_code(tmp_path):
+    from vla4d_data import sim
+
+    good = tmp_path / "good.pruned_init"
+    states = np.random.default_rng(0).normal(size=(50, 92))
+    torch.save(states, good)  # what LIBERO's init files hold: a pickled numpy array
+    assert np.array_equal(sim.load_init_states(SimpleNamespace(init_states_path=good)), states)
+    marker = tmp_path / "pwned"
+    bad = _crafted(tmp_path / "bad.pruned_init", marker, wrap=lambda p: p)
+    with pytest.raises(sim.SimError, match="bad.pruned_init: not a LIBERO init-state file"):
+        sim.load_init_states(SimpleNamespace(init_states_path=bad))
+    assert not marker.exists() and not os.path.exists(marker)
