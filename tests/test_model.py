@@ -103,6 +103,118 @@ def test_patch_points_of_a_camera_looking_down_at_a_table():
     assert img.shape == (3, 64, 64) and img.dtype == np.uint8
 
 
+def _looking_down(h: int = 64):
+    f = 0.5 * h / math.tan(math.radians(45) / 2)
+    K = np.array([[f, 0, h / 2], [0, f, h / 2], [0, 0, 1]])
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[:3, 3] = [0.1, 0.0, 1.8]
+    return K, T
+
+
+def test_workspace_pooling_leaves_far_background_out_of_a_patch_point():
+    """A patch half on the table (z = 0.8) and half on the sky box (500 m away): the workspace mean is the
+    table half's point, where the clipped mean is dragged to the box's edge; a patch of sky only falls back
+    to the clipped mean."""
+    K, T = _looking_down()
+    depth = np.full((64, 64), 1.0, np.float32)
+    depth[:, :8] = 500.0  # the left half of the first patch column
+    depth[:16, :16] = 500.0  # patch 0 is all sky
+    ws = patch_points(depth, K, T, grid=4, pool="workspace_mean")
+    clip = patch_points(depth, K, T, grid=4, pool="clip_mean")
+    assert np.allclose(ws[4:, 2][::4], 0.8, atol=1e-6)  # column 0, rows 1-3: the table half only
+    assert np.all(clip[4:, 2][::4] < 0.5)  # clipped sky pixels (z = -0.5) averaged in: (0.8 - 0.5) / 2
+    assert np.allclose(ws[0], clip[0]) and np.allclose(ws[1:4], clip[1:4])  # no table pixel / no sky pixel
+    with pytest.raises(ValueError, match="point pool"):
+        patch_points(depth, K, T, grid=4, pool="median")
+
+
+def test_proprio_has_one_sign_per_rotation_and_is_standardised_on_training_frames(tmp_path):
+    from vla4d_model.data import training_stats
+    from vla4d_model.features import proprio_features
+
+    q = np.array([0.1, -0.2, 0.3, -0.9])
+    a = np.r_[0.5, 0.1, 1.0, q, 0.04, -0.04]
+    b = np.r_[0.5, 0.1, 1.0, -q, 0.04, -0.04]
+    assert np.allclose(proprio_features(a), proprio_features(b)) and proprio_features(a)[6] > 0
+    # a tiny cache: episode 0 (train) near 0, episode 1 (held out) far away
+    n = 10
+    episode = np.r_[np.zeros(n, np.int64), np.ones(n, np.int64)]
+    state = np.zeros((2 * n, 9), np.float32)
+    state[:, 6] = 1.0
+    state[n:, 0] = 100.0
+    command = np.zeros((2 * n, 7), np.float32)
+    command[n:, 0] = 50.0
+    for name, arr in {"episode": episode, "state": state, "command": command,
+                      "time_left": np.full(2 * n, 0.1, np.float32)}.items():
+        np.save(tmp_path / f"{name}.npy", arr)
+    (tmp_path / "meta.json").write_text(json.dumps({"tasks": ["pick the bowl"], "task_indices": [0]}))
+    _, norm = training_stats(tmp_path, ModelConfig(), episodes=[0])
+    assert norm.mean[0] == 0.0 and norm.state_mean[0] == 0.0  # the held-out episode shaped nothing
+    _, everything = training_stats(tmp_path, ModelConfig())
+    assert everything.state_mean[0] == 50.0
+    assert np.allclose(norm.encode_state(state[:n])[:, :3], 0.0)
+    back = Normalizer.from_dict(json.loads(json.dumps(norm.to_dict())))
+    assert back == norm
+    _, raw = training_stats(tmp_path, ModelConfig(proprio_norm=False), episodes=[0])
+    assert raw.state_mean is None and np.array_equal(raw.encode_state(state), state)
+
+
+def test_a_policy_json_from_before_the_new_switches_loads_with_its_own_behaviour():
+    old = ModelConfig().to_dict()
+    for k in ("point_pool", "fusion_identity", "proprio_norm"):
+        old.pop(k)
+    cfg = ModelConfig.from_dict(old)
+    assert (cfg.point_pool, cfg.fusion_identity, cfg.proprio_norm) == ("clip_mean", False, False)
+    assert ModelConfig.from_dict(ModelConfig().to_dict()) == ModelConfig()
+
+
+def test_fusion_identity_lets_a_token_find_its_own_point():
+    """Blank images and one 3D point for every patch: without identity every token's keys and values are
+    alike, so attention adds the same vector to each; with it, what attention adds differs per patch."""
+    torch.manual_seed(0)
+    added = {}
+    for ident in (False, True):
+        model = VLA4D(ModelConfig(**{**SMALL, "fusion_identity": ident}), vocab_size=5)
+        model.patch_pos.data.normal_(0.0, 1.0)  # patch embeddings as training makes them, not near zero
+        seen = {}
+        model.fusion.register_forward_hook(lambda m, inp, out, seen=seen: seen.update(fv=inp[0], out=out))
+        g2 = model.cfg.grid**2
+        model(torch.zeros(1, 1, 2, 3, 64, 64, dtype=torch.uint8), torch.ones(1, 1, 2, g2, 3),
+              torch.zeros(1, 1), torch.zeros(1, 9), torch.tensor([[2, 3]]))
+        added[ident] = (seen["out"] - seen["fv"])[0]  # (tokens, width)
+    assert torch.allclose(added[False], added[False][:1].expand_as(added[False]), atol=1e-6)
+    assert (added[True] - added[True][:1]).abs().max() > 1e-3
+
+
+def test_random_shift_is_a_seeded_edge_padded_crop():
+    from vla4d_model.train import _step_generator, random_shift
+
+    imgs = torch.randint(0, 255, (3, 2, 2, 3, 16, 16), dtype=torch.uint8)
+    a = random_shift(imgs, 2, _step_generator(0, 5))
+    assert a.shape == imgs.shape and a.dtype == torch.uint8
+    assert torch.equal(a, random_shift(imgs, 2, _step_generator(0, 5)))  # same seed and step, same shifts
+    assert not torch.equal(a, random_shift(imgs, 2, _step_generator(0, 6)))
+    padded = torch.nn.functional.pad(imgs[0, :, 0].float(), (2, 2, 2, 2), mode="replicate").to(torch.uint8)
+    crops = [padded[..., y : y + 16, x : x + 16] for y in range(5) for x in range(5)]
+    assert any(torch.equal(a[0, :, 0], c) for c in crops)  # both history frames moved by one shift
+
+
+def test_evaluation_refuses_a_policy_of_another_frame_rate(tmp_path):
+    from vla4d_model.evaluate import check_executable
+    from vla4d_model.policy import Policy
+
+    policy = Policy(ModelConfig(**SMALL), Vocab(("a",)), Normalizer((0.0,) * 6, (1.0,) * 6, 0.1))
+    policy.provenance = {"dataset_fps": 20.0, "action_convention": "osc_pose_delta_per_step_held_for_dt"}
+    check_executable(policy, tmp_path)
+    policy.provenance["dataset_fps"] = 10.0
+    with pytest.raises(ValueError, match="trained on a 10 fps dataset"):
+        check_executable(policy, tmp_path)
+    policy.provenance = {"dataset_fps": 20.0, "action_convention": "absolute_pose"}
+    with pytest.raises(ValueError, match="absolute_pose"):
+        check_executable(policy, tmp_path)
+
+
 def test_validation_episodes_last_or_spread_over_a_suites_tasks():
     from vla4d_model.train import pick_validation
 
@@ -329,6 +441,7 @@ def test_interrupted_cache_build_resumes_to_the_same_arrays(chunked, tmp_path, m
                 item[C.extrinsics_key(cam)].numpy(),
                 cfg.image_size,
                 cfg.grid,
+                cfg.point_pool,
             )
             assert np.array_equal(images[i, c], img) and np.array_equal(points[i, c], pts), (i, cam)
     assert np.array_equal(np.load(whole / "episode.npy"), [0] * 14 + [1] * 12)

@@ -54,6 +54,13 @@ def train(
     save_every: Annotated[
         int, typer.Option(help="Steps between resumable states (OUT/train_state.pt; 0: none)")
     ] = 500,
+    patch: Annotated[int, typer.Option(help="Patch side, encoder px ((size/patch)^2 tokens a view)")] = 16,
+    point_pool: Annotated[
+        str, typer.Option(help="A patch's 3D point: workspace_mean (in-workspace pixels) or clip_mean")
+    ] = "workspace_mean",
+    fusion_identity: Annotated[bool, typer.Option(help="Fusion keys/values carry patch identity")] = True,
+    proprio_norm: Annotated[bool, typer.Option(help="Standardise proprioception")] = True,
+    augment_shift: Annotated[int, typer.Option(help="Random image shift, pixels (0: none)")] = 4,
 ) -> None:
     """Train on a chunked dataset; writes model.safetensors, policy.json, train_log.json and loss.png.
 
@@ -66,6 +73,10 @@ def train(
     try:
         model = ModelConfig(
             image_size=image_size,
+            patch=patch,
+            point_pool=point_pool,
+            fusion_identity=fusion_identity,
+            proprio_norm=proprio_norm,
             width=width,
             layers=layers,
             history=history,
@@ -91,6 +102,7 @@ def train(
                 threads=threads,
                 save_every=save_every,
                 cache_workers=cache_workers,
+                augment_shift=augment_shift,
             )
         )
     except (ValueError, TypeError, DatasetError, FileNotFoundError) as err:

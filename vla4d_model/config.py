@@ -14,6 +14,12 @@ from typing import Any, Literal
 
 Fusion = Literal["attention", "concat", "weight", "none"]
 DtLabel = Literal["time_left", "dt"]
+PointPool = Literal["workspace_mean", "clip_mean"]
+# Values of fields added after the first model, for a policy.json written before them (its behaviour).
+LEGACY = {"point_pool": "clip_mean", "fusion_identity": False, "proprio_norm": False}
+# The executed action: each predicted command is an OSC_POSE delta per control step of the dataset's fps,
+# held for the predicted dt (rounded to control steps); recorded in policy.json, checked by evaluation.
+ACTION_CONVENTION = "osc_pose_delta_per_step_held_for_dt"
 FUSIONS: tuple[str, ...] = ("attention", "concat", "weight", "none")
 
 
@@ -40,6 +46,10 @@ class ModelConfig:
     dt_label: DtLabel = "time_left"  # the dt target of a frame: the time left in its chunk, or the chunk's dt
     max_words: int = 24  # instruction tokens (words) kept
     dropout: float = 0.0
+    point_pool: PointPool = "workspace_mean"  # a patch's 3D point: mean of its in-workspace pixels
+    fusion_identity: bool = True  # fusion keys/values carry each token's view and patch embedding, so a token
+    # can find its own point by position, not only by appearance
+    proprio_norm: bool = True  # proprioception standardised with the training frames' mean and std
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "cameras", tuple(self.cameras))
@@ -59,6 +69,8 @@ class ModelConfig:
             raise ValueError("fusion of 4D cues needs spatial or temporal on (or fusion='none')")
         if self.dt_label not in ("time_left", "dt"):
             raise ValueError(f"dt_label must be 'time_left' or 'dt', got {self.dt_label!r}")
+        if self.point_pool not in ("workspace_mean", "clip_mean"):
+            raise ValueError(f"point_pool must be 'workspace_mean' or 'clip_mean', got {self.point_pool!r}")
         if self.history < 1 or self.history_stride < 1:
             raise ValueError(
                 f"history and history_stride must be >= 1, got {self.history}, {self.history_stride}"
@@ -84,6 +96,7 @@ class ModelConfig:
         unknown = sorted(set(d) - known)
         if unknown:
             raise ValueError(f"unknown ModelConfig fields {unknown}")
+        d = {**{k: v for k, v in LEGACY.items() if k not in d}, **d}  # a checkpoint from before those fields
         return cls(**{k: tuple(v) if k == "cameras" else v for k, v in d.items()})
 
 

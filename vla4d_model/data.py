@@ -38,7 +38,7 @@ from vla4d_data import schema as C
 from vla4d_data import schema as K
 from vla4d_data.render.lerobot_io import dataset_fingerprint, read_episode, write_json
 from vla4d_model.config import ModelConfig
-from vla4d_model.features import view_inputs
+from vla4d_model.features import proprio_features, view_inputs
 
 CACHE_VERSION = 2  # 2: the dataset fingerprint covers the videos
 PROGRESS_EVERY = 1000  # frames between two resumable points of a cache build
@@ -57,6 +57,7 @@ def _cache_key(root: Path, cfg: ModelConfig) -> dict[str, Any]:
         "cameras": list(cfg.cameras),
         "image_size": cfg.image_size,
         "grid": cfg.grid,
+        "point_pool": cfg.point_pool,
     }
 
 
@@ -109,7 +110,9 @@ class EpisodeFeatures(torch.utils.data.Dataset):
             depth = fr[C.depth_key(cam)].float()[:, 0].numpy()
             intr, extr = fr[C.intrinsics_key(cam)].numpy(), fr[C.extrinsics_key(cam)].numpy()
             for t in range(n):
-                images[t, c], points[t, c] = view_inputs(rgb[t], depth[t], intr[t], extr[t], s, self.cfg.grid)
+                images[t, c], points[t, c] = view_inputs(
+                    rgb[t], depth[t], intr[t], extr[t], s, self.cfg.grid, self.cfg.point_pool
+                )
         return {
             "images": images,
             "points": points,
@@ -310,15 +313,31 @@ class Normalizer:
     mean: tuple[float, ...]
     std: tuple[float, ...]
     dt_scale: float
+    state_mean: tuple[float, ...] | None = None  # proprioception statistics (ModelConfig.proprio_norm)
+    state_std: tuple[float, ...] | None = None
 
     @classmethod
-    def fit(cls, command: np.ndarray, dt: np.ndarray) -> Normalizer:
+    def fit(cls, command: np.ndarray, dt: np.ndarray, state: np.ndarray | None = None) -> Normalizer:
+        """Fitted on the training frames (never on held-out ones); with ``state``, proprioception too."""
         spatial = command[:, :6].astype(np.float64)
+        stats = {}
+        if state is not None:
+            st = proprio_features(state).astype(np.float64)
+            stats = {"state_mean": tuple(st.mean(0).round(8).tolist()),
+                     "state_std": tuple(np.maximum(st.std(0), 1e-3).round(8).tolist())}
         return cls(
             tuple(spatial.mean(0).round(8).tolist()),
             tuple(np.maximum(spatial.std(0), 1e-3).round(8).tolist()),
             float(np.round(max(float(dt.mean()), 1e-3), 8)),
+            **stats,
         )
+
+    def encode_state(self, state: np.ndarray) -> np.ndarray:
+        """(..., 9) proprioception as the network sees it: standardised when fitted with states, else raw."""
+        if self.state_mean is None:
+            return np.asarray(state, np.float32)
+        z = (proprio_features(state) - np.array(self.state_mean)) / np.array(self.state_std)
+        return z.astype(np.float32)
 
     def encode(self, command: np.ndarray, dt: np.ndarray) -> np.ndarray:
         out = np.zeros((command.shape[0], 8), np.float32)
@@ -335,11 +354,15 @@ class Normalizer:
         return np.clip(cmd, -1.0, 1.0), np.asarray(pred[:, 7], np.float64) * self.dt_scale
 
     def to_dict(self) -> dict[str, Any]:
-        return {"mean": list(self.mean), "std": list(self.std), "dt_scale": self.dt_scale}
+        out = {"mean": list(self.mean), "std": list(self.std), "dt_scale": self.dt_scale}
+        if self.state_mean is not None:
+            out |= {"state_mean": list(self.state_mean), "state_std": list(self.state_std)}
+        return out
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Normalizer:
-        return cls(tuple(d["mean"]), tuple(d["std"]), float(d["dt_scale"]))
+        st = {k: tuple(d[k]) for k in ("state_mean", "state_std") if d.get(k) is not None}
+        return cls(tuple(d["mean"]), tuple(d["std"]), float(d["dt_scale"]), **st)
 
 
 class Samples(torch.utils.data.Dataset):
@@ -367,6 +390,7 @@ class Samples(torch.utils.data.Dataset):
         self.first = bounds[np.searchsorted(bounds, np.arange(ep.size), side="right") - 1]  # per row
         dt = np.asarray(self.a["time_left" if cfg.dt_label == "time_left" else "chunk_dt"])
         self.targets = norm.encode(np.asarray(self.a["command"]), dt)
+        self.states = norm.encode_state(np.asarray(self.a["state"]))
         tasks = dict(zip(self.meta["task_indices"], self.meta["tasks"], strict=True))
         self.words = {t: vocab.encode(text, cfg.max_words) for t, text in tasks.items()}
 
@@ -384,15 +408,20 @@ class Samples(torch.utils.data.Dataset):
             "images": torch.from_numpy(np.ascontiguousarray(self.a["images"][h])),
             "points": torch.from_numpy(np.ascontiguousarray(self.a["points"][h])),
             "times": torch.from_numpy(np.array(self.a["timestamp"][h])),
-            "state": torch.from_numpy(np.array(self.a["state"][row])),
+            "state": torch.from_numpy(self.states[row]),
             "words": torch.from_numpy(self.words[int(self.a["task"][row])]),
             "target": torch.from_numpy(self.targets[row]),
         }
 
 
-def training_stats(cache: str | Path, cfg: ModelConfig) -> tuple[Vocab, Normalizer]:
-    """The vocabulary and target normaliser of a cache (fitted on all of its frames)."""
+def training_stats(
+    cache: str | Path, cfg: ModelConfig, episodes: list[int] | None = None
+) -> tuple[Vocab, Normalizer]:
+    """The vocabulary and the normaliser of a cache, fitted on the frames of ``episodes`` (the training
+    episodes: held-out ones never shape the statistics; None: all frames)."""
     cache = Path(cache)
     meta = json.loads((cache / "meta.json").read_text())
-    dt = np.load(cache / ("time_left.npy" if cfg.dt_label == "time_left" else "chunk_dt.npy"))
-    return Vocab.build(meta["tasks"]), Normalizer.fit(np.load(cache / "command.npy"), dt)
+    rows = slice(None) if episodes is None else np.isin(np.load(cache / "episode.npy"), episodes)
+    dt = np.load(cache / ("time_left.npy" if cfg.dt_label == "time_left" else "chunk_dt.npy"))[rows]
+    state = np.load(cache / "state.npy")[rows] if cfg.proprio_norm else None
+    return Vocab.build(meta["tasks"]), Normalizer.fit(np.load(cache / "command.npy")[rows], dt, state)

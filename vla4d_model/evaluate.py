@@ -33,7 +33,7 @@ from vla4d_data import procs, sim
 from vla4d_data.inspect.preview import write_mp4
 from vla4d_data.render.lerobot_io import write_json
 from vla4d_data.schema import CONTROL_FREQ_HZ
-from vla4d_model.config import differing_keys
+from vla4d_model.config import ACTION_CONVENTION, differing_keys
 from vla4d_model.policy import Policy
 
 FPS = float(CONTROL_FREQ_HZ)
@@ -103,6 +103,7 @@ def run_episode(
     env.forward()
     for _ in range(SETTLE_STEPS):
         env.step(NOOP)
+    env.forward()  # poses of the state reached, as the training frames were rendered (set_state + forward)
     policy.reset()
     every_step = policy.cfg.history > 1
     steps = queries = 0
@@ -131,7 +132,8 @@ def run_episode(
             env.step(cmd)
             steps += 1
             now = None
-            success = env.check_success()
+            success = env.check_success()  # as LIBERO's own env.step computes it
+            env.forward()  # then the current poses for proprioception and cameras (physics unchanged)
             if video is not None:
                 now = look(f"hold {k + 1}/{hold}" + ("  SUCCESS" if success else ""))
             if success:
@@ -235,6 +237,20 @@ def _append(log: Path, ep: Episode) -> None:
         os.fsync(fh.fileno())
 
 
+def check_executable(policy: Policy, checkpoint: Path) -> None:
+    """Refuses a policy whose commands this evaluation would execute wrongly: one trained on a dataset of
+    another frame rate (its commands are deltas per frame of that rate) or another action convention."""
+    fps = policy.provenance.get("dataset_fps")
+    if fps is not None and float(fps) != FPS:
+        raise ValueError(f"{checkpoint}: trained on a {fps:g} fps dataset, but evaluation executes one "
+                         f"command per {FPS:g} Hz control step; train on a {FPS:g} fps dataset "
+                         f"(vla4d build --fps {FPS:g})")
+    convention = policy.provenance.get("action_convention")
+    if convention is not None and convention != ACTION_CONVENTION:
+        raise ValueError(f"{checkpoint}: its actions follow {convention!r}; this evaluation executes "
+                         f"{ACTION_CONVENTION!r}")
+
+
 class Runner:
     """Runs episodes of one checkpoint, keeping the environment of the last task it ran (one per process)."""
 
@@ -305,7 +321,7 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
     from tqdm import tqdm
 
     tasks = [sim.get_task(cfg.suite, t) for t in (cfg.tasks or range(10))]
-    Policy.load(cfg.checkpoint)  # a bad checkpoint fails here, before any environment is built
+    check_executable(Policy.load(cfg.checkpoint), cfg.checkpoint)  # fails here, before any environment
     done: dict[tuple[int, int], Episode] = {}
     if cfg.out is not None:
         key = run_key(cfg)

@@ -164,7 +164,10 @@ class VLA4D(nn.Module):
         f_4d = None
         if self.space_time is not None:
             t = times[:, :, None, None, None].expand(b, f, v, g2, 1).reshape(b, f * v * g2, 1)
-            f_4d = self.space_time(points.reshape(b, f * v * g2, 3), t)
+            f_4d = self.space_time(points.reshape(b, f * v * g2, 3), t)  # (B, F*V*G, W)
+            if cfg.fusion_identity:  # which view, patch and frame each 4D feature belongs to
+                ident = (self.patch_pos + self.frame_pos[:, :f]).expand(b, f, v, g2, cfg.width)
+                f_4d = f_4d + ident.reshape(b, f * v * g2, cfg.width)
         tokens = [self.fusion(f_v, f_4d) + self.type_emb[0]]
         if self.proprio is not None:
             tokens.append(self.proprio(state)[:, None] + self.type_emb[1])

@@ -83,7 +83,9 @@ class Policy:
         imgs, pts = [], []
         for cam in self.cfg.cameras:
             f = frames[cam]
-            img, p = view_inputs(f.rgb, f.depth, f.K, f.T_world_cam, self.cfg.image_size, self.cfg.grid)
+            img, p = view_inputs(
+                f.rgb, f.depth, f.K, f.T_world_cam, self.cfg.image_size, self.cfg.grid, self.cfg.point_pool
+            )
             imgs.append(img)
             pts.append(p)
         self._frames.append((np.stack(imgs), np.stack(pts), float(time_s)))
@@ -101,7 +103,7 @@ class Policy:
         points = torch.from_numpy(np.stack([frames[i][1] for i in picks]))[None]
         times = torch.tensor([[frames[i][2] for i in picks]], dtype=torch.float32)
         words = torch.from_numpy(self.vocab.encode(instruction, self.cfg.max_words))[None]
-        st = torch.from_numpy(np.asarray(state, np.float32))[None]
+        st = torch.from_numpy(self.norm.encode_state(state))[None]
         self.model.eval()
         pred = self.model(images, points, times, st, words).numpy()
         cmd, dt = self.norm.decode(pred)

@@ -28,7 +28,7 @@ import torch
 from vla4d_data import schema as C
 from vla4d_data.provenance import package_versions
 from vla4d_data.render.lerobot_io import dataset_fingerprint
-from vla4d_model.config import ModelConfig, differing_keys
+from vla4d_model.config import ACTION_CONVENTION, ModelConfig, differing_keys
 from vla4d_model.data import Samples, build_cache, training_stats
 from vla4d_model.model import action_loss, count_parameters
 from vla4d_model.policy import POLICY_FILE, WEIGHTS_FILE, Policy
@@ -52,6 +52,7 @@ class TrainConfig:
     threads: int | None = None  # torch CPU threads (None: torch's default)
     cache_workers: int = 0  # DataLoader processes decoding the dataset into the feature cache (0: this one)
     save_every: int = 500  # steps between resumable training states (0: none)
+    augment_shift: int = 4  # random image shifts of up to this many pixels (DrQ-style; 0: none)
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -63,6 +64,8 @@ class TrainConfig:
             raise ValueError(f"steps and batch_size must be >= 1, got {self.steps}, {self.batch_size}")
         if self.val_pick not in ("last", "spread"):
             raise ValueError(f"val_pick must be 'last' or 'spread', got {self.val_pick!r}")
+        if self.augment_shift < 0:
+            raise ValueError(f"augment_shift must be >= 0 pixels, got {self.augment_shift}")
         if self.save_every < 0:
             raise ValueError(f"save_every must be >= 0, got {self.save_every}")
 
@@ -82,11 +85,32 @@ def pick_validation(episodes: list[int], n: int, how: str) -> list[int]:
     return [episodes[int((k + 0.5) * len(episodes) / n)] for k in range(n)]
 
 
+def _step_generator(seed: int, step: int) -> torch.Generator:
+    """A generator of its own per step, so that a resumed run draws what an uninterrupted one drew."""
+    return torch.Generator().manual_seed(seed * 1_000_003 + step)
+
+
+def random_shift(images: torch.Tensor, pad: int, gen: torch.Generator) -> torch.Tensor:
+    """(B, F, V, 3, S, S) uint8 images, each sample's view shifted by up to ``pad`` pixels in x and y (edge
+    pixels repeated), the same shift for all of its history frames (DrQ's augmentation: Kostrikov et al.)."""
+    b, f, v, c, h, w = images.shape
+    padded = torch.nn.functional.pad(images.reshape(b, f * v * c, h, w).float(), (pad,) * 4, mode="replicate")
+    padded = padded.reshape(b, f, v, c, h + 2 * pad, w + 2 * pad)
+    offsets = torch.randint(0, 2 * pad + 1, (b, v, 2), generator=gen)
+    out = torch.empty_like(images)
+    for i in range(b):
+        for j in range(v):
+            y, x = int(offsets[i, j, 0]), int(offsets[i, j, 1])
+            out[i, :, j] = padded[i, :, j, :, y : y + h, x : x + w].to(images.dtype)
+    return out
+
+
 def _lr_at(step: int, cfg: TrainConfig) -> float:
     if step < cfg.warmup:
         return cfg.lr * (step + 1) / cfg.warmup
     frac = (step - cfg.warmup) / max(cfg.steps - cfg.warmup, 1)
-    return cfg.lr * 0.5 * (1 + np.cos(np.pi * min(frac, 1.0)))
+    # a Python float: the optimiser state then loads with weights_only
+    return float(cfg.lr * 0.5 * (1 + np.cos(np.pi * min(frac, 1.0))))
 
 
 def _evaluate(policy: Policy, data: Samples, batch_size: int) -> dict[str, float]:
@@ -166,9 +190,18 @@ def _finished(out: Path, key: dict[str, Any]) -> dict[str, Any] | None:
     return {**json.loads((out / "train_log.json").read_text())["summary"], "already_trained": True}
 
 
+def _plain(obj: Any) -> Any:
+    """Numpy scalars as Python numbers, recursively: what ``torch.load(weights_only=True)`` accepts."""
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return type(obj)(_plain(v) for v in obj)
+    return obj.item() if isinstance(obj, np.generic) else obj
+
+
 def _save_state(path: Path, state: dict[str, Any]) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    torch.save(state, tmp)
+    torch.save({k: v if k in ("model", "opt", "torch_rng") else _plain(v) for k, v in state.items()}, tmp)
     with open(tmp, "rb") as fh:
         os.fsync(fh.fileno())
     os.replace(tmp, path)
@@ -214,7 +247,6 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     finished = _finished(cfg.out, key)
     if finished is not None:  # before building samples, model and the sampling order: nothing to train
         return finished
-    vocab, norm = training_stats(cache, cfg.model)
     episodes = sorted(set(np.load(cache / "episode.npy").tolist()))
     if cfg.val_episodes >= len(episodes):
         raise ValueError(
@@ -223,11 +255,11 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
     val_eps = pick_validation(episodes, cfg.val_episodes, cfg.val_pick)
     held = set(val_eps)
     train_eps = [e for e in episodes if e not in held]
+    vocab, norm = training_stats(cache, cfg.model, train_eps)
     data = Samples(cache, cfg.model, vocab, norm, train_eps)
     val = Samples(cache, cfg.model, vocab, norm, val_eps) if val_eps else None
-    torch.manual_seed(
-        cfg.seed
-    )  # here: building the cache (or not, when reused) draws from torch's global RNG
+    # here: building the cache (or not, when reused) draws from torch's global RNG
+    torch.manual_seed(cfg.seed)
     policy = Policy(cfg.model, vocab, norm)
     model = policy.model
     model.train()
@@ -264,6 +296,8 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         )
         for g in opt.param_groups:
             g["lr"] = _lr_at(step, cfg)
+        if cfg.augment_shift:
+            b["images"] = random_shift(b["images"], cfg.augment_shift, _step_generator(cfg.seed, step))
         pred = model(b["images"], b["points"], b["times"], b["state"], b["words"])
         losses = action_loss(pred, b["target"], cfg.model.use_dt)
         opt.zero_grad(set_to_none=True)
@@ -319,6 +353,9 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         "dataset_fingerprint": dataset_fingerprint(cfg.dataset),
         # the resolution the cameras were rendered at: closed-loop evaluation renders at the same
         "observation_size": list(info["features"][C.image_key(cfg.model.cameras[0])]["shape"][:2]),
+        # what a command means: evaluation executes it at this rate and refuses a policy of another one
+        "dataset_fps": float(info["fps"]),
+        "action_convention": ACTION_CONVENTION,
         "train_config": {
             k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items() if k != "model"
         },
