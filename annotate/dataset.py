@@ -284,7 +284,19 @@ def check_output(out: Path, src: Path, overwrite: bool) -> Path:
         raise ValueError(f"output {out} must be outside the input dataset {src} (and not contain it)")
     if out.exists() and not overwrite:
         raise FileExistsError(f"output folder {out} exists; pass --overwrite to replace it")
+    if out.exists() and not _replaceable(out):
+        raise FileExistsError(
+            f"output {out} holds something `annotate chunk` did not write (no {ANNOTATION_FILE} beside "
+            f"meta/info.json); refusing to delete it even with --overwrite: choose another --out"
+        )
     return out
+
+
+def _replaceable(out: Path) -> bool:
+    """Whether --overwrite may delete ``out``: an empty folder, or a dataset annotate wrote."""
+    if out.is_dir() and not any(out.iterdir()):
+        return True
+    return (out / "meta" / "info.json").is_file() and (out / ANNOTATION_FILE).is_file()
 
 
 def write_annotated(

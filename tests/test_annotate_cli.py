@@ -203,7 +203,7 @@ def test_chunk_refuses_existing_output_unless_overwrite(chunked, source):
 
 def test_chunk_overwrite_with_other_method(chunked, source, tmp_path):
     out = tmp_path / "awe"
-    out.mkdir()
+    run_chunk(ChunkRunConfig(source, out, progress=False))  # an earlier annotation: ours to replace
     (out / "stale.txt").write_text("x")
     summary = run_chunk(ChunkRunConfig(source, out, method="awe", overwrite=True, progress=False))
     assert not (out / "stale.txt").exists()
@@ -391,3 +391,29 @@ def test_chunk_carries_videos_over_unencoded(tmp_path):
     ref = LeRobotDataset("local/v", root=tmp_path / "v")
     assert out[13][cam].shape == (3, 64, 64) and float(out[13][CHUNK_DT]) == 0.5
     np.testing.assert_array_equal(out[13][cam].numpy(), ref[13][cam].numpy())
+
+
+def test_overwrite_never_deletes_a_folder_annotate_did_not_write(source, tmp_path):
+    """`annotate chunk DATASET --out SOME_FOLDER --overwrite` on an unrelated folder (the hostile pass's
+    case), and on a LeRobot dataset that annotate did not write: refused, exit 2, everything left in place; an
+    empty folder may be used."""
+    from typer.testing import CliRunner
+
+    from annotate.cli import app
+
+    unrelated = tmp_path / "thesis"
+    unrelated.mkdir()
+    (unrelated / "chapter1.tex").write_text("precious")
+    res = CliRunner().invoke(app, ["chunk", str(source), "--out", str(unrelated), "--overwrite"])
+    assert res.exit_code == 2 and "did not write" in res.output and "refusing to delete" in res.output
+    assert (unrelated / "chapter1.tex").read_text() == "precious"
+    foreign = tmp_path / "foreign_dataset"
+    (foreign / "meta").mkdir(parents=True)
+    (foreign / "meta" / "info.json").write_text("{}")
+    with pytest.raises(FileExistsError, match="did not write"):
+        run_chunk(ChunkRunConfig(source, foreign, overwrite=True, progress=False))
+    assert (foreign / "meta" / "info.json").read_text() == "{}"
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    run_chunk(ChunkRunConfig(source, empty, overwrite=True, progress=False))
+    assert (empty / ANNOTATION_FILE).is_file()

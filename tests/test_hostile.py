@@ -71,3 +71,38 @@ def test_init_states_load_numpy_but_not_code(tmp_path):
     with pytest.raises(sim.SimError, match="bad.pruned_init: not a LIBERO init-state file"):
         sim.load_init_states(SimpleNamespace(init_states_path=bad))
     assert not marker.exists() and not os.path.exists(marker)
+
+
+def test_render_overwrite_never_deletes_its_own_inputs(tmp_path):
+    """`vla4d render INPUT --output OUT --overwrite` with the demos inside OUT (OUT a dataset vla4d wrote):
+    refused before anything is deleted; the same for the output being the input folder itself."""
+    from typer.testing import CliRunner
+
+    from vla4d_data import schema as C
+    from vla4d_data.cli import app
+    from vla4d_data.render.config import RenderConfig
+    from vla4d_data.render.lerobot_io import OutputExistsError, prepare_output
+
+    out = tmp_path / "out"
+    (out / "meta" / "vla4d").mkdir(parents=True)
+    (out / "meta" / "info.json").write_text("{}")
+    (out / C.RUN_FILE).write_text("{}")  # looks like ours: --overwrite would otherwise replace it
+    demos = out / "demos"
+    demos.mkdir()
+    (demos / "task_demo.hdf5").write_bytes(b"demo bytes")
+    res = CliRunner().invoke(app, ["render", str(demos), "--output", str(out), "--overwrite"])
+    assert res.exit_code == 2 and "holds the input" in res.output, res.output
+    assert (demos / "task_demo.hdf5").read_bytes() == b"demo bytes" and (out / C.RUN_FILE).exists()
+    with pytest.raises(OutputExistsError, match="holds the input"):
+        prepare_output(RenderConfig(inputs=(demos,), output=demos, overwrite=True))
+    assert (demos / "task_demo.hdf5").exists()
+
+
+def test_build_refuses_an_output_or_work_folder_holding_its_input(tmp_path):
+    from vla4d_data.build.plan import BuildConfig
+
+    with pytest.raises(ValueError, match="output .* holds the input"):
+        BuildConfig(input=tmp_path / "ds" / "demos", output=tmp_path / "ds")
+    with pytest.raises(ValueError, match="work_dir .* holds the input"):
+        BuildConfig(input=tmp_path / "w" / "demos", output=tmp_path / "ds", work_dir=tmp_path / "w")
+    BuildConfig(input=tmp_path / "demos", output=tmp_path / "ds")  # siblings are fine

@@ -557,7 +557,7 @@ def test_closed_loop_episode_in_libero(chunked, tmp_path):
     an out folder of another run is refused."""
     import av
 
-    from vla4d_model.evaluate import EPISODES_FILE, EvalConfig, evaluate
+    from vla4d_model.evaluate import EPISODES_FILE, TIMING_FIELDS, EvalConfig, evaluate
     from vla4d_model.train import TrainConfig, train
 
     train(
@@ -591,6 +591,9 @@ def test_closed_loop_episode_in_libero(chunked, tmp_path):
         assert ep["steps"] == 8 and ep["completion_time_s"] is None
     s = result["summary"]["overall"]
     assert s["episodes"] == 2 and s["success_rate"] in (0.0, 50.0, 100.0)
+    for e in (ep, ep1):  # where the time went: each part measured, together within the episode's wall time
+        parts = [e["physics_s"], e["render_s"], e["inference_s"]]
+        assert all(x > 0 for x in parts) and sum(parts) <= e["wall_s"] + 0.01
     if s["success_rate"] == 0.0:
         assert s["success_rate_ci95"] == [0.0, 84.2]  # Clopper-Pearson, 0 of 2
     out = tmp_path / "eval"
@@ -608,13 +611,13 @@ def test_closed_loop_episode_in_libero(chunked, tmp_path):
     log.write_text(first + "\n" + '{"task": 0, "init_st')
     again = evaluate(cfg)
     assert again["episodes"][0] == ep  # not rerun: even its wall time is the logged one
-    assert {k: v for k, v in again["episodes"][1].items() if k != "wall_s"} == {
-        k: v for k, v in ep1.items() if k != "wall_s"
+    assert {k: v for k, v in again["episodes"][1].items() if k not in TIMING_FIELDS} == {
+        k: v for k, v in ep1.items() if k not in TIMING_FIELDS
     }  # rerun, deterministic
     assert again["summary"] == result["summary"] and len(log.read_text().splitlines()) == 2
     # Two worker processes (one episode each): the same episodes as one process.
     par = evaluate(EvalConfig(**{**cfg.__dict__, "out": tmp_path / "eval2", "video": 0, "workers": 2}))
-    no_wall = lambda eps: [{k: v for k, v in e.items() if k != "wall_s"} for e in eps]
+    no_wall = lambda eps: [{k: v for k, v in e.items() if k not in TIMING_FIELDS} for e in eps]
     assert no_wall(par["episodes"]) == no_wall(result["episodes"]) and par["summary"] == result["summary"]
     # The same folder with another hold limit would mix two evaluations: refused, naming the file and key.
     with pytest.raises(ValueError, match=r"eval_run\.json: max_hold differ"):

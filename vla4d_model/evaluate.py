@@ -74,6 +74,12 @@ class Episode:
     completion_time_s: float | None  # simulated seconds to success
     queries: int  # policy calls
     wall_s: float
+    # where the wall time went (timings, like wall_s: not part of the outcome)
+    physics_s: float | None = None  # reset, settling, control steps, success checks
+    render_s: float | None = None  # the cameras' renders
+    inference_s: float | None = None  # the policy: preprocessing of observations and the network
+
+TIMING_FIELDS = ("wall_s", "physics_s", "render_s", "inference_s")
 
 
 def _video_frame(frames: dict[str, sim.CameraFrame], caption: str) -> np.ndarray:
@@ -98,12 +104,23 @@ def run_episode(
     appended
     per control step; recording reuses those renders for the policy and does not change what it observes."""
     t0 = time.perf_counter()
-    env.reset()
-    env.set_init_state(init)
-    env.forward()
-    for _ in range(SETTLE_STEPS):
-        env.step(NOOP)
-    env.forward()  # poses of the state reached, as the training frames were rendered (set_state + forward)
+    spent = {"physics": 0.0, "render": 0.0, "inference": 0.0}
+
+    def timed(part: str, fn, *args):
+        t = time.perf_counter()
+        out = fn(*args)
+        spent[part] += time.perf_counter() - t
+        return out
+
+    def physics() -> None:
+        env.reset()
+        env.set_init_state(init)
+        env.forward()
+        for _ in range(SETTLE_STEPS):
+            env.step(NOOP)
+        env.forward()  # poses of the state reached, as training frames were rendered (set_state + forward)
+
+    timed("physics", physics)
     policy.reset()
     every_step = policy.cfg.history > 1
     steps = queries = 0
@@ -112,34 +129,38 @@ def run_episode(
     now: dict[str, sim.CameraFrame] | None = None  # the renders of the current state, if made
 
     def look(caption: str) -> dict[str, sim.CameraFrame]:
-        frames = env.render()
+        frames = timed("render", env.render)
         if video is not None:
             video.append(
                 _video_frame(frames, f"task {task.index} init {init}  t={steps / FPS:.2f} s  {caption}")
             )
         return frames
 
+    def step(cmd: np.ndarray) -> bool:
+        env.step(cmd)
+        done = env.check_success()  # as LIBERO's own env.step computes it
+        env.forward()  # then the current poses for proprioception and cameras (physics unchanged)
+        return done
+
     if video is not None:
         now = look("start")
     while steps < limit and not success:
         if observed_at != steps:
-            policy.observe(now if now is not None else env.render(), steps / FPS)
+            timed("inference", policy.observe, now if now is not None else look(""), steps / FPS)
             observed_at = steps
-        cmd, dt = policy.act(env.proprio().state().astype(np.float32), task.language)
+        cmd, dt = timed("inference", policy.act, env.proprio().state().astype(np.float32), task.language)
         queries += 1
         hold = int(np.clip(round(dt * FPS), 1, max_hold)) if policy.cfg.use_dt else 1
         for k in range(min(hold, limit - steps)):
-            env.step(cmd)
+            success = timed("physics", step, cmd)
             steps += 1
             now = None
-            success = env.check_success()  # as LIBERO's own env.step computes it
-            env.forward()  # then the current poses for proprioception and cameras (physics unchanged)
             if video is not None:
                 now = look(f"hold {k + 1}/{hold}" + ("  SUCCESS" if success else ""))
             if success:
                 break
             if every_step and steps < limit:
-                policy.observe(now if now is not None else env.render(), steps / FPS)
+                timed("inference", policy.observe, now if now is not None else look(""), steps / FPS)
                 observed_at = steps
     return Episode(
         task.index,
@@ -149,6 +170,7 @@ def run_episode(
         round(steps / FPS, 3) if success else None,
         queries,
         round(time.perf_counter() - t0, 2),
+        *(round(spent[k], 3) for k in ("physics", "render", "inference")),
     )
 
 

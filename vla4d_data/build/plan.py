@@ -80,6 +80,10 @@ class BuildConfig(RenderOptions):
         object.__setattr__(self, "suites", tuple(self.suites))
         object.__setattr__(self, "tasks", tuple(str(t) for t in self.tasks))
         super().__post_init__()  # the render options
+        for name, folder in (("output", self.output), ("work_dir", self.work)):
+            if lerobot_io.within(self.input, folder):
+                raise ValueError(f"{name} {folder} holds the input {self.input}; choose a {name} outside it "
+                                 f"(a rebuild or --overwrite would delete the demos)")
         unknown = [s for s in self.suites if s not in sim.SUITES]
         if unknown or not self.suites:
             raise ValueError(f"unknown or no suites {unknown}; valid suites: {', '.join(sim.SUITES)}")

@@ -82,6 +82,12 @@ def partial_path(output: Path) -> Path:
     return output.with_name(output.name + ".partial")
 
 
+def within(path: Path, folder: Path) -> bool:
+    """Whether ``path`` is ``folder`` or lies inside it (symlinks resolved)."""
+    path, folder = path.expanduser().resolve(), folder.expanduser().resolve()
+    return path == folder or folder in path.parents
+
+
 def prepare_output(cfg: RenderConfig) -> Path:
     """Checks that ``cfg.output`` may be written and clears what may be cleared; returns the build folder.
 
@@ -90,6 +96,12 @@ def prepare_output(cfg: RenderConfig) -> Path:
             or is a non-empty folder / a file.
     """
     out = cfg.output
+    inside = [p for p in cfg.inputs if within(Path(p), out)]
+    if inside:
+        raise OutputExistsError(
+            f"output {out} holds the input {inside[0]}; choose an --output outside the inputs (nothing was "
+            "deleted)"
+        )
     if out.is_file():
         raise OutputExistsError(f"output {out} is a file; pass a folder path that does not exist yet")
     if out.is_dir() and any(out.iterdir()):
