@@ -483,3 +483,54 @@ def test_content_hashes(demo_path: Path, tmp_path: Path) -> None:
     assert content_hash(demo_path, include_obs=False) != before
     mutate(demo_path, set_element("data/demo_2/actions", (0, 0), 0.25))
     assert content_hash(demo_path) != before
+
+
+# A broken file is an error; values a recording should not hold are a demo to clean (DemoFormatError.values).
+VALUE_CASES = {"nan_action", "action_out_of_range", "inf_state"}
+
+
+@pytest.mark.parametrize("case", BAD_DEMO_CASES, ids=list(BAD_DEMO_CASES))
+def test_bad_values_are_told_apart_from_a_broken_file(demo_path: Path, case: str) -> None:
+    change, _, _ = BAD_DEMO_CASES[case]
+    mutate(demo_path, change)
+    with open_demo_file(demo_path) as demo_file, pytest.raises(DemoFormatError) as info:
+        demo_file.load_demo("demo_1")
+    assert info.value.values is (case in VALUE_CASES), (case, info.value)
+    assert pickle.loads(pickle.dumps(info.value)).values is info.value.values  # crosses process pools
+
+
+@pytest.mark.parametrize(
+    ("change", "key", "reason"),
+    [
+        (replace_dataset("data/demo_1/actions", np.full((NUM_STEPS, 7), "x", "S1")), "actions", "dtype"),
+        (set_element("data/demo_1/states", (2, 4), 1e30), "states", "outside any sane range"),
+        (set_attr("data/demo_1", "init_state", np.full(STATE_DIM, -1e30)), "init_state", "outside any sane"),
+    ],
+    ids=["string_actions", "absurd_state", "absurd_init_state"],
+)
+def test_schema_errors_and_absurd_states_are_broken_files(demo_path: Path, change, key, reason) -> None:
+    mutate(demo_path, change)
+    with open_demo_file(demo_path) as demo_file, pytest.raises(DemoFormatError) as info:
+        demo_file.load_demo("demo_1")
+    assert (info.value.demo, info.value.key, info.value.values) == ("demo_1", key, False)
+    assert reason in str(info.value)
+
+
+def test_unreadable_action_bytes_are_a_broken_file_for_the_renderer(tmp_path: Path) -> None:
+    from vla4d_data.render.renderer import _drop_bad_demo
+    from vla4d_data.render.report import RunReport
+
+    path = tmp_path / "task_demo.hdf5"
+    write_file(path, compression="gzip")
+    with h5py.File(path, "r") as f:
+        chunk = f["data/demo_1/actions"].id.get_chunk_info(0)
+    overwrite_bytes(path, chunk.byte_offset, chunk.size, b"\x00")  # garbage bytes in `actions`
+    mutate(path, set_element("data/demo_2/actions", (1, 1), np.nan))
+    report = RunReport()
+    with open_demo_file(path) as demo_file:
+        for key, result in demo_file.iter_results():
+            if isinstance(result, DemoFormatError):
+                _drop_bad_demo(report, path, key, result)
+    kinds = {d["demo"]: d["kind"] for d in report.dropped}
+    assert kinds == {"demo_1": "corrupt_demo", "demo_2": "invalid_actions"}
+    assert [e["demo"] for e in report.errors] == ["demo_1"] and report.invalid_actions_rejected == 1

@@ -269,7 +269,8 @@ def _demo_results(path: Path, report: RunReport) -> Iterator[tuple[DemoFile, str
 
 
 def _drop_bad_demo(report: RunReport, path: Path, key: str, exc: DemoFormatError) -> None:
-    kind = "invalid_actions" if exc.key == "actions" else "corrupt_demo"
+    # values a recording should not hold (NaN, out of range) are cleaned away; a broken file is an error
+    kind = "invalid_actions" if exc.key == "actions" and exc.values else "corrupt_demo"
     report.drop(path, key, kind, f"{_describe(exc.key)}: {exc.reason}")
 
 

@@ -59,19 +59,30 @@ class DemoFormatError(ValueError):
             ``"env_args"``), or None when the problem is not tied to one key
             (e.g. the file cannot be opened at all).
         reason: What is wrong, without the location prefix.
+        values: True when the array is well-formed but holds values a recording should not (NaN, inf, an
+            action outside [-1, 1]): a demo to clean away. False for a broken file (wrong shape or dtype,
+            unreadable bytes, absurd magnitudes): an error.
     """
 
-    def __init__(self, file: str | os.PathLike[str], demo: str | None, key: str | None, reason: str) -> None:
+    def __init__(
+        self,
+        file: str | os.PathLike[str],
+        demo: str | None,
+        key: str | None,
+        reason: str,
+        values: bool = False,
+    ) -> None:
         self.file = os.fspath(file)
         self.demo = demo
         self.key = key
         self.reason = reason
+        self.values = values
         super().__init__(f"{self.file}: {demo or '<file>'}: {_describe_key(key)}: {reason}")
 
-    def __reduce__(self) -> tuple[type, tuple[str, str | None, str | None, str]]:
+    def __reduce__(self) -> tuple[type, tuple[str, str | None, str | None, str, bool]]:
         # The default reduce would call __init__ with only the message; keep the
         # error picklable so it can cross process-pool boundaries.
-        return (type(self), (self.file, self.demo, self.key, self.reason))
+        return (type(self), (self.file, self.demo, self.key, self.reason, self.values))
 
 
 def _describe_key(key: str | None) -> str:
@@ -85,8 +96,8 @@ class _Where:
     file: str
     demo: str | None = None
 
-    def error(self, key: str | None, reason: str) -> DemoFormatError:
-        return DemoFormatError(self.file, self.demo, key, reason)
+    def error(self, key: str | None, reason: str, values: bool = False) -> DemoFormatError:
+        return DemoFormatError(self.file, self.demo, key, reason, values)
 
 
 @dataclass(frozen=True, eq=False)
@@ -157,7 +168,7 @@ def _check_finite(where: _Where, key: str, array: np.ndarray) -> None:
     if bad.any():
         index = tuple(np.argwhere(bad)[0])
         kind = "NaN" if np.isnan(array[index]) else "inf"
-        raise where.error(key, f"contains {kind} at row {index[0]}")
+        raise where.error(key, f"contains {kind} at row {index[0]}", values=True)
 
 
 def _check_rows(where: _Where, key: str, array: np.ndarray, ndim: int, num_steps: int) -> None:
@@ -178,9 +189,8 @@ def _check_actions(where: _Where, actions: np.ndarray) -> int:
     outside = np.abs(actions) > 1.0 + ACTION_TOLERANCE
     if outside.any():
         row, col = np.argwhere(outside)[0]
-        raise where.error(
-            "actions", f"value {actions[row, col]!r} at row {row}, column {col} is outside [-1, 1]"
-        )
+        reason = f"value {actions[row, col]!r} at row {row}, column {col} is outside [-1, 1]"
+        raise where.error("actions", reason, values=True)
     return int(actions.shape[0])
 
 
@@ -190,6 +200,21 @@ def _check_states(where: _Where, states: np.ndarray, num_steps: int, expected_st
         raise where.error("states", f"state dim {states.shape[1]} != expected {expected_state_dim}")
     _check_float(where, "states", states)
     _check_finite(where, "states", states)
+    _check_sane(where, "states", states)
+
+
+# A flattened MuJoCo state holds the time (s), positions (m, rad, unit quaternions) and velocities (m/s,
+# rad/s): nothing a simulated tabletop scene reaches comes near this, and a value beyond it would put the
+# robot or an object outside any scene (the hostile pass's 1e30 rendered a dataset with joint_pos = 1e30).
+STATE_LIMIT = 1e4
+
+
+def _check_sane(where: _Where, key: str, states: np.ndarray) -> None:
+    absurd = np.abs(states) > STATE_LIMIT
+    if absurd.any():
+        row, col = np.argwhere(absurd)[0]
+        raise where.error(key, f"value {states[row, col]:.3g} at row {row}, column {col} is outside any sane "
+                               f"range of a simulator state (|x| <= {STATE_LIMIT:g})")
 
 
 def _check_init_state(where: _Where, init_state: np.ndarray, state_dim: int) -> None:
@@ -197,6 +222,7 @@ def _check_init_state(where: _Where, init_state: np.ndarray, state_dim: int) -> 
         raise where.error("init_state", f"expected shape ({state_dim},), got {init_state.shape}")
     _check_float(where, "init_state", init_state)
     _check_finite(where, "init_state", init_state)
+    _check_sane(where, "init_state", init_state[None])
 
 
 def _check_rewards(where: _Where, rewards: np.ndarray, num_steps: int) -> None:
