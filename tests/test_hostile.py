@@ -106,3 +106,61 @@ def test_build_refuses_an_output_or_work_folder_holding_its_input(tmp_path):
     with pytest.raises(ValueError, match="work_dir .* holds the input"):
         BuildConfig(input=tmp_path / "w" / "demos", output=tmp_path / "ds", work_dir=tmp_path / "w")
     BuildConfig(input=tmp_path / "demos", output=tmp_path / "ds")  # siblings are fine
+
+
+def _demo_file(path: Path) -> Path:
+    from vla4d_data.sources.libero_hdf5 import DemoWriter
+
+    rng = np.random.default_rng(0)
+    with DemoWriter(path, problem_info={"problem_name": "p", "domain_name": "robosuite",
+                                        "language_instruction": "open the drawer"},
+                    bddl_file_name="x.bddl", bddl_content="(define)", env_args={"env_name": "X"}) as writer:
+        writer.add_demo(actions=rng.uniform(-1, 1, (4, 7)), states=rng.normal(size=(4, 5)),
+                        model_xml="<mujoco/>")
+    return path
+
+
+@pytest.mark.parametrize("output", ["/sys/vla4d_unwritable", "/proc/vla4d_unwritable/out"])
+def test_an_unwritable_output_is_an_error_not_a_traceback(tmp_path, output):
+    from typer.testing import CliRunner
+
+    from vla4d_data.cli import app
+
+    demo = _demo_file(tmp_path / "task_demo.hdf5")
+    res = CliRunner().invoke(app, ["render", str(demo), "--output", output])
+    assert res.exit_code == 2 and "error:" in res.output and "Traceback" not in res.output, res.output
+    assert res.exception is None or isinstance(res.exception, SystemExit)
+
+
+def test_validate_reports_what_a_failed_render_left(tmp_path):
+    """A folder with meta/info.json but no episode metadata (a write that never finalised): a problem named,
+    not an AttributeError."""
+    from typer.testing import CliRunner
+
+    from vla4d_data.cli import app
+
+    root = tmp_path / "failed"
+    (root / "meta").mkdir(parents=True)
+    info = {"codebase_version": "v3.0", "fps": 20, "total_episodes": 0, "total_frames": 0, "features": {},
+            "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet", "chunks_size": 1000,
+            "robot_type": "panda", "total_tasks": 0, "splits": {}}
+    (root / "meta" / "info.json").write_text(__import__("json").dumps(info))
+    res = CliRunner().invoke(app, ["validate", str(root)])
+    assert res.exit_code == 1 and "Traceback" not in res.output, res.output
+    assert "never finalised" in res.output
+
+
+def test_a_file_level_error_names_the_missing_attribute(tmp_path):
+    import h5py
+
+    from vla4d_data.render.renderer import _demo_results
+    from vla4d_data.render.report import RunReport
+
+    path = _demo_file(tmp_path / "task_demo.hdf5")
+    with h5py.File(path, "r+") as f:
+        del f["data"].attrs["bddl_file_name"]
+    report = RunReport()
+    assert list(_demo_results(path, report)) == []
+    assert report.dropped[0]["kind"] == "unreadable_file"
+    reason = report.dropped[0]["reason"]
+    assert "bddl_file_name" in reason and "missing required attribute" in reason

@@ -430,7 +430,7 @@ def render(
     except (
         ValueError,
         NotImplementedError,
-        FileNotFoundError,
+        OSError,  # a read-only or full disk, a missing input: said plainly, no traceback
         lerobot_io.OutputExistsError,
         sim.SimError,
     ) as err:
@@ -560,7 +560,7 @@ def build(
     except (
         ValueError,
         NotImplementedError,
-        FileNotFoundError,
+        OSError,  # a read-only or full disk, a missing input: said plainly, no traceback
         lerobot_io.OutputExistsError,
         sim.SimError,
     ) as err:

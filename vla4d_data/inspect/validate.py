@@ -421,6 +421,10 @@ def run(cfg: ValidateConfig) -> list[Problem]:
     except Exception as err:  # noqa: BLE001 - unreadable metadata ends the check, reported
         rep.add("meta", None, None, f"LeRobot cannot read the metadata: {type(err).__name__}: {err}")
         return rep.problems
+    if meta.episodes is None:  # what an unfinished or failed write leaves: info.json without episodes
+        rep.add("meta/episodes", None, None, "no episode metadata: the dataset was never finalised (an "
+                "unfinished or failed write); render it again")
+        return rep.problems
     eps_df = meta.episodes.to_pandas()
     broken: set[int] = set()
     frames = 0

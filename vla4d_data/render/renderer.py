@@ -260,7 +260,7 @@ def _demo_results(path: Path, report: RunReport) -> Iterator[tuple[DemoFile, str
     try:
         demo_file = open_demo_file(path)
     except DemoFormatError as exc:
-        report.drop(path, None, "unreadable_file", exc.reason)
+        report.drop(path, None, "unreadable_file", f"{_describe(exc.key)}: {exc.reason}")
         return
     with demo_file:
         report.episodes_in += len(demo_file)
