@@ -417,3 +417,34 @@ def test_overwrite_never_deletes_a_folder_annotate_did_not_write(source, tmp_pat
     empty.mkdir()
     run_chunk(ChunkRunConfig(source, empty, overwrite=True, progress=False))
     assert (empty / ANNOTATION_FILE).is_file()
+
+
+def test_content_hash_of_a_chunked_copy_is_its_renders_and_one_changed_row_changes_it(
+    chunked, source, tmp_path
+):
+    """The manifest's per-episode content hashes: a chunked copy hashes as its source (no false alarm in
+    `vla4d validate --manifest` on it), while one changed parquet value changes its episode's hash and only
+    that one."""
+    import shutil
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from vla4d_data.build.manifest import episode_hashes
+
+    out, _, _ = chunked
+    assert episode_hashes(out) == episode_hashes(source)
+    tampered = tmp_path / "tampered"
+    shutil.copytree(source, tampered)
+    path = min((tampered / "data").glob("*/*.parquet"))
+    table = pq.read_table(path)
+    actions = table.column("action").to_pylist()
+    row = next(i for i, e in enumerate(table.column("episode_index").to_pylist()) if e == 1)
+    actions[row] = [a + 1e-6 for a in actions[row]]  # one row of episode 1, by a millionth
+    table = table.set_column(table.schema.get_field_index("action"), "action",
+                             pa.array(actions, type=table.schema.field("action").type))
+    pq.write_table(table, path)
+    before, after = episode_hashes(source), episode_hashes(tampered)
+    assert after[1] != before[1] and {e: h for e, h in after.items() if e != 1} == {
+        e: h for e, h in before.items() if e != 1
+    }

@@ -99,7 +99,9 @@ def episode_hashes(root: Path) -> dict[int, str]:
     """Per episode index: SHA-256 over its parquet rows (but the global columns) and its videos' packets.
 
     It does not depend on how LeRobot split the episodes into files, so two datasets that hold the same
-    episodes in the same order have the same hashes (what the manifest's content hashes are made of).
+    episodes in the same order have the same hashes (what the manifest's content hashes are made of). The
+    chunk labels ``annotate chunk`` adds (``chunk.*``) are left out: a chunked copy hashes as the render it
+    was made from.
     """
     import pandas as pd
     import pyarrow.parquet as pq
@@ -114,7 +116,7 @@ def episode_hashes(root: Path) -> dict[int, str]:
     ep_hash: dict[int, str] = {}
     for path in sorted((root / "data").glob("*/*.parquet")):
         df = pq.read_table(path).to_pandas()
-        cols = sorted(c for c in df.columns if c not in GLOBAL_COLUMNS)
+        cols = sorted(c for c in df.columns if c not in GLOBAL_COLUMNS and c not in C.CHUNK_KEYS)
         for ep, rows in df.groupby("episode_index", sort=True):
             d = hashlib.sha256()
             for c in cols:
