@@ -126,6 +126,57 @@ def test_wrong_dt_label(dataset, tmp_path):
     assert "chunk.dt" in msg and "episode 0" in msg
 
 
+def _set_column(path, name, change):
+    table = pq.read_table(path)
+    values = table.column(name).to_pylist()
+    table = table.set_column(table.schema.get_field_index(name), name,
+                             pa.array(change(values), type=table.schema.field(name).type))
+    pq.write_table(table, path)
+
+
+@pytest.fixture(scope="module")
+def chunked_copy(dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("chunked") / "annotated"
+    run_chunk(ChunkRunConfig(dataset=dataset, out=out, progress=False))
+    return out
+
+
+@pytest.mark.parametrize("column", ["dt", "length"])
+def test_a_chunk_table_that_disagrees_with_the_frames_is_caught(chunked_copy, tmp_path, column):
+    """The hostile pass's case (a changed dt in meta/vla4d/chunks.parquet, per-frame labels untouched) and a
+    changed length: both named, with the episode."""
+    ds = _copy(chunked_copy, tmp_path)
+    assert val.run(val.ValidateConfig(ds, sample_frames=0)) == []
+    _set_column(ds / "meta" / "vla4d" / "chunks.parquet", column,
+                lambda v: [v[0] + (0.05 if column == "dt" else 1), *v[1:]])
+    msg = _messages(val.run(val.ValidateConfig(ds, sample_frames=0)))
+    assert "chunks.parquet" in msg and f"key '{column}'" in msg and "episode 0" in msg, msg
+
+
+def test_cameras_that_disagree_with_the_recorded_model_are_caught(dataset, tmp_path):
+    """The agentview focal length x1.1, the wrist's x0.9, and the two views' extrinsics swapped (the fixed
+    camera then moves): each caught from the data and its provenance alone."""
+    from vla4d_data import schema as C
+
+    data = lambda root: next((root / "data").glob("*/*.parquet"))
+    for cam, scale in (("agentview", 1.1), ("wrist", 0.9)):
+        ds = _copy(dataset, tmp_path / cam)
+        key = C.intrinsics_key(cam)
+        _set_column(data(ds), key, lambda v, s=scale: [[x * s if i in (0, 4) else x for i, x in enumerate(k)]
+                                                       for k in v])
+        msg = _messages(val.run(val.ValidateConfig(ds, sample_frames=0)))
+        assert "focal length" in msg and key in msg, msg
+    ds = _copy(dataset, tmp_path / "swapped")
+    table = pq.read_table(data(ds))
+    a, w = C.extrinsics_key("agentview"), C.extrinsics_key("wrist")
+    ia, iw = table.schema.get_field_index(a), table.schema.get_field_index(w)
+    ca, cw = table.column(a), table.column(w)
+    table = table.set_column(ia, a, cw).set_column(iw, w, ca)
+    pq.write_table(table, data(ds))
+    msg = _messages(val.run(val.ValidateConfig(ds, sample_frames=0)))
+    assert "fixed in the world" in msg and a in msg, msg
+
+
 def test_preview_writes_video_and_contact_sheet(dataset, tmp_path):
     import av
     from PIL import Image
