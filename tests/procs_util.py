@@ -50,3 +50,26 @@ def wait_dead(pids, timeout: float = 60.0) -> set[int]:
         time.sleep(0.2)
         left = {p for p in left if alive(p)}
     return left
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of ``pid`` so far (0 when it is gone)."""
+    import os
+
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime, stime
+
+
+def pool_workers(pids) -> set[int]:
+    """The multiprocessing pool workers among ``pids`` (not its resource tracker)."""
+    out = set()
+    for pid in pids:
+        try:
+            if b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                out.add(pid)
+        except OSError:
+            pass
+    return out or set(pids)

@@ -70,6 +70,7 @@ def test_generate_resume_and_worker_independence(tmp_path):
     assert hashes(again) == hashes(one) and path.stat().st_mtime_ns == mtime
 
 
+@pytest.mark.slow
 def test_killed_driver_leaves_no_worker_running(tmp_path):
     """kill -9 of `vla4d demos generate` mid-run: its process-pool workers die with it (no orphans still
     simulating and writing while a rerun starts), and nothing half-written counts as complete."""
@@ -84,8 +85,14 @@ def test_killed_driver_leaves_no_worker_running(tmp_path):
             assert time.monotonic() < deadline, f"workers did not start: children {kids}"
             time.sleep(0.2)
             kids = procs_util.children(proc.pid)
-        time.sleep(3)  # well inside the first attempts (seconds each), long before 50 demos per task
         kids |= procs_util.children(proc.pid)
+        # mid-run: every process has worked (imported LIBERO, built its scene) for a while, not only started,
+        # and still long before 50 demos per task (no fixed sleep: a busy machine just takes longer)
+        while min(procs_util.cpu_seconds(k) for k in procs_util.pool_workers(kids)) < 1.5:
+            assert proc.poll() is None, "the run ended early"
+            assert time.monotonic() < deadline, "workers did not get to work"
+            time.sleep(0.2)
+            kids |= procs_util.children(proc.pid)
     finally:
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
