@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from annotate import TrendConfig, chunk_actions, labels_from_starts
+from annotate import TrendConfig
 from annotate.run import (
     ApplyConfig,
     ChunkRunConfig,
@@ -153,10 +153,14 @@ def test_chunk_labels_partition_and_match_known_structure(chunked, source):
         ep = frames[frames.episode_index == e].sort_values("frame_index")
         T = len(ep)
         assert starts_of(frames, e) == want
-        lab = labels_from_starts(want, T, FPS)
-        np.testing.assert_array_equal(ep[CHUNK_INDEX], lab.chunk_index)
-        np.testing.assert_array_equal(ep[CHUNK_DT], lab.chunk_dt)
-        np.testing.assert_array_equal(ep[CHUNK_TIME_LEFT], lab.chunk_time_left)
+        # the labels, written out frame by frame (not with labels_from_starts, the function under test)
+        bounds = [*want, T]
+        index = [c for c in range(len(want)) for _ in range(bounds[c], bounds[c + 1])]
+        dt = [(bounds[c + 1] - bounds[c]) / FPS for c in index]
+        left = [(bounds[c + 1] - t) / FPS for t, c in enumerate(index)]
+        np.testing.assert_array_equal(ep[CHUNK_INDEX], index)
+        np.testing.assert_allclose(ep[CHUNK_DT], dt, rtol=1e-6)
+        np.testing.assert_allclose(ep[CHUNK_TIME_LEFT], left, rtol=1e-6)
         # dts of the chunks sum to the episode duration
         assert ep[CHUNK_DT].to_numpy()[want].sum() == pytest.approx(T / FPS)
         # every gripper change starts a chunk
@@ -183,8 +187,10 @@ def test_chunk_sidecars(chunked, source):
     e1 = table[table.episode_index == 1]
     assert e1.start.tolist() == [0, 10, 20, 30] and e1.length.tolist() == [10] * 4
     assert e1["index"].tolist() == [40, 50, 60, 70]
-    want = chunk_actions(segment_actions(EPISODES[1][1]), [0, 10, 20, 30], FPS)
-    np.testing.assert_allclose(np.stack(e1.action.to_numpy()), want)
+    # straight 10-step runs: each chunk's command is its run's constant action, its dt 10 / 20 Hz (literals,
+    # not chunk_actions, the function under test)
+    want = [[*X, OPEN, 0.5], [*Y, OPEN, 0.5], [*Y, CLOSE, 0.5], [*X, CLOSE, 0.5]]
+    np.testing.assert_allclose(np.stack(e1.action.to_numpy()), want, atol=1e-6)
     assert (out / RUN_FILE).read_text() == (source / RUN_FILE).read_text()  # provenance carried over
 
 

@@ -622,3 +622,78 @@ def test_closed_loop_episode_in_libero(chunked, tmp_path):
     # The same folder with another hold limit would mix two evaluations: refused, naming the file and key.
     with pytest.raises(ValueError, match=r"eval_run\.json: max_hold differ"):
         evaluate(EvalConfig(**{**cfg.__dict__, "max_hold": 3}))
+
+
+class _ProtocolEnv:
+    """A stand-in for LiberoSim that records the calls of the evaluation loop and succeeds at a given step."""
+
+    def __init__(self, succeed_at: int | None) -> None:
+        self.succeed_at, self.calls, self.policy_steps = succeed_at, [], 0
+
+    def reset(self):
+        self.calls.append("reset")
+
+    def set_init_state(self, i):
+        self.calls.append(f"init {i}")
+
+    def forward(self):
+        pass
+
+    def step(self, action):
+        noop = np.array_equal(action, [0, 0, 0, 0, 0, 0, -1.0])
+        self.calls.append("noop" if noop and self.policy_steps == 0 and "act" not in self.calls else "step")
+        if self.calls[-1] == "step":
+            self.policy_steps += 1
+
+    def check_success(self):
+        return self.succeed_at is not None and self.policy_steps >= self.succeed_at
+
+    def render(self):
+        return {}
+
+    def proprio(self):
+        from types import SimpleNamespace
+
+        return SimpleNamespace(state=lambda: np.zeros(9))
+
+
+class _ProtocolPolicy:
+    def __init__(self, env, dts, use_dt=True):
+        from types import SimpleNamespace
+
+        self.env, self.dts, self.cfg = env, list(dts), SimpleNamespace(history=1, use_dt=use_dt)
+        self.holds = []
+
+    def reset(self):
+        pass
+
+    def observe(self, frames, t):
+        pass
+
+    def act(self, state, text):
+        self.env.calls.append("act")
+        return np.full(7, 0.1), self.dts.pop(0) if len(self.dts) > 1 else self.dts[0]
+
+
+def test_the_evaluation_protocol_settles_holds_and_times_as_libero_does():
+    """LIBERO's protocol, checked against literal numbers: 10 no-op settling steps before the first policy
+    call; each command held round(dt * 20 Hz) steps, at least 1 and at most 20; success checked after every
+    step (the episode stops there, completion time = steps / 20 Hz); without success, exactly the step
+    limit."""
+    from types import SimpleNamespace
+
+    from vla4d_model.evaluate import run_episode
+
+    task = SimpleNamespace(index=3, language="pick it up")
+    env = _ProtocolEnv(succeed_at=37)
+    policy = _ProtocolPolicy(env, dts=[0.5, 5.0, 0.0, 0.26])  # holds 10, 20 (not 100), 1, then 5 each
+    ep = run_episode(env, policy, task, init=7, limit=220, max_hold=20)
+    assert env.calls[:12] == ["reset", "init 7"] + ["noop"] * 10 and env.calls[12] == "act"
+    assert ep.success and ep.steps == 37 and ep.completion_time_s == 1.85 and ep.queries == 5  # 10+20+1+5+1
+    assert (ep.task, ep.init_state) == (3, 7)
+    env = _ProtocolEnv(succeed_at=None)
+    ep = run_episode(env, _ProtocolPolicy(env, dts=[0.75]), task, init=0, limit=220, max_hold=20)
+    assert not ep.success and ep.steps == 220 and ep.completion_time_s is None and ep.queries == 15  # 15 x 15
+    env = _ProtocolEnv(succeed_at=None)
+    ep = run_episode(env, _ProtocolPolicy(env, dts=[0.5], use_dt=False), task, init=0, limit=30, max_hold=20)
+    assert ep.steps == 30 and ep.queries == 30  # without dt every command lasts one control step

@@ -244,7 +244,7 @@ def test_depth_and_cameras_match_the_simulator(reference, camera):
         # Every pixel, 4 cm (wrist: fingers) to 3.1 m (agentview: far wall). LeRobot's 12-bit log quantiser
         # (0.01-10 m) was measured here at up to 1.1 mm (wrist) and 1.3 mm (agentview).
         err = np.abs(depth_mm[0] / 1000.0 - truth.depth)
-        assert err.max() < 0.002, f"frame {j}: depth error up to {err.max() * 1000:.2f} mm"
+        assert err.max() < 0.0014, f"frame {j}: depth error up to {err.max() * 1000:.2f} mm"  # README: 1.4 mm
         np.testing.assert_allclose(item[C.intrinsics_key(camera)].numpy().reshape(3, 3), truth.K, rtol=1e-6)
         np.testing.assert_allclose(
             item[C.extrinsics_key(camera)].numpy().reshape(4, 4), truth.T_world_cam, atol=2e-6

@@ -22,7 +22,8 @@ def test_manifest_has_the_40_tasks():
     for suite in sim.SUITES:
         suite_rows = [r for r in rows if r.suite == suite]
         assert [r.index for r in suite_rows] == list(range(10))
-        assert all(r.init_states == 50 and r.step_limit == sim.STEP_LIMITS[suite] for r in suite_rows)
+        limit = {"libero_spatial": 220, "libero_object": 280, "libero_goal": 300, "libero_10": 520}[suite]
+        assert all(r.init_states == 50 and r.step_limit == limit for r in suite_rows)  # the field's limits
         assert all(r.language and r.bddl_file.endswith(".bddl") for r in suite_rows)
 
 
