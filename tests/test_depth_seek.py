@@ -22,6 +22,9 @@ SIZE = 32
 # 259 = 256 + 3: the length after which the default encoding loses the next first frame; then an episode of
 # lerobot_io.MIN_DEPTH_FRAMES, the shortest the renderer keeps
 LENGTHS = (259, 3, 6)
+# the model camera that K (f = 40 px at 32 px high) implies: what vla4d validate checks K against
+MODEL_XML = (f'<mujoco><worldbody><camera name="agentview" fovy="{np.degrees(2 * np.arctan(16 / 40)):.6f}"/>'
+             "</worldbody></mujoco>")
 
 
 def _episode(n: int, phase: float) -> RenderedEpisode:
@@ -46,7 +49,7 @@ def _episode(n: int, phase: float) -> RenderedEpisode:
         num_noops=0,
         num_clipped=0,
         init_state=np.zeros(3),
-        model_xml="<mujoco/>",
+        model_xml=MODEL_XML,
     )
 
 
