@@ -96,8 +96,9 @@ eval: setup
 # Not while `make render` runs on the same work folder (it holds its lock). make baseline SUITE=libero_object
 BASE_DATA      ?= data/vla4d_$(SUITE)
 BASE_POLICY    ?= data/policy_$(SUITE)
-BASELINE_TRAIN ?= --steps 6000 --batch-size 32 --val-episodes 10 --val-pick spread --threads 1
-BASELINE_EVAL  ?= --episodes 5 --video 1
+# ~9 epochs of libero_spatial's 67.8k frames (~3.5 h on 2 cores); LIBERO's standard protocol: 50 init states per task
+BASELINE_TRAIN ?= --steps 20000 --batch-size 32 --val-episodes 10 --val-pick spread --threads 1
+BASELINE_EVAL  ?= --episodes 50 --workers 0 --video 1
 baseline: setup
 	$(VENV)/bin/vla4d build --input $(RENDER_INPUT) --suite $(SUITE) --demos-per-task 50 --shard-size 10 \
 		--work-dir $(RENDER_OUT).work --output $(BASE_DATA) --workers $(WORKERS)
