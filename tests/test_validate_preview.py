@@ -175,6 +175,12 @@ def test_cameras_that_disagree_with_the_recorded_model_are_caught(dataset, tmp_p
     pq.write_table(table, data(ds))
     msg = _messages(val.run(val.ValidateConfig(ds, sample_frames=0)))
     assert "fixed in the world" in msg and a in msg, msg
+    # a pose 5 cm too high on every frame (still rigid and constant, K right): only the views' depth, back-
+    # projected into the world, can tell
+    ds = _copy(dataset, tmp_path / "shifted")
+    _set_column(data(ds), a, lambda v: [[x + 0.05 if i == 11 else x for i, x in enumerate(T)] for T in v])
+    msg = _messages(val.run(val.ValidateConfig(ds, sample_frames=3)))
+    assert "views' depth disagree" in msg and "fixed in the world" not in msg, msg
 
 
 def test_preview_writes_video_and_contact_sheet(dataset, tmp_path):

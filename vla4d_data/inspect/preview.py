@@ -209,12 +209,10 @@ def frame_points(ep: dict, t: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 
 def view_agreement(points: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, float]:
     """For every view but the first, the median distance (m) from its points (any shape (..., 3); the colours
-    are
-    not used) to the nearest point of the first view: about the pixel spacing (a few mm at 128 px) when both
-    views' matrices are right, far more when one is off across the surfaces it sees (a pose error that slides
-    a view along the table top hides in it). Parts that only one view sees (occluded table, the inside of a
-    basket)
-    raise it on the frames where they fill the view (module docstring)."""
+    are not used) to the nearest point of the first view: about the pixel spacing (a few mm at 128 px) when
+    both views' matrices are right, far more when one is off across the surfaces it sees (a pose error that
+    slides a view along the table top hides in it). Parts that only one view sees (occluded table, the inside
+    of a basket) raise it on the frames where they fill the view (module docstring)."""
     from scipy.spatial import cKDTree
 
     cams = list(points)

@@ -31,7 +31,9 @@ from vla4d_data import schema as C
 from vla4d_data.build.manifest import content_hashes, read_manifest
 from vla4d_data.build.merge import COMPLETE_FILE
 from vla4d_data.inspect.consistency import Seen, check_cameras_against_models, check_chunk_table, collect
+from vla4d_data.inspect.preview import view_agreement
 from vla4d_data.schema import CHUNK_DT, CHUNK_INDEX, CHUNK_START, CHUNK_TIME_LEFT
+from vla4d_data.sim import backproject
 
 DEPTH_RANGE_M = (0.01, 10.0)  # LeRobot's default depth quantisation range; LIBERO scenes lie in ~0.03-4 m
 
@@ -281,6 +283,7 @@ def _check_decoded(root: Path, info: dict, cfg: ValidateConfig, broken: set[int]
         ep = int(row["episode_index"])
         if ep in broken:
             continue
+        gaps: list[float] = []
         lo, hi = int(row["dataset_from_index"]), int(row["dataset_to_index"])
         for i in np.unique(np.linspace(lo, hi - 1, cfg.sample_frames).round().astype(int)):
             try:
@@ -312,6 +315,34 @@ def _check_decoded(root: Path, info: dict, cfg: ValidateConfig, broken: set[int]
                             f"range limits: not metric depth in metres?",
                             "depth range",
                         )
+            gap = _view_gap(item, cams)
+            if gap is not None:
+                gaps.append(gap)
+        if gaps and float(np.median(gaps)) > VIEW_GAP_LIMIT_M:
+            rep.add("videos", ep, None, f"the views' depth disagree in the world frame: median gap "
+                    f"{1000 * float(np.median(gaps)):.0f} mm over {len(gaps)} frames (a few mm when the "
+                    f"camera matrices are right): a camera pose or intrinsics is off", "view gap")
+
+
+# The median distance between the views' back-projected depth (vla4d preview's "gap"): 4.2 mm typical, 6.6 mm
+# at the 90th percentile of frames with the stored matrices (benchmarks/view_gap.py); centimetres when a pose
+# is off. Checked as the median over an episode's sampled frames, so a frame that one view sees alone does not
+# count as a fault.
+VIEW_GAP_LIMIT_M = 0.02
+
+
+def _view_gap(item: dict, cams: list[str]) -> float | None:
+    """The largest of the views' median gaps to the first view in one decoded frame, or None (fewer than two
+    views with depth and matrices)."""
+    points = {}
+    for cam in cams:
+        keys = (C.depth_key(cam), C.intrinsics_key(cam), C.extrinsics_key(cam))
+        if all(k in item for k in keys):
+            K = item[keys[1]].numpy().astype(np.float64).reshape(3, 3)
+            T = item[keys[2]].numpy().astype(np.float64).reshape(4, 4)
+            points[cam] = (backproject(item[keys[0]].numpy()[0].astype(np.float64), K, T), None)
+    gaps = view_agreement(points) if len(points) > 1 else {}
+    return max(gaps.values()) if gaps else None
 
 
 def _check_manifest(path: Path, root: Path, eps_df, rep: _Report, held_only: bool = False) -> None:
