@@ -46,6 +46,11 @@ ReflectionOpt = Annotated[
 ]
 
 
+# What `render` and `build` report as one error line: bad options, missing inputs, an output that holds
+# something else (OutputExistsError), a read-only or full disk (OSError), the simulation stack.
+RENDER_ERRORS = (ValueError, NotImplementedError, OSError, sim.SimError)
+
+
 def _fail(err: Exception) -> None:
     from vla4d_data.publish.hub import redact  # lazy: fast CLI start
 
@@ -411,7 +416,6 @@ def render(
     overwrite: Annotated[bool, typer.Option(help="Replace a dataset vla4d wrote at --output")] = False,
 ) -> None:
     """Re-render LIBERO demos at a fixed frequency into one LeRobot v3.0 dataset (RGB, depth, cameras)."""
-    from vla4d_data.render import lerobot_io  # lazy: fast CLI start
     from vla4d_data.render import renderer as rd  # lazy: fast CLI start
     from vla4d_data.render.config import RenderConfig  # lazy: fast CLI start
 
@@ -427,13 +431,7 @@ def render(
             ),
         )
         report = rd.run(cfg)
-    except (
-        ValueError,
-        NotImplementedError,
-        OSError,  # a read-only or full disk, a missing input: said plainly, no traceback
-        lerobot_io.OutputExistsError,
-        sim.SimError,
-    ) as err:
+    except RENDER_ERRORS as err:
         _fail(err)
     except rd.RenderError as err:
         console.print(f"[yellow]{err.report.summary()}[/yellow]", highlight=False)
@@ -524,7 +522,6 @@ def build(
     from vla4d_data.build import pipeline as pl  # lazy: fast CLI start
     from vla4d_data.build import plan as build_plan  # lazy: fast CLI start
     from vla4d_data.build.manifest import ManifestMismatch  # lazy: fast CLI start
-    from vla4d_data.render import lerobot_io  # lazy: fast CLI start
 
     if manifest_out is None and check_manifest is None:
         # Beside the output, never the checked-in manifests/dataset.json (only `make render` writes that
@@ -557,13 +554,7 @@ def build(
             console.print(pl.format_status(pl.status(cfg)), markup=False, highlight=False)
             return
         summary = pl.run(cfg)
-    except (
-        ValueError,
-        NotImplementedError,
-        OSError,  # a read-only or full disk, a missing input: said plainly, no traceback
-        lerobot_io.OutputExistsError,
-        sim.SimError,
-    ) as err:
+    except RENDER_ERRORS as err:
         _fail(err)
     except build_plan.BuildError as err:
         console.print(pl.format_summary(err.summary), markup=False, highlight=False)
