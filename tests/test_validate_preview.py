@@ -183,6 +183,24 @@ def test_cameras_that_disagree_with_the_recorded_model_are_caught(dataset, tmp_p
     assert "views' depth disagree" in msg and "fixed in the world" not in msg, msg
 
 
+def test_a_damaged_stretch_inside_a_video_is_found(dataset, tmp_path):
+    """Bytes overwritten in the middle of a video's packets (the file still demuxes, every packet still
+    there): decoding every frame finds it, naming the file, with no frame sample needed."""
+    import av
+
+    ds = _copy(dataset, tmp_path)
+    video = next((ds / "videos").glob("observation.images.agentview/*/*.mp4"))
+    with av.open(str(video)) as c:
+        packets = [(p.pos, p.size) for p in c.demux(c.streams.video[0]) if p.size and p.pos is not None]
+    pos, size = packets[len(packets) // 2]
+    with open(video, "r+b") as fh:  # one packet in the middle: garbage of its own length
+        fh.seek(pos + 8)
+        fh.write(bytes(range(256)) * (max(size - 16, 1) // 256 + 1))
+    msg = _messages(val.run(val.ValidateConfig(ds, sample_frames=0)))
+    assert "observation.images.agentview" in msg and ("decod" in msg), msg
+    assert val.run(val.ValidateConfig(ds, sample_frames=0, decode_all=False)) == []  # packets alone miss it
+
+
 def test_preview_writes_video_and_contact_sheet(dataset, tmp_path):
     import av
     from PIL import Image

@@ -251,6 +251,7 @@ def validate(
         Path | None, typer.Option(help="JSON of expected per-task episode/frame counts")
     ] = None,
     sample_frames: Annotated[int, typer.Option(help="Frames decoded per episode (0 = skip decoding)")] = 3,
+    decode_all: Annotated[bool, typer.Option(help="Decode every frame of every video once")] = True,
     held_tasks_only: Annotated[
         bool,
         typer.Option(
@@ -264,7 +265,8 @@ def validate(
 
     try:
         cfg = val.ValidateConfig(
-            dataset=dataset, manifest=manifest, sample_frames=sample_frames, held_tasks_only=held_tasks_only
+            dataset=dataset, manifest=manifest, sample_frames=sample_frames, held_tasks_only=held_tasks_only,
+            decode_all=decode_all,
         )
     except ValueError as err:  # bad options (negative --sample-frames, --held-tasks-only without --manifest)
         _fail(err)

@@ -32,6 +32,7 @@ from vla4d_data.build.manifest import content_hashes, read_manifest
 from vla4d_data.build.merge import COMPLETE_FILE
 from vla4d_data.inspect.consistency import Seen, check_cameras_against_models, check_chunk_table, collect
 from vla4d_data.inspect.preview import view_agreement
+from vla4d_data.inspect.videos import check_videos
 from vla4d_data.schema import CHUNK_DT, CHUNK_INDEX, CHUNK_START, CHUNK_TIME_LEFT
 from vla4d_data.sim import backproject
 
@@ -60,7 +61,10 @@ class ValidateConfig:
     dataset: Path  # root of a local LeRobot dataset
     manifest: Path | None = None  # optional counts to compare against
     held_tasks_only: bool = False
-    sample_frames: int = 3  # frames decoded per episode (first, ..., last); 0 = skip decoding
+    sample_frames: int = 3  # frames read per episode through LeRobot (first, ..., last) for content checks
+    # decode every frame of every video once, front to back: catches a damaged stretch anywhere, at less cost
+    # than the 3 sampled reads (11 s against 25 s for libero_spatial task 0's 5,610 frames x 4 videos)
+    decode_all: bool = True
     max_problems_per_check: int = 20  # keep the report readable when one error repeats on every frame
 
     def __post_init__(self) -> None:
@@ -223,54 +227,6 @@ def _check_chunks(df, rel: str, fps: float, rep: _Report) -> None:
                     f"frame {i} (chunk {idx[i]}): {got[i]:.4f} s, but the chunk's length / "
                     f"fps gives {want[i]:.4f} s ({len(bad)} frames wrong)",
                 )
-
-
-def _video_frame_counts(path: Path, ranges: list[tuple[int, float, float]], fps: float) -> dict[int, int]:
-    """Frames per episode in one video file, from demuxed packet timestamps (no decoding)."""
-    import av
-
-    with av.open(str(path)) as container:
-        stream = container.streams.video[0]
-        times = np.array(
-            sorted(float(p.pts * p.time_base) for p in container.demux(stream) if p.pts is not None)
-        )
-    half = 0.5 / fps
-    return {ep: int(((times >= a - half) & (times < b - half)).sum()) for ep, a, b in ranges}
-
-
-def _check_videos(root: Path, meta, rep: _Report) -> None:
-    eps = meta.episodes.to_pandas() if hasattr(meta.episodes, "to_pandas") else meta.episodes
-    for key in meta.video_keys:
-        groups: dict[Path, list] = {}
-        for _, row in eps.iterrows():
-            ep = int(row["episode_index"])
-            path = root / meta.video_path.format(
-                video_key=key,
-                chunk_index=int(row[f"videos/{key}/chunk_index"]),
-                file_index=int(row[f"videos/{key}/file_index"]),
-            )
-            groups.setdefault(path, []).append(
-                (
-                    ep,
-                    float(row[f"videos/{key}/from_timestamp"]),
-                    float(row[f"videos/{key}/to_timestamp"]),
-                    int(row["length"]),
-                )
-            )
-        for path, rows in groups.items():
-            rel = str(path.relative_to(root))
-            if not path.exists():
-                for ep, *_ in rows:
-                    rep.add(rel, ep, key, "video file is missing", "missing video")
-                continue
-            try:
-                counts = _video_frame_counts(path, [(e, a, b) for e, a, b, _ in rows], meta.fps)
-            except Exception as err:  # noqa: BLE001 - any demux failure is the finding
-                rep.add(rel, None, key, f"video cannot be read: {err}")
-                continue
-            for ep, _, _, length in rows:
-                if counts[ep] != length:
-                    rep.add(rel, ep, key, f"video has {counts[ep]} frames for the episode, expected {length}")
 
 
 def _check_decoded(root: Path, info: dict, cfg: ValidateConfig, broken: set[int], rep: _Report) -> None:
@@ -491,7 +447,7 @@ def run(cfg: ValidateConfig) -> list[Problem]:
         rep.add("meta/info.json", None, "total_frames", f"says {info.get('total_frames')}, data has {frames}")
     check_chunk_table(root, info["fps"], seen, rep)
     check_cameras_against_models(root, info, seen, rep)
-    _check_videos(root, meta, rep)
+    check_videos(root, meta, rep, cfg.decode_all)
     files_broken = any(
         p.message == "video file is missing" or "cannot be read" in p.message for p in rep.problems
     )
