@@ -201,6 +201,26 @@ def test_a_damaged_stretch_inside_a_video_is_found(dataset, tmp_path):
     assert val.run(val.ValidateConfig(ds, sample_frames=0, decode_all=False)) == []  # packets alone miss it
 
 
+def test_one_changed_video_packet_changes_its_episodes_content_hash(dataset, tmp_path):
+    """The manifest's content hash covers the videos: one byte changed in a packet of episode 1 (the last one
+    in the file) changes that episode's hash and no other."""
+    import av
+
+    from vla4d_data.build.manifest import episode_hashes
+
+    ds = _copy(dataset, tmp_path)
+    video = next((ds / "videos").glob("observation.depth.wrist/*/*.mp4"))
+    with av.open(str(video)) as c:
+        pos, size = [(p.pos, p.size) for p in c.demux(c.streams.video[0]) if p.size and p.pos is not None][-1]
+    with open(video, "r+b") as fh:
+        fh.seek(pos + size // 2)
+        byte = fh.read(1)
+        fh.seek(pos + size // 2)
+        fh.write(bytes([byte[0] ^ 0xFF]))
+    before, after = episode_hashes(dataset), episode_hashes(ds)
+    assert after[1] != before[1] and after[0] == before[0]
+
+
 def test_preview_writes_video_and_contact_sheet(dataset, tmp_path):
     import av
     from PIL import Image
