@@ -29,10 +29,11 @@ OLD_DEFAULT = ModelConfig(**LEGACY)  # the first model: clipped-mean points, no 
 CHOSEN = ModelConfig()
 
 
-def _train_rate(dataset: Path, model: ModelConfig, augment: int, steps: int, batch: int, work: Path) -> float:
+def _train_rate(dataset: Path, model: ModelConfig, augment: int, steps: int, batch: int, work: Path,
+                caches: Path) -> float:
     cfg = TrainConfig(dataset=dataset, out=work / "out", model=model, steps=steps, batch_size=batch,
                       augment_shift=augment, threads=1, save_every=0, progress=False,
-                      cache=work.parent / f"cache-{model.point_pool}")
+                      cache=caches / f"cache-{model.point_pool}")
     return float(train(cfg)["samples_per_s"])
 
 
@@ -46,6 +47,7 @@ def main() -> None:
     ap.add_argument("--suite", default="libero_spatial")
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--cache-dir", type=Path, default=None, help="keep the feature caches here (reused)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     runs = {"old_default": (OLD_DEFAULT, 0), "chosen": (CHOSEN, 4)}
@@ -54,7 +56,8 @@ def main() -> None:
         for r in range(args.rounds):
             for name, (model, augment) in runs.items():
                 work = Path(tmp) / f"{name}-{r}"
-                rate = _train_rate(args.dataset, model, augment, args.steps, args.batch_size, work)
+                caches = args.cache_dir or Path(tmp)
+                rate = _train_rate(args.dataset, model, augment, args.steps, args.batch_size, work, caches)
                 rates[name].append(rate)
                 print(f"round {r}: {name} {rates[name][-1]:.1f} samples/s", flush=True)
     med = {k: statistics.median(v) for k, v in rates.items()}
