@@ -20,6 +20,7 @@ import pyarrow.parquet as pq
 
 from annotate.chunking.inputs import ACTION_DIM
 from annotate.chunking.labels import chunk_actions, labels_from_starts, validate_partition
+from vla4d_data.render.lerobot_io import within
 from vla4d_data.schema import (
     ACTION,
     ANNOTATION_FILE,
@@ -280,7 +281,7 @@ def check_output(out: Path, src: Path, overwrite: bool) -> Path:
     input."""
     out = Path(out).expanduser().resolve()
     src = Path(src).resolve()
-    if out == src or out in src.parents or src in out.parents:
+    if within(out, src) or within(src, out):
         raise ValueError(f"output {out} must be outside the input dataset {src} (and not contain it)")
     if out.exists() and not overwrite:
         raise FileExistsError(f"output folder {out} exists; pass --overwrite to replace it")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 from typing import Annotated
@@ -386,16 +385,13 @@ def pull(
 def _render_options(
     camera, height, width, fps, replay, drop_noops, max_state_error, depth, reflection
 ) -> dict:
-    """The options `render` and `build` share, checked by RenderOptions (one definition for both commands), as
-    RenderConfig / BuildConfig keyword arguments."""
-    from vla4d_data.render.config import RenderOptions  # lazy: fast CLI start
-
-    opts = RenderOptions(
-        cameras=tuple(camera) if camera else sim.DEFAULT_CAMERAS, height=height, width=width, fps=fps,
-        replay=replay, drop_noops=drop_noops, max_state_error=max_state_error, depth=depth,
-        reflection=reflection,
-    )
-    return dataclasses.asdict(opts)
+    """The RenderOptions fields `render` and `build` share, as RenderConfig / BuildConfig keyword arguments
+    (both check them once, in RenderOptions)."""
+    return {
+        "cameras": tuple(camera) if camera else sim.DEFAULT_CAMERAS, "height": height, "width": width,
+        "fps": fps, "replay": replay, "drop_noops": drop_noops, "max_state_error": max_state_error,
+        "depth": depth, "reflection": reflection,
+    }
 
 
 @app.command()

@@ -23,7 +23,8 @@ class _Report(Protocol):  # validate's problem list
     ) -> None: ...
 
 
-def _stack(col) -> np.ndarray:
+def stack_rows(col) -> np.ndarray:
+    """A column of per-row vectors as one (rows, n) float64 array."""
     return np.stack([np.asarray(v, dtype=np.float64) for v in col])
 
 
@@ -48,9 +49,9 @@ def collect(df, info: dict, seen: Seen) -> None:
             seen.starts.setdefault(ep, []).extend(int(x) for x in starts)
         for cam in C.camera_names(info["features"]):
             if C.intrinsics_key(cam) in g:
-                seen.K0.setdefault((ep, cam), _stack(g[C.intrinsics_key(cam)])[0].reshape(3, 3))
+                seen.K0.setdefault((ep, cam), stack_rows(g[C.intrinsics_key(cam)])[0].reshape(3, 3))
             if C.extrinsics_key(cam) in g:
-                T = _stack(g[C.extrinsics_key(cam)]).astype(np.float64)
+                T = stack_rows(g[C.extrinsics_key(cam)]).astype(np.float64)
                 drift = float(np.abs(T - T[0]).max()) if len(T) else 0.0
                 seen.pose_drift[(ep, cam)] = max(seen.pose_drift.get((ep, cam), 0.0), drift)
 

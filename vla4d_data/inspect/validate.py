@@ -30,7 +30,13 @@ import numpy as np
 from vla4d_data import schema as C
 from vla4d_data.build.manifest import content_hashes, read_manifest
 from vla4d_data.build.merge import COMPLETE_FILE
-from vla4d_data.inspect.consistency import Seen, check_cameras_against_models, check_chunk_table, collect
+from vla4d_data.inspect.consistency import (
+    Seen,
+    check_cameras_against_models,
+    check_chunk_table,
+    collect,
+    stack_rows,
+)
 from vla4d_data.inspect.preview import view_agreement
 from vla4d_data.inspect.videos import check_videos
 from vla4d_data.schema import CHUNK_DT, CHUNK_INDEX, CHUNK_START, CHUNK_TIME_LEFT
@@ -129,10 +135,6 @@ def _check_schema(info: dict, rep: _Report) -> None:
         rep.add("meta/info.json", None, "fps", f"invalid fps {info.get('fps')}")
 
 
-def _stack(col) -> np.ndarray:
-    return np.stack([np.asarray(v, dtype=np.float64) for v in col])
-
-
 def _check_frames(df, rel: str, info: dict, rep: _Report) -> None:
     feats, fps = info["features"], info["fps"]
     ep = df["episode_index"].to_numpy()
@@ -148,7 +150,7 @@ def _check_frames(df, rel: str, info: dict, rep: _Report) -> None:
             "timestamp",
         )
     if C.ACTION in df:
-        a = _stack(df[C.ACTION])
+        a = stack_rows(df[C.ACTION])
         for i in np.flatnonzero(~np.isfinite(a).all(1) | (np.abs(a) > 1 + 1e-6).any(1)):
             rep.add(
                 rel,
@@ -158,7 +160,7 @@ def _check_frames(df, rel: str, info: dict, rep: _Report) -> None:
                 "action",
             )
     if C.OBS_STATE in df:
-        q = _stack(df[C.OBS_STATE])[:, 3:7]
+        q = stack_rows(df[C.OBS_STATE])[:, 3:7]
         for i in np.flatnonzero(np.abs(np.linalg.norm(q, axis=1) - 1) > 1e-3):
             rep.add(
                 rel,
@@ -170,7 +172,7 @@ def _check_frames(df, rel: str, info: dict, rep: _Report) -> None:
     for cam in C.camera_names(feats):
         h, w = feats[C.image_key(cam)]["shape"][:2]
         if C.intrinsics_key(cam) in df:
-            K = _stack(df[C.intrinsics_key(cam)]).reshape(-1, 3, 3)
+            K = stack_rows(df[C.intrinsics_key(cam)]).reshape(-1, 3, 3)
             ok = (np.abs(K[:, 0, 2] - w / 2) < 1e-3) & (np.abs(K[:, 1, 2] - h / 2) < 1e-3) & (K[:, 0, 0] > 0)
             ok &= np.abs(K[:, 0, 0] - K[:, 1, 1]) < 1e-3
             ok &= np.all(np.abs(K[:, 2] - [0, 0, 1]) < 1e-9, axis=1) & (np.abs(K[:, 0, 1]) < 1e-9)
@@ -183,7 +185,7 @@ def _check_frames(df, rel: str, info: dict, rep: _Report) -> None:
                     "K",
                 )
         if C.extrinsics_key(cam) in df:
-            T = _stack(df[C.extrinsics_key(cam)]).reshape(-1, 4, 4)
+            T = stack_rows(df[C.extrinsics_key(cam)]).reshape(-1, 4, 4)
             R = T[:, :3, :3]
             err = np.abs(R @ R.transpose(0, 2, 1) - np.eye(3)).max(axis=(1, 2))
             ok = (err < 1e-4) & (np.abs(np.linalg.det(R) - 1) < 1e-4)
