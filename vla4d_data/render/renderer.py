@@ -288,6 +288,7 @@ def _provenance(cfg: RenderConfig, path: Path, demo: Demo, ep: RenderedEpisode, 
         "num_noops": ep.num_noops,
         "image_convention": C.IMAGE_CONVENTION,
         "depth_sample_offset": list(sim.DEPTH_SAMPLE_OFFSET),
+        "visual_states": sim.VISUAL_STATE_RULE,  # each frame's site visibility set from its own state
         C.EP_VERSIONS: versions,
         C.EP_RENDER_CONFIG: cfg.to_dict(),
     }

@@ -337,6 +337,11 @@ class Proprio:
         return np.concatenate([self.eef_pos, self.eef_quat, self.gripper_qpos])
 
 
+# What a restored state's frame shows (recorded in every rendered episode's provenance): LIBERO's own restore
+# rule, applied after every set_state.
+VISUAL_STATE_RULE = "libero_post_process_after_set_state"
+
+
 @dataclass(frozen=True)
 class SimConfig:
     """How to build a :class:`LiberoSim`."""
@@ -417,12 +422,25 @@ class LiberoSim:
         return np.asarray(self._sim.get_state().flatten(), dtype=np.float64)
 
     def set_state(self, state: np.ndarray) -> None:
-        """Restores a flattened state exactly (and recomputes derived quantities with ``mj_forward``)."""
+        """Restores a flattened state exactly, as LIBERO's own restore does (``regenerate_obs_from_state``):
+        ``mj_forward`` for the derived quantities, then the scene's visual object states (see
+        :data:`VISUAL_STATE_RULE`), so a frame rendered next shows what LIBERO shows for this state."""
         state = np.asarray(state, dtype=np.float64)
         if state.shape != (self.state_dim,):
             raise ValueError(f"{self.task.name}: state has shape {state.shape}, expected ({self.state_dim},)")
         self._sim.set_state_from_flattened(state)
         self._sim.forward()
+        self._update_visual_states()
+
+    def _update_visual_states(self) -> None:
+        # LIBERO keeps what a scene shows of its object states in the model, not in the MuJoCo state: e.g.
+        # the flat stove's burner flame is the alpha of a site in `model.site_rgba`, set by every scene
+        # class's `_post_process()` (`set_visualization` over each object's `vis_site_names`) from the
+        # objects' joints. robosuite runs it after each env.step; LIBERO's restore runs check_success() then
+        # _post_process(). Doing the same here, after every restore, covers every scene class and every
+        # visual-change object LIBERO defines, not only the stove. Physics is untouched (rgba only).
+        self._env.check_success()
+        self._env._post_process()
 
     def set_init_state(self, index: int) -> np.ndarray:
         """Restores benchmark init state ``index`` (LIBERO's ``set_init_state``) and returns it."""
