@@ -145,8 +145,12 @@ def test_proprio_has_one_sign_per_rotation_and_is_standardised_on_training_frame
     state[n:, 0] = 100.0
     command = np.zeros((2 * n, 7), np.float32)
     command[n:, 0] = 50.0
-    for name, arr in {"episode": episode, "state": state, "command": command,
-                      "time_left": np.full(2 * n, 0.1, np.float32)}.items():
+    for name, arr in {
+        "episode": episode,
+        "state": state,
+        "command": command,
+        "time_left": np.full(2 * n, 0.1, np.float32),
+    }.items():
         np.save(tmp_path / f"{name}.npy", arr)
     (tmp_path / "meta.json").write_text(json.dumps({"tasks": ["pick the bowl"], "task_indices": [0]}))
     _, norm = training_stats(tmp_path, ModelConfig(), episodes=[0])
@@ -180,8 +184,13 @@ def test_fusion_identity_lets_a_token_find_its_own_point():
         seen = {}
         model.fusion.register_forward_hook(lambda m, inp, out, seen=seen: seen.update(fv=inp[0], out=out))
         g2 = model.cfg.grid**2
-        model(torch.zeros(1, 1, 2, 3, 64, 64, dtype=torch.uint8), torch.ones(1, 1, 2, g2, 3),
-              torch.zeros(1, 1), torch.zeros(1, 9), torch.tensor([[2, 3]]))
+        model(
+            torch.zeros(1, 1, 2, 3, 64, 64, dtype=torch.uint8),
+            torch.ones(1, 1, 2, g2, 3),
+            torch.zeros(1, 1),
+            torch.zeros(1, 9),
+            torch.tensor([[2, 3]]),
+        )
         added[ident] = (seen["out"] - seen["fv"])[0]  # (tokens, width)
     assert torch.allclose(added[False], added[False][:1].expand_as(added[False]), atol=1e-6)
     assert (added[True] - added[True][:1]).abs().max() > 1e-3
@@ -231,6 +240,8 @@ def test_normalizer_and_vocab_round_trip():
     dt = rng.uniform(0.05, 1.0, 50)
     norm = Normalizer.fit(cmd, dt)
     back_cmd, back_dt = norm.decode(norm.encode(cmd, dt))
+    assert back_cmd.shape == (50, 1, 7)
+    back_cmd = back_cmd[:, 0]
     assert np.allclose(back_cmd[:, :6], np.clip(cmd[:, :6], -1, 1), atol=1e-5) and np.array_equal(
         back_cmd[:, 6], cmd[:, 6]
     )
@@ -628,7 +639,7 @@ class _ProtocolEnv:
     """A stand-in for LiberoSim that records the calls of the evaluation loop and succeeds at a given step."""
 
     def __init__(self, succeed_at: int | None) -> None:
-        self.succeed_at, self.calls, self.policy_steps = succeed_at, [], 0
+        self.succeed_at, self.calls, self.policy_steps, self.executed = succeed_at, [], 0, []
 
     def reset(self):
         self.calls.append("reset")
@@ -644,6 +655,7 @@ class _ProtocolEnv:
         self.calls.append("noop" if noop and self.policy_steps == 0 and "act" not in self.calls else "step")
         if self.calls[-1] == "step":
             self.policy_steps += 1
+            self.executed.append(np.asarray(action))
 
     def check_success(self):
         return self.succeed_at is not None and self.policy_steps >= self.succeed_at
@@ -658,11 +670,11 @@ class _ProtocolEnv:
 
 
 class _ProtocolPolicy:
-    def __init__(self, env, dts, use_dt=True):
+    def __init__(self, env, dts, use_dt=True, horizon=1):
         from types import SimpleNamespace
 
         self.env, self.dts, self.cfg = env, list(dts), SimpleNamespace(history=1, use_dt=use_dt)
-        self.holds = []
+        self.horizon, self.calls = horizon, 0
 
     def reset(self):
         pass
@@ -672,7 +684,10 @@ class _ProtocolPolicy:
 
     def act(self, state, text):
         self.env.calls.append("act")
-        return np.full(7, 0.1), self.dts.pop(0) if len(self.dts) > 1 else self.dts[0]
+        self.calls += 1  # command k of call c: [c, k, 0, ...]: the loop's execution order is visible
+        cmds = np.zeros((self.horizon, 7))
+        cmds[:, 0], cmds[:, 1] = self.calls, np.arange(self.horizon)
+        return cmds, self.dts.pop(0) if len(self.dts) > 1 else self.dts[0]
 
 
 def test_the_evaluation_protocol_settles_holds_and_times_as_libero_does():
@@ -697,3 +712,65 @@ def test_the_evaluation_protocol_settles_holds_and_times_as_libero_does():
     env = _ProtocolEnv(succeed_at=None)
     ep = run_episode(env, _ProtocolPolicy(env, dts=[0.5], use_dt=False), task, init=0, limit=30, max_hold=20)
     assert ep.steps == 30 and ep.queries == 30  # without dt every command lasts one control step
+
+
+def test_an_action_chunk_runs_its_commands_in_order_for_dt_at_most_the_chunk():
+    from types import SimpleNamespace
+
+    from vla4d_model.evaluate import plan_hold, run_episode
+
+    task = SimpleNamespace(index=0, language="x")
+    env = _ProtocolEnv(succeed_at=None)
+    policy = _ProtocolPolicy(env, dts=[0.1, 5.0, 0.0], horizon=4)  # 2 steps, 4 (the chunk, not 20), 1 each
+    ep = run_episode(env, policy, task, init=0, limit=10, max_hold=20)
+    order = [(int(a[0]), int(a[1])) for a in env.executed]
+    assert order == [(1, 0), (1, 1), (2, 0), (2, 1), (2, 2), (2, 3), (3, 0), (4, 0), (5, 0), (6, 0)]
+    assert ep.steps == 10 and ep.queries == 6
+    env = _ProtocolEnv(succeed_at=None)  # without dt: the whole chunk, then observe again
+    run_episode(env, _ProtocolPolicy(env, dts=[0.0], use_dt=False, horizon=3), task, 0, limit=6, max_hold=20)
+    assert [(int(a[0]), int(a[1])) for a in env.executed] == [(1, 0), (1, 1), (1, 2), (2, 0), (2, 1), (2, 2)]
+    assert (
+        plan_hold(0.5, 1, 20, True) == 10
+        and plan_hold(0.5, 8, 20, True) == 8
+        and plan_hold(0.5, 8, 5, True) == 5
+    )
+
+
+def test_action_chunk_targets_are_the_next_commands_masked_past_the_episode_end(tmp_path):
+    from vla4d_model.data import Samples, Vocab
+
+    # A two-episode cache of 5 + 3 frames whose recorded commands count the rows.
+    n = 8
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    action = np.zeros((n, 7), np.float32)
+    action[:, 0], action[:, 6] = np.arange(n), np.where(np.arange(n) % 2, 1.0, -1.0)
+    arrays = {
+        "images": np.zeros((n, 1, 3, 16, 16), np.uint8),
+        "points": np.zeros((n, 1, 1, 3), np.float32),
+        "state": np.zeros((n, 9), np.float32),
+        "timestamp": np.zeros(n, np.float32),
+        "episode": np.array([0] * 5 + [1] * 3),
+        "task": np.zeros(n, np.int64),
+        "action": action,
+        "command": action,
+        "time_left": np.full(n, 0.2, np.float32),
+        "chunk_dt": np.full(n, 0.4, np.float32),
+    }
+    for k, v in arrays.items():
+        np.save(cache / f"{k}.npy", v)
+    (cache / "meta.json").write_text(json.dumps({"tasks": ["x"], "task_indices": [0]}))
+    cfg = ModelConfig(cameras=("agentview",), image_size=16, patch=16, action_horizon=3)
+    norm = Normalizer((0.0,) * 6, (1.0,) * 6, 0.1)
+    data = Samples(cache, cfg, Vocab(("x",)), norm)
+    item = data[3]  # rows 3, 4 of episode 0, then padding (row 4 repeated, masked)
+    seq = item["target"][:-1].reshape(3, 7)
+    assert seq[:, 0].tolist() == [3.0, 4.0, 4.0] and item["mask"].tolist() == [1.0, 1.0, 0.0]
+    assert seq[:, 6].tolist() == [1.0, -1.0, -1.0] and float(item["target"][-1]) == pytest.approx(2.0)
+    assert data[5]["target"][:-1].reshape(3, 7)[:, 0].tolist() == [5.0, 6.0, 7.0]  # episode 1: its own rows
+    # The loss leaves the padded step out: a wrong prediction there costs nothing.
+    pred = item["target"].clone()[None]
+    pred[0, 14] += 5.0  # step 2's dx
+    assert float(action_loss(pred, item["target"][None], mask=item["mask"][None])["total"]) == 0.0
+    assert float(action_loss(pred, item["target"][None])["total"]) > 0.0
+    assert VLA4D(cfg, 3).head[-1].out_features == 3 * 7 + 1

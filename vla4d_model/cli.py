@@ -61,6 +61,9 @@ def train(
     fusion_identity: Annotated[bool, typer.Option(help="Fusion keys/values carry patch identity")] = True,
     proprio_norm: Annotated[bool, typer.Option(help="Standardise proprioception")] = True,
     augment_shift: Annotated[int, typer.Option(help="Random image shift, pixels (0: none)")] = 4,
+    action_horizon: Annotated[
+        int, typer.Option(help="Commands per policy call (1: the chunk's command held for dt; H>1: chunk)")
+    ] = 1,
 ) -> None:
     """Train on a chunked dataset; writes model.safetensors, policy.json, train_log.json and loss.png.
 
@@ -86,6 +89,7 @@ def train(
             proprio=proprio,
             use_dt=use_dt,
             dt_label=dt_label,
+            action_horizon=action_horizon,
         )
         summary = run(
             TrainConfig(

@@ -18,7 +18,8 @@ PointPool = Literal["workspace_mean", "clip_mean"]
 # Values of fields added after the first model, for a policy.json written before them (its behaviour).
 LEGACY = {"point_pool": "clip_mean", "fusion_identity": False, "proprio_norm": False}
 # The executed action: each predicted command is an OSC_POSE delta per control step of the dataset's fps,
-# held for the predicted dt (rounded to control steps); recorded in policy.json, checked by evaluation.
+# held for the predicted dt (rounded to control steps; with an action horizon > 1, the predicted commands
+# are executed in order for dt); recorded in policy.json, checked by evaluation.
 ACTION_CONVENTION = "osc_pose_delta_per_step_held_for_dt"
 FUSIONS: tuple[str, ...] = ("attention", "concat", "weight", "none")
 
@@ -50,6 +51,10 @@ class ModelConfig:
     fusion_identity: bool = True  # fusion keys/values carry each token's view and patch embedding, so a token
     # can find its own point by position, not only by appearance
     proprio_norm: bool = True  # proprioception standardised with the training frames' mean and std
+    # Commands predicted per policy call. 1: the frame's chunk command (the chunk's mean delta), held for dt
+    # (the paper's action). H > 1: the next H per-step commands (an action chunk, as ACT / OpenVLA-OFT),
+    # executed in order for dt (at most H steps), then the policy observes again.
+    action_horizon: int = 1
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "cameras", tuple(self.cameras))
@@ -71,6 +76,8 @@ class ModelConfig:
             raise ValueError(f"dt_label must be 'time_left' or 'dt', got {self.dt_label!r}")
         if self.point_pool not in ("workspace_mean", "clip_mean"):
             raise ValueError(f"point_pool must be 'workspace_mean' or 'clip_mean', got {self.point_pool!r}")
+        if self.action_horizon < 1:
+            raise ValueError(f"action_horizon must be >= 1, got {self.action_horizon}")
         if self.history < 1 or self.history_stride < 1:
             raise ValueError(
                 f"history and history_stride must be >= 1, got {self.history}, {self.history_stride}"
@@ -80,6 +87,11 @@ class ModelConfig:
     def grid(self) -> int:
         """Patches per image side."""
         return self.image_size // self.patch
+
+    @property
+    def out_dim(self) -> int:
+        """Network outputs: per predicted step [dx(3), dtheta(3), grip], then dt."""
+        return 7 * self.action_horizon + 1
 
     @property
     def uses_4d(self) -> bool:

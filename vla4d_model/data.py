@@ -19,6 +19,8 @@ Targets per frame (VLA-4D's A = [dx, dtheta, grip, dt]): the spatial part and gr
 (``annotate.chunking.labels.chunk_actions``: the mean recorded delta over the chunk, the chunk's gripper
 command), which held for the chunk's duration reproduces the chunk's motion; dt is the time left in the chunk
 (``chunk.time_left``, the default) or the chunk's whole duration (``chunk.dt``, ``ModelConfig.dt_label``).
+With ``ModelConfig.action_horizon`` H > 1 the spatial part and gripper are instead the frame's and the next
+H - 1 frames' recorded commands (an action chunk; steps past the episode's end are masked out of the loss).
 """
 
 from __future__ import annotations
@@ -40,9 +42,11 @@ from vla4d_data.render.lerobot_io import dataset_fingerprint, read_episode, writ
 from vla4d_model.config import ModelConfig
 from vla4d_model.features import proprio_features, view_inputs
 
-CACHE_VERSION = 2  # 2: the dataset fingerprint covers the videos
+CACHE_VERSION = 3  # 2: the dataset fingerprint covers the videos; 3: per-frame actions kept (action chunks)
 PROGRESS_EVERY = 1000  # frames between two resumable points of a cache build
-ARRAYS = ("images", "points", "state", "timestamp", "episode", "task", "command", "time_left", "chunk_dt")
+ARRAYS = (
+    "images", "points", "state", "timestamp", "episode", "task", "action", "command", "time_left", "chunk_dt"
+)
 
 
 class DatasetError(ValueError):
@@ -257,8 +261,7 @@ def build_cache(
         a.flush()
     n_episodes = int(np.unique(small["episode"]).size)
     arr.clear()  # closes the memory maps
-    for name in ("action", "start"):  # only needed to build the commands
-        (partial / f"{name}.npy").unlink()
+    (partial / "start.npy").unlink()  # only needed to build the commands
     progress_file.unlink(missing_ok=True)
     meta = {
         "key": key,
@@ -335,23 +338,30 @@ class Normalizer:
     def encode_state(self, state: np.ndarray) -> np.ndarray:
         """(..., 9) proprioception as the network sees it: standardised when fitted with states, else raw."""
         if self.state_mean is None:
-            return np.asarray(state, np.float32)
+            return np.array(state, np.float32)  # a copy: the cache is memory-mapped read-only
         z = (proprio_features(state) - np.array(self.state_mean)) / np.array(self.state_std)
         return z.astype(np.float32)
 
-    def encode(self, command: np.ndarray, dt: np.ndarray) -> np.ndarray:
-        out = np.zeros((command.shape[0], 8), np.float32)
-        out[:, :6] = (command[:, :6] - np.array(self.mean)) / np.array(self.std)
-        out[:, 6] = command[:, 6]
-        out[:, 7] = dt / self.dt_scale
+    def encode_commands(self, command: np.ndarray) -> np.ndarray:
+        """(..., 7) commands -> (..., 7) normalised: spatial standardised, gripper as it is (+-1)."""
+        out = np.array(command, np.float32, copy=True)
+        out[..., :6] = (command[..., :6] - np.array(self.mean)) / np.array(self.std)
         return out
 
+    def encode(self, command: np.ndarray, dt: np.ndarray) -> np.ndarray:
+        """(B, 7) commands, or (B, H, 7) command sequences, and (B,) dt -> (B, 7 H + 1) targets."""
+        seq = command if command.ndim == 3 else command[:, None]
+        flat = self.encode_commands(seq).reshape(seq.shape[0], -1)
+        return np.concatenate([flat, (dt / self.dt_scale)[:, None]], axis=1).astype(np.float32)
+
     def decode(self, pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(B, 8) model outputs -> (commands (B, 7) in the action convention, dt (B,) seconds)."""
-        cmd = np.zeros((pred.shape[0], 7), np.float64)
-        cmd[:, :6] = pred[:, :6] * np.array(self.std) + np.array(self.mean)
-        cmd[:, 6] = np.where(pred[:, 6] >= 0, 1.0, -1.0)
-        return np.clip(cmd, -1.0, 1.0), np.asarray(pred[:, 7], np.float64) * self.dt_scale
+        """(B, 7 H + 1) model outputs -> (commands (B, H, 7) in the action convention, dt (B,) seconds)."""
+        b, h = pred.shape[0], (pred.shape[1] - 1) // 7
+        seq = np.asarray(pred[:, :-1], np.float64).reshape(b, h, 7)
+        cmd = np.zeros((b, h, 7), np.float64)
+        cmd[..., :6] = seq[..., :6] * np.array(self.std) + np.array(self.mean)
+        cmd[..., 6] = np.where(seq[..., 6] >= 0, 1.0, -1.0)
+        return np.clip(cmd, -1.0, 1.0), np.asarray(pred[:, -1], np.float64) * self.dt_scale
 
     def to_dict(self) -> dict[str, Any]:
         out = {"mean": list(self.mean), "std": list(self.std), "dt_scale": self.dt_scale}
@@ -388,8 +398,13 @@ class Samples(torch.utils.data.Dataset):
         self.rows = np.arange(ep.size) if episodes is None else np.flatnonzero(np.isin(ep, episodes))
         bounds = np.concatenate([[0], np.flatnonzero(np.diff(ep)) + 1])  # first row of each episode
         self.first = bounds[np.searchsorted(bounds, np.arange(ep.size), side="right") - 1]  # per row
-        dt = np.asarray(self.a["time_left" if cfg.dt_label == "time_left" else "chunk_dt"])
-        self.targets = norm.encode(np.asarray(self.a["command"]), dt)
+        self.dt = np.asarray(self.a["time_left" if cfg.dt_label == "time_left" else "chunk_dt"])
+        if cfg.action_horizon == 1:
+            self.targets = norm.encode(np.asarray(self.a["command"]), self.dt)
+        else:  # per frame: its and the next H - 1 frames' commands, normalised once here
+            self.commands = norm.encode_commands(np.asarray(self.a["action"]))
+            last = np.concatenate([bounds[1:] - 1, [ep.size - 1]])  # last row of each episode
+            self.last = last[np.searchsorted(bounds, np.arange(ep.size), side="right") - 1]
         self.states = norm.encode_state(np.asarray(self.a["state"]))
         tasks = dict(zip(self.meta["task_indices"], self.meta["tasks"], strict=True))
         self.words = {t: vocab.encode(text, cfg.max_words) for t, text in tasks.items()}
@@ -410,7 +425,21 @@ class Samples(torch.utils.data.Dataset):
             "times": torch.from_numpy(np.array(self.a["timestamp"][h])),
             "state": torch.from_numpy(self.states[row]),
             "words": torch.from_numpy(self.words[int(self.a["task"][row])]),
-            "target": torch.from_numpy(self.targets[row]),
+            **self.target(row),
+        }
+
+    def target(self, row: int) -> dict[str, torch.Tensor]:
+        """``target`` (7 H + 1,) normalised and ``mask`` (H,): which of the H steps lie in the episode."""
+        h = self.cfg.action_horizon
+        if h == 1:
+            return {"target": torch.from_numpy(self.targets[row]), "mask": torch.ones(1)}
+        steps = row + np.arange(h)
+        mask = steps <= self.last[row]
+        seq = self.commands[np.minimum(steps, self.last[row])].reshape(-1)
+        dt = np.float32(self.dt[row] / self.norm.dt_scale)
+        return {
+            "target": torch.from_numpy(np.concatenate([seq, [dt]]).astype(np.float32)),
+            "mask": torch.from_numpy(mask.astype(np.float32)),
         }
 
 
@@ -424,4 +453,5 @@ def training_stats(
     rows = slice(None) if episodes is None else np.isin(np.load(cache / "episode.npy"), episodes)
     dt = np.load(cache / ("time_left.npy" if cfg.dt_label == "time_left" else "chunk_dt.npy"))[rows]
     state = np.load(cache / "state.npy")[rows] if cfg.proprio_norm else None
-    return Vocab.build(meta["tasks"]), Normalizer.fit(np.load(cache / "command.npy")[rows], dt, state)
+    commands = np.load(cache / ("command.npy" if cfg.action_horizon == 1 else "action.npy"))[rows]
+    return Vocab.build(meta["tasks"]), Normalizer.fit(commands, dt, state)

@@ -8,8 +8,10 @@ step to success.
 
 The policy is asked for an action, holds its command for the predicted duration dt (rounded to control
 steps, at least one, at most ``max_hold`` steps; one step when the model has no dt), checking success after
-every step, then observes again. Rendering happens only when the policy observes (every step for a model
-with frame history, and for episodes recorded as video), at the training dataset's resolution.
+every step, then observes again. A policy with an action horizon H > 1 executes its H predicted commands in
+order for dt (at most H steps; all H when it has no dt): see :func:`plan_hold`. Rendering happens only when
+the policy observes (every step for a model with frame history, and for episodes recorded as video), at the
+training dataset's resolution.
 
 With ``out``, every finished episode is appended to ``episodes.jsonl`` at once, so a long evaluation that is
 killed resumes where it stopped (episodes are deterministic: a resumed run reports what an uninterrupted one
@@ -91,6 +93,16 @@ def _video_frame(frames: dict[str, sim.CameraFrame], caption: str) -> np.ndarray
     return np.concatenate([img, bar], axis=0)
 
 
+def plan_hold(dt: float, horizon: int, max_hold: int, use_dt: bool) -> int:
+    """Control steps one policy call runs: dt rounded to steps, at least 1 and at most ``max_hold`` (and, for
+    an action chunk of ``horizon`` > 1 commands, at most the chunk). Without dt: one step, or the whole
+    chunk."""
+    if not use_dt:
+        return 1 if horizon == 1 else min(horizon, max_hold)
+    cap = max_hold if horizon == 1 else min(horizon, max_hold)
+    return int(np.clip(round(dt * FPS), 1, cap))
+
+
 def run_episode(
     env: sim.LiberoSim,
     policy: Policy,
@@ -148,11 +160,11 @@ def run_episode(
         if observed_at != steps:
             timed("inference", policy.observe, now if now is not None else look(""), steps / FPS)
             observed_at = steps
-        cmd, dt = timed("inference", policy.act, env.proprio().state().astype(np.float32), task.language)
+        cmds, dt = timed("inference", policy.act, env.proprio().state().astype(np.float32), task.language)
         queries += 1
-        hold = int(np.clip(round(dt * FPS), 1, max_hold)) if policy.cfg.use_dt else 1
+        hold = plan_hold(dt, len(cmds), max_hold, policy.cfg.use_dt)
         for k in range(min(hold, limit - steps)):
-            success = timed("physics", step, cmd)
+            success = timed("physics", step, cmds[min(k, len(cmds) - 1)])
             steps += 1
             now = None
             if video is not None:

@@ -10,7 +10,8 @@ The pieces follow the paper (``docs/methods.md``), scaled down to train on a CPU
   (:class:`Fusion`; concatenation and weighting as the paper's alternatives);
 * a transformer encoder in place of the 7B language model, with the instruction as word tokens (a vocabulary
   of the training tasks' words instead of a pretrained tokenizer: nothing is downloaded);
-* an MLP head on a learned action query token; L1 on each of dx, dtheta, grip, dt (:func:`action_loss`).
+* an MLP head on a learned action query token; L1 on each of dx, dtheta, grip, dt (:func:`action_loss`);
+  with ``action_horizon`` H > 1 the head predicts the next H commands and dt (an action chunk).
 
 The visual encoder is a small convolutional patchifier trained from scratch (the paper uses Qwen2.5-VL's).
 """
@@ -25,7 +26,6 @@ from torch import nn
 from vla4d_model.config import ModelConfig
 
 SPATIAL_DIM = 6  # dx dy dz droll dpitch dyaw
-OUT_DIM = SPATIAL_DIM + 2  # + grip + dt
 
 
 class FourierFeatures(nn.Module):
@@ -116,7 +116,8 @@ class VLA4D(nn.Module):
     * ``state`` (B, 9) proprioception (eef position, quaternion, gripper) in the dataset's convention;
     * ``words`` (B, L) int64 word ids (0 = padding).
 
-    Output (B, 8): normalised [dx(3), dtheta(3), grip, dt] (see :class:`vla4d_model.policy.Normalizer`).
+    Output (B, 7 H + 1): normalised [dx(3), dtheta(3), grip] for each of the H = ``action_horizon`` predicted
+    steps, then dt (see :class:`vla4d_model.data.Normalizer`); H = 1: [dx, dtheta, grip, dt].
     """
 
     def __init__(self, cfg: ModelConfig, vocab_size: int) -> None:
@@ -144,7 +145,7 @@ class VLA4D(nn.Module):
         )
         self.transformer = nn.TransformerEncoder(layer, cfg.layers, enable_nested_tensor=False)
         self.norm = nn.LayerNorm(w)
-        self.head = nn.Sequential(nn.Linear(w, w), nn.GELU(), nn.Linear(w, OUT_DIM))
+        self.head = nn.Sequential(nn.Linear(w, w), nn.GELU(), nn.Linear(w, cfg.out_dim))
         for p in (self.patch_pos, self.frame_pos, self.word_pos, self.query, self.type_emb):
             nn.init.normal_(p, std=0.02)
 
@@ -181,16 +182,31 @@ class VLA4D(nn.Module):
         return self.head(self.norm(x[:, -1]))
 
 
-def action_loss(pred: torch.Tensor, target: torch.Tensor, use_dt: bool = True) -> dict[str, torch.Tensor]:
-    """L1 on each of dx, dtheta, grip and (with ``use_dt``) dt, on normalised values; ``total`` is their
-    sum."""
+def action_loss(
+    pred: torch.Tensor, target: torch.Tensor, use_dt: bool = True, mask: torch.Tensor | None = None
+) -> dict[str, torch.Tensor]:
+    """L1 on each of dx, dtheta, grip and (with ``use_dt``) dt, on normalised values; ``total`` is their sum.
+
+    ``pred`` and ``target`` are (B, 7 H + 1) (see :class:`VLA4D`); ``mask`` (B, H) marks the predicted steps
+    that exist (an action chunk running past its episode's end is padded, and the padding is not learned).
+    """
+    b = pred.shape[0]
+    h = (pred.shape[1] - 1) // 7
+    p, t = pred[:, :-1].reshape(b, h, 7), target[:, :-1].reshape(b, h, 7)
+    w = torch.ones(b, h, dtype=pred.dtype) if mask is None else mask.to(pred.dtype)
+    n = w.sum().clamp(min=1.0)
+    err = (p - t).abs()
+
+    def masked(e: torch.Tensor) -> torch.Tensor:
+        return (e * w).sum() / n
+
     parts = {
-        "dx": (pred[:, 0:3] - target[:, 0:3]).abs().mean(),
-        "dtheta": (pred[:, 3:6] - target[:, 3:6]).abs().mean(),
-        "grip": (pred[:, 6] - target[:, 6]).abs().mean(),
+        "dx": masked(err[..., 0:3].mean(-1)),
+        "dtheta": masked(err[..., 3:6].mean(-1)),
+        "grip": masked(err[..., 6]),
     }
     if use_dt:
-        parts["dt"] = (pred[:, 7] - target[:, 7]).abs().mean()
+        parts["dt"] = (pred[:, -1] - target[:, -1]).abs().mean()
     parts["total"] = sum(parts.values())
     return parts
 

@@ -92,7 +92,8 @@ class Policy:
 
     @torch.no_grad()
     def act(self, state: np.ndarray, instruction: str) -> tuple[np.ndarray, float]:
-        """The command (7,) to hold and for how long (seconds), from the observations so far."""
+        """The commands (H, 7) to execute in order (H = ``action_horizon``; the last one is held when dt
+        outlasts them) and for how long (seconds), from the observations so far."""
         if not self._frames:
             raise RuntimeError("Policy.act before any observe()")
         frames = list(self._frames)
@@ -106,5 +107,5 @@ class Policy:
         st = torch.from_numpy(self.norm.encode_state(state))[None]
         self.model.eval()
         pred = self.model(images, points, times, st, words).numpy()
-        cmd, dt = self.norm.decode(pred)
-        return cmd[0], float(dt[0])
+        cmds, dt = self.norm.decode(pred)
+        return cmds[0], float(dt[0])

@@ -121,7 +121,7 @@ def _evaluate(policy: Policy, data: Samples, batch_size: int) -> dict[str, float
     with torch.no_grad():
         for b in loader:
             pred = policy.model(b["images"], b["points"], b["times"], b["state"], b["words"])
-            for k, v in action_loss(pred, b["target"], policy.cfg.use_dt).items():
+            for k, v in action_loss(pred, b["target"], policy.cfg.use_dt, b["mask"]).items():
                 sums[k] = sums.get(k, 0.0) + float(v) * len(b["target"])
             n += len(b["target"])
     policy.model.train()
@@ -299,7 +299,7 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         if cfg.augment_shift:
             b["images"] = random_shift(b["images"], cfg.augment_shift, _step_generator(cfg.seed, step))
         pred = model(b["images"], b["points"], b["times"], b["state"], b["words"])
-        losses = action_loss(pred, b["target"], cfg.model.use_dt)
+        losses = action_loss(pred, b["target"], cfg.model.use_dt, b["mask"])
         opt.zero_grad(set_to_none=True)
         losses["total"].backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
