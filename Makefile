@@ -2,8 +2,10 @@
 # Every target that runs code sets the project up first; `make setup` is idempotent (seconds when nothing changed).
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
-STAMP  := $(VENV)/.vla4d-setup-stamp
-REQS   := requirements/lock.txt requirements/sim.txt pyproject.toml scripts/setup.sh
+EXTRAS ?=# comma-separated install extras: train (LeRobot's lerobot-train for ACT / diffusion)
+STAMP   = $(VENV)/.vla4d-setup-stamp$(if $(EXTRAS),-$(subst $(comma),-,$(EXTRAS)))
+comma  := ,
+REQS   := requirements/lock.txt requirements/sim.txt requirements/train.txt pyproject.toml scripts/setup.sh
 PYTEST_ARGS ?=
 
 .PHONY: setup sysdeps test test-fast snapshot demos render render-status render-quick quick train eval baseline ablation tasks-manifest lint clean
@@ -14,11 +16,12 @@ sysdeps:
 	@scripts/system_deps.sh
 
 $(STAMP): $(REQS)
-	scripts/setup.sh $(VENV)
+	scripts/setup.sh $(VENV) "$(EXTRAS)"
 	@touch $@
 
-# The whole suite, slow simulator checks included (what CI runs).
-test: setup
+# The whole suite, slow simulator checks included (what CI runs); with the train extra (tests run lerobot-train).
+test: sysdeps
+	@$(MAKE) --no-print-directory setup EXTRAS=train
 	$(PY) -m ruff check .
 	$(VENV)/bin/lint-imports
 	$(PY) -m pytest $(PYTEST_ARGS)

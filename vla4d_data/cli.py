@@ -280,6 +280,48 @@ def validate(
 
 
 @app.command()
+def export(
+    dataset: Annotated[Path, typer.Argument(help="vla4d dataset (a render, build or annotate chunk output)")],
+    out: Annotated[Path, typer.Option(help="Output dataset folder (must not exist)")],
+    layout: Annotated[
+        str, typer.Option(help="lerobot-libero: LeRobot's LIBERO layout (image/image2, 180 deg, 8-D state)")
+    ] = "lerobot-libero",
+    repo_id: Annotated[str, typer.Option(help="repo_id of the new dataset")] = "vla4d/libero_lerobot",
+    overwrite: Annotated[bool, typer.Option(help="Replace an earlier export at --out")] = False,
+) -> None:
+    """Write the dataset in another layout, 4D extras (depth, K, extrinsics, dt labels) kept exact for it."""
+    from vla4d_data.interop import libero_layout  # lazy: fast CLI start
+    from vla4d_data.render.lerobot_io import OutputExistsError  # lazy: fast CLI start
+
+    if layout != libero_layout.LAYOUT:
+        _fail(ValueError(f"unknown layout {layout!r}; available: {libero_layout.LAYOUT}"))
+    try:
+        summary = libero_layout.export(dataset, out, repo_id=repo_id, overwrite=overwrite)
+    except (libero_layout.ExportError, OutputExistsError, OSError) as err:
+        _fail(err)
+    console.print(
+        f"[green]{summary.output}[/green]: {summary.episodes} episodes, {summary.frames} frames in the"
+        f" {layout} layout",
+        highlight=False,
+    )
+
+
+@app.command("lerobot-features")
+def lerobot_features(
+    dataset: Annotated[Path, typer.Argument(help="vla4d dataset")],
+) -> None:
+    """Print the JSON for lerobot-train's --policy.input_features: the RGB views and observation.state
+    (LeRobot would otherwise feed the depth videos to RGB backbones)."""
+    from vla4d_data.interop import policy_input_features  # lazy: fast CLI start
+
+    try:
+        feats = policy_input_features(dataset)
+    except (FileNotFoundError, ValueError) as err:
+        _fail(err)
+    print(json.dumps(feats))
+
+
+@app.command()
 def preview(
     dataset: Annotated[Path, typer.Argument(help="Local LeRobot dataset root")],
     episode: Annotated[int, typer.Option(help="Episode index")] = 0,

@@ -38,7 +38,8 @@ from typing import Self
 import numpy as np
 
 SUITES: tuple[str, ...] = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
-# Evaluation step limits used by OpenVLA / openpi / LeRobot for these suites (see docs/methods.md).
+# Evaluation step limits of OpenVLA and openpi for these suites (docs/methods.md); LeRobot's LIBERO env gives
+# libero_spatial 280 (lerobot/envs/libero.py), the other three the same.
 STEP_LIMITS: dict[str, int] = {
     "libero_spatial": 220,
     "libero_object": 280,

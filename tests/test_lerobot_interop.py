@@ -1,0 +1,158 @@
+"""vla4d datasets in LeRobot's own tools: lerobot-train on a dataset as written, and the LIBERO-layout export
+(keys, orientation, 8-D state, and 4D extras that still back-project onto the same world points)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vla4d_data import schema as C
+from vla4d_data.interop import policy_input_features
+from vla4d_data.interop.libero_layout import DEPTH_SAMPLE_OFFSET, flip_intrinsics, lerobot_state
+
+
+def test_policy_features_are_the_rgb_views_and_the_state_never_depth(tmp_path):
+    info = {
+        "features": {
+            "observation.images.agentview": {"dtype": "video", "shape": [128, 96, 3], "info": {}},
+            "observation.depth.agentview": {
+                "dtype": "video",
+                "shape": [128, 96, 1],
+                "info": {"is_depth_map": True},
+            },
+            "observation.camera.agentview.intrinsics": {"dtype": "float32", "shape": [9]},
+            "observation.state": {"dtype": "float32", "shape": [9]},
+            "action": {"dtype": "float32", "shape": [7]},
+        }
+    }
+    (tmp_path / "meta").mkdir()
+    (tmp_path / "meta" / "info.json").write_text(json.dumps(info))
+    assert policy_input_features(tmp_path) == {
+        "observation.state": {"type": "STATE", "shape": [9]},
+        "observation.images.agentview": {"type": "VISUAL", "shape": [3, 128, 96]},
+    }
+    with pytest.raises(FileNotFoundError, match="info.json"):
+        policy_input_features(tmp_path / "nope")
+
+
+def test_width_flip_of_k_projects_a_point_to_the_mirrored_column():
+    K = np.array([[100.0, 0, 64], [0, 100, 64], [0, 0, 1]])
+    Kf = flip_intrinsics(K, 128)
+    for p in ([0.1, -0.2, 1.0], [-0.3, 0.05, 2.0]):
+        u, v, w = K @ p
+        uf, vf, wf = Kf @ p
+        assert uf / wf == pytest.approx(128 - u / w) and vf / wf == pytest.approx(v / w)
+
+
+def test_state_is_lerobots_axis_angle():
+    q = np.array([0.0, 0.0, np.sin(0.4), np.cos(0.4)])  # 0.8 rad about z
+    s9 = np.concatenate([[0.1, 0.2, 0.3], q, [0.02, -0.02]])[None]
+    s8 = lerobot_state(s9)
+    assert s8.shape == (1, 8)
+    np.testing.assert_allclose(s8[0], [0.1, 0.2, 0.3, 0, 0, 0.8, 0.02, -0.02], atol=1e-6)
+
+
+@pytest.mark.slow
+def test_export_in_lerobots_libero_layout_keeps_4d_extras_exact(chunked, tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from vla4d_data.interop.libero_layout import export
+    from vla4d_data.render.lerobot_io import OutputExistsError, read_episode
+    from vla4d_data.sim import DEPTH_SAMPLE_OFFSET as SRC_OFFSET
+    from vla4d_data.sim import backproject
+
+    out = tmp_path / "libero_layout"
+    summary = export(chunked, out, progress=False)
+    assert summary.episodes == 2 and summary.frames == 26
+    info = json.loads((out / "meta" / "info.json").read_text())
+    feats = info["features"]
+    assert feats["observation.images.image"]["shape"] == [128, 128, 3]
+    assert feats["observation.images.image2"]["shape"] == [128, 128, 3]
+    assert feats["observation.state"]["shape"] == [8] and feats["action"]["shape"] == [7]
+    assert "chunk.time_left" in feats and "observation.depth.agentview" in feats
+    assert policy_input_features(out).keys() == {
+        "observation.state",
+        "observation.images.image",
+        "observation.images.image2",
+    }
+    src = LeRobotDataset("s", root=chunked, depth_output_unit="m", return_uint8=True)
+    dst = LeRobotDataset("d", root=out, depth_output_unit="m", return_uint8=True)
+    a, b = read_episode(src, 1), read_episode(dst, 1)
+    for cam, name in (("agentview", "image"), ("wrist", "image2")):
+        # RGB: vla4d's upright frame mirrored in width (within a second lossy AV1 encode's error, far below
+        # the unmirrored frame's difference)
+        src_rgb, got = a[C.image_key(cam)].numpy().astype(int), b[C.image_key(name)].numpy().astype(int)
+        mirrored, unmirrored = np.abs(got - src_rgb[..., ::-1]).mean(), np.abs(got - src_rgb).mean()
+        assert mirrored < 3.0 and mirrored < 0.3 * unmirrored, (mirrored, unmirrored)
+        # depth, K, pose: the mirrored frame back-projects onto the same world points, pixel for pixel
+        for j in (0, 11):
+            d_src, d_dst = a[C.depth_key(cam)][j, 0].numpy(), b[C.depth_key(cam)][j, 0].numpy()
+            np.testing.assert_array_equal(d_dst, d_src[:, ::-1])
+            K_src = a[C.intrinsics_key(cam)][j].numpy().astype(np.float64).reshape(3, 3)
+            K_dst = b[C.intrinsics_key(cam)][j].numpy().astype(np.float64).reshape(3, 3)
+            T = b[C.extrinsics_key(cam)][j].numpy().astype(np.float64).reshape(4, 4)
+            p_src = backproject(d_src, K_src, T, SRC_OFFSET)
+            p_dst = backproject(d_dst, K_dst, T, DEPTH_SAMPLE_OFFSET)
+            np.testing.assert_allclose(p_dst[:, ::-1], p_src, atol=1e-5)
+    np.testing.assert_array_equal(b["action"].numpy(), a["action"].numpy())
+    np.testing.assert_array_equal(
+        b["observation.state"].numpy(), lerobot_state(a["observation.state"].numpy())
+    )
+    assert (out / "meta" / "vla4d" / "export.json").is_file()
+    assert (out / C.EPISODE_META_FILE.format(index=1)).is_file()  # the episode still restores in the sim
+    with pytest.raises(OutputExistsError):
+        export(chunked, out, progress=False)
+
+
+@pytest.mark.slow
+def test_lerobot_train_runs_on_a_vla4d_dataset_as_written(chunked, tmp_path):
+    """LeRobot's own trainer, a few real ACT steps (no pretrained backbone) on the dataset with its depth
+    videos, told the policy's inputs with the one flag `vla4d lerobot-features` prints."""
+    venv = Path(sys.executable).parent
+    feats = subprocess.run(
+        [venv / "vla4d", "lerobot-features", str(chunked)], capture_output=True, text=True, check=True
+    ).stdout.strip()
+    out = tmp_path / "act"
+    cmd = [
+        str(venv / "lerobot-train"),
+        f"--dataset.root={chunked}",
+        "--dataset.repo_id=vla4d/libero",
+        "--policy.type=act",
+        "--policy.device=cpu",
+        "--policy.pretrained_backbone_weights=null",
+        "--policy.push_to_hub=false",
+        "--policy.dim_model=64",
+        "--policy.n_encoder_layers=1",
+        "--policy.n_decoder_layers=1",
+        "--policy.chunk_size=4",
+        "--policy.n_action_steps=4",
+        f"--policy.input_features={feats}",
+        "--steps=2",
+        "--batch_size=2",
+        "--num_workers=0",
+        "--save_freq=2",
+        "--log_freq=1",
+        f"--output_dir={out}",
+        "--wandb.enable=false",
+    ]
+    run = subprocess.run(
+        cmd,
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env={**__import__("os").environ, "HF_HUB_OFFLINE": "1"},
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+    config = json.loads(next(out.rglob("pretrained_model/config.json")).read_text())
+    assert set(config["input_features"]) == {
+        "observation.state",
+        "observation.images.agentview",
+        "observation.images.wrist",
+    }
+    assert (next(out.rglob("pretrained_model")) / "model.safetensors").stat().st_size > 10_000
