@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from vla4d_model.config import differing_keys
+from vla4d_model.config import ModelConfig, differing_keys
 from vla4d_model.evaluate import RUN_FILE, Episode, summarize
 
 
@@ -42,7 +42,10 @@ def load_run(folder: str | Path) -> dict[str, Any]:
         raise CompareError(f"{path}: not an evaluation result ({err})") from err
     run_key = json.loads((folder / RUN_FILE).read_text()) if (folder / RUN_FILE).is_file() else {}
     policy = Path(result["config"].get("checkpoint", "")) / "policy.json"
-    config = json.loads(policy.read_text())["config"] if policy.is_file() else None
+    # as the policy runs: fields a policy.json predates take their recorded (LEGACY) or default values
+    config = None
+    if policy.is_file():
+        config = ModelConfig.from_dict(json.loads(policy.read_text())["config"]).to_dict()
     return {
         "folder": folder,
         "suite": suite,
