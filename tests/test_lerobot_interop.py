@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -109,18 +110,16 @@ def test_export_in_lerobots_libero_layout_keeps_4d_extras_exact(chunked, tmp_pat
         export(chunked, out, progress=False)
 
 
-@pytest.mark.slow
-def test_lerobot_train_runs_on_a_vla4d_dataset_as_written(chunked, tmp_path):
-    """LeRobot's own trainer, a few real ACT steps (no pretrained backbone) on the dataset with its depth
-    videos, told the policy's inputs with the one flag `vla4d lerobot-features` prints."""
+def _lerobot_train(dataset: Path, out: Path) -> Path:
+    """A few real ACT steps of LeRobot's own trainer (no pretrained backbone, a small ACT), told the policy's
+    inputs with the one flag `vla4d lerobot-features` prints; returns the saved pretrained_model folder."""
     venv = Path(sys.executable).parent
     feats = subprocess.run(
-        [venv / "vla4d", "lerobot-features", str(chunked)], capture_output=True, text=True, check=True
+        [venv / "vla4d", "lerobot-features", str(dataset)], capture_output=True, text=True, check=True
     ).stdout.strip()
-    out = tmp_path / "act"
     cmd = [
         str(venv / "lerobot-train"),
-        f"--dataset.root={chunked}",
+        f"--dataset.root={dataset}",
         "--dataset.repo_id=vla4d/libero",
         "--policy.type=act",
         "--policy.device=cpu",
@@ -146,13 +145,57 @@ def test_lerobot_train_runs_on_a_vla4d_dataset_as_written(chunked, tmp_path):
         capture_output=True,
         text=True,
         timeout=900,
-        env={**__import__("os").environ, "HF_HUB_OFFLINE": "1"},
+        env={**os.environ, "HF_HUB_OFFLINE": "1"},
     )
     assert run.returncode == 0, run.stderr[-3000:]
-    config = json.loads(next(out.rglob("pretrained_model/config.json")).read_text())
+    model = next(out.rglob("pretrained_model"))
+    assert (model / "model.safetensors").stat().st_size > 10_000
+    return model
+
+
+@pytest.mark.slow
+def test_lerobot_train_runs_on_a_vla4d_dataset_as_written(chunked, tmp_path):
+    model = _lerobot_train(chunked, tmp_path / "act")
+    config = json.loads((model / "config.json").read_text())
     assert set(config["input_features"]) == {
         "observation.state",
         "observation.images.agentview",
         "observation.images.wrist",
     }
-    assert (next(out.rglob("pretrained_model")) / "model.safetensors").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_lerobot_eval_runs_offline_on_a_policy_trained_on_the_libero_layout(chunked, tmp_path):
+    """export, lerobot-train, then LeRobot's own LIBERO evaluation (vla4d lerobot-eval): a short episode."""
+    from vla4d_data.interop.libero_layout import export
+
+    exported = export(chunked, tmp_path / "libero_layout", progress=False).output
+    model = _lerobot_train(exported, tmp_path / "act")
+    venv = Path(sys.executable).parent
+    out = tmp_path / "eval"
+    cmd = [
+        str(venv / "vla4d"),
+        "lerobot-eval",
+        f"--policy.path={model}",
+        "--env.type=libero",
+        "--env.task=libero_spatial",
+        "--env.task_ids=[0]",
+        "--env.observation_height=128",
+        "--env.observation_width=128",
+        "--env.episode_length=8",
+        "--eval.n_episodes=1",
+        "--eval.batch_size=1",
+        "--policy.device=cpu",
+        f"--output_dir={out}",
+    ]
+    run = subprocess.run(
+        cmd,
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env={**os.environ, "HF_HUB_OFFLINE": "1"},
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+    info = json.loads((out / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 1 and "pc_success" in info["overall"]

@@ -306,6 +306,17 @@ def export(
     )
 
 
+@app.command(
+    "lerobot-eval", context_settings={"allow_extra_args": True, "ignore_unknown_options": True}
+)
+def lerobot_eval(ctx: typer.Context) -> None:
+    """LeRobot's lerobot-eval (e.g. --env.type=libero --policy.path=...), offline: LIBERO's config and assets
+    prepared as for vla4d's own environments; every argument is passed on unchanged."""
+    from vla4d_data.interop import lerobot_eval as lerobot_eval_mod  # lazy: fast CLI start
+
+    lerobot_eval_mod.run(list(ctx.args))
+
+
 @app.command("lerobot-features")
 def lerobot_features(
     dataset: Annotated[Path, typer.Argument(help="vla4d dataset")],
