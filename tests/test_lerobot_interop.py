@@ -199,3 +199,36 @@ def test_lerobot_eval_runs_offline_on_a_policy_trained_on_the_libero_layout(chun
     assert run.returncode == 0, run.stderr[-3000:]
     info = json.loads((out / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 1 and "pc_success" in info["overall"]
+    # The same checkpoint in vla4d's harness (vla4d-model eval): the benchmark init state, our protocol.
+    from vla4d_model.evaluate import EvalConfig, evaluate
+
+    ours = evaluate(
+        EvalConfig(
+            checkpoint=model, tasks=(0,), episodes=1, max_steps=4, out=tmp_path / "ours", progress=False
+        )
+    )
+    ep = ours["episodes"][0]
+    assert (ep["task"], ep["init_state"], ep["steps"], ep["queries"]) == (0, 0, 4, 4)  # one command per step
+    assert (tmp_path / "ours" / "episodes.jsonl").is_file()
+
+
+def test_a_lerobot_checkpoint_that_the_environment_cannot_feed_is_refused_naming_the_feature(tmp_path):
+    from vla4d_model.lerobot_policy import CheckpointError, layout_of
+
+    def feats(state=8, **cams):
+        out = {k: {"type": "VISUAL", "shape": [3, 128, 128]} for k in cams}
+        return {**out, "observation.state": {"type": "STATE", "shape": [state]}}
+
+    libero = feats(**{"observation.images.image": 1, "observation.images.image2": 1})
+    assert layout_of(tmp_path, libero) == (
+        "lerobot-libero",
+        {"observation.images.image": "agentview", "observation.images.image2": "wrist"},
+        (128, 128),
+    )
+    assert layout_of(tmp_path, feats(9, **{"observation.images.agentview": 1}))[0] == "vla4d"
+    with pytest.raises(CheckpointError, match=r"observation\.state has shape \[9\].*8-D"):
+        layout_of(tmp_path, feats(9, **{"observation.images.image": 1}))
+    with pytest.raises(CheckpointError, match=r"observation\.images\.top match neither"):
+        layout_of(tmp_path, feats(8, **{"observation.images.top": 1}))
+    with pytest.raises(CheckpointError, match=r"observation\.environment_state are not provided"):
+        layout_of(tmp_path, {**libero, "observation.environment_state": {"type": "ENV", "shape": [3]}})

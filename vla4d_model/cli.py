@@ -122,7 +122,9 @@ def train(
 
 @app.command("eval")
 def evaluate(
-    checkpoint: Annotated[Path, typer.Argument(help="Policy checkpoint folder (vla4d-model train --out)")],
+    checkpoint: Annotated[
+        Path, typer.Argument(help="vla4d-model train --out, or a LeRobot pretrained_model/ folder")
+    ],
     suite: Annotated[str, typer.Option(help="LIBERO suite")] = "libero_spatial",
     task: Annotated[list[int] | None, typer.Option(help="Task indices (repeatable); default all 10")] = None,
     episodes: Annotated[int, typer.Option(help="Episodes per task (benchmark init states 0..N-1)")] = 10,

@@ -36,6 +36,7 @@ from vla4d_data.inspect.preview import write_mp4
 from vla4d_data.render.lerobot_io import write_json
 from vla4d_data.schema import CONTROL_FREQ_HZ
 from vla4d_model.config import ACTION_CONVENTION, differing_keys
+from vla4d_model.lerobot_policy import LeRobotPolicy, is_lerobot_checkpoint
 from vla4d_model.policy import Policy
 
 FPS = float(CONTROL_FREQ_HZ)
@@ -224,7 +225,9 @@ RUN_FILE = "eval_run.json"
 def run_key(cfg: EvalConfig) -> dict[str, Any]:
     """What an episode's outcome depends on, besides its task and init state (the resume log's identity)."""
     h = hashlib.sha256()
-    for name in ("policy.json", "model.safetensors"):
+    lerobot = is_lerobot_checkpoint(cfg.checkpoint)
+    config = "config.json" if lerobot else "policy.json"  # a LeRobot checkpoint's, or vla4d's
+    for name in (config, "model.safetensors"):
         h.update((cfg.checkpoint / name).read_bytes())
     return {
         "checkpoint_sha256": h.hexdigest(),
@@ -285,11 +288,16 @@ def check_executable(policy: Policy, checkpoint: Path) -> None:
                          f"{ACTION_CONVENTION!r}")
 
 
+def load_policy(checkpoint: Path) -> Policy | LeRobotPolicy:
+    """A vla4d checkpoint (``policy.json``) or a LeRobot one (``config.json``, a ``pretrained_model/``)."""
+    return LeRobotPolicy(checkpoint) if is_lerobot_checkpoint(checkpoint) else Policy.load(checkpoint)
+
+
 class Runner:
     """Runs episodes of one checkpoint, keeping the environment of the last task it ran (one per process)."""
 
     def __init__(self, checkpoint: Path, suite: str, max_steps: int | None, max_hold: int) -> None:
-        self.policy = Policy.load(checkpoint)
+        self.policy = load_policy(checkpoint)
         self.size = self.policy.provenance.get("observation_size", [128, 128])
         self.suite, self.max_steps, self.max_hold = suite, max_steps, max_hold
         self.env: sim.LiberoSim | None = None
@@ -355,7 +363,9 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
     from tqdm import tqdm
 
     tasks = [sim.get_task(cfg.suite, t) for t in (cfg.tasks or range(10))]
-    check_executable(Policy.load(cfg.checkpoint), cfg.checkpoint)  # fails here, before any environment
+    policy = load_policy(cfg.checkpoint)  # fails here, before any environment
+    if isinstance(policy, Policy):
+        check_executable(policy, cfg.checkpoint)
     done: dict[tuple[int, int], Episode] = {}
     if cfg.out is not None:
         key = run_key(cfg)
