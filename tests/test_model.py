@@ -314,14 +314,18 @@ def test_compare_pairs_episodes_and_tests_the_difference(tmp_path):
     )
     res = CliRunner().invoke(app, ["compare", str(a), str(b), "--out", str(tmp_path / "cmp")])
     assert res.exit_code == 0, res.output
-    assert "| fusion=none | 20.0 |" in res.output and "p = 0.0312" in res.output
+    assert "| fusion=none | 20 | 20.0 |" in res.output and "p = 0.0312" in res.output
     assert (tmp_path / "cmp" / "compare.png").stat().st_size > 1000
-    # Runs of other episodes, of another suite, or without results are refused, naming the folder.
+    ct = pair["completion_time_diff_s"]  # both solved 4 episodes, each in 5.0 s
+    assert ct == {"n": 4, "mean": 0.0, "ci95": [0.0, 0.0]} and pair["paired_episodes"] == 20
+    # A run of fewer episodes (e.g. an ablation row on 19 init states) is paired on the ones it shares.
     fewer = _eval_folder(tmp_path, "c", "libero_spatial", {k: True for k in keys[:-1]})
-    with pytest.raises(
-        CompareError, match=r"policy_c/eval: other episodes .*missing \(task, init\) \[\(1, 9\)\]"
-    ):
-        compare([a, fewer])
+    part = compare([a, fewer])["paired"][0]
+    assert part["paired_episodes"] == 19 and part["both"] == 10 and part["mcnemar_p"] == round(2 / 2**9, 4)
+    # Runs sharing no episode, of another suite, or without results are refused, naming the folder.
+    other = _eval_folder(tmp_path, "e", "libero_spatial", {(5, 0): True})
+    with pytest.raises(CompareError, match=r"policy_e/eval: no episode \(task, init state\) in common"):
+        compare([a, other])
     goal = _eval_folder(tmp_path, "d", "libero_goal", full)
     with pytest.raises(CompareError, match="policy_d/eval: suite 'libero_goal'"):
         compare([a, goal])

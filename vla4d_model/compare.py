@@ -94,12 +94,9 @@ def compare(folders: list[str | Path]) -> dict[str, Any]:
                 raise CompareError(
                     f"{r['folder']}: {what} {r[what]!r}, but {first['folder']} has {first[what]!r}"
                 )
-        keys = [(e.task, e.init_state) for e in r["episodes"]]
-        if sorted(keys) != sorted(keys0):
-            missing, extra = sorted(set(keys0) - set(keys)), sorted(set(keys) - set(keys0))
+        if not set(keys0) & {(e.task, e.init_state) for e in r["episodes"]}:
             raise CompareError(
-                f"{r['folder']}: other episodes than {first['folder']} (missing (task, init) "
-                f"{missing[:5]}, extra {extra[:5]})"
+                f"{r['folder']}: no episode (task, init state) in common with {first['folder']}"
             )
     names = labels(runs)
     out: dict[str, Any] = {
@@ -111,40 +108,65 @@ def compare(folders: list[str | Path]) -> dict[str, Any]:
         ],
         "paired": [],
     }
-    won0 = {(e.task, e.init_state): e.success for e in first["episodes"]}
+    ep0 = {(e.task, e.init_state): e for e in first["episodes"]}
     for n, r in zip(names[1:], runs[1:], strict=True):
-        won = {(e.task, e.init_state): e.success for e in r["episodes"]}
-        only_first = sum(won0[k] and not won[k] for k in keys0)
-        only_this = sum(won[k] and not won0[k] for k in keys0)
+        ep = {(e.task, e.init_state): e for e in r["episodes"]}
+        shared = [k for k in keys0 if k in ep]  # the first run's order
+        won0 = {k: ep0[k].success for k in shared}
+        won = {k: ep[k].success for k in shared}
+        only_first = sum(won0[k] and not won[k] for k in shared)
+        only_this = sum(won[k] and not won0[k] for k in shared)
+        both = [k for k in shared if won0[k] and won[k]]
         out["paired"].append(
             {
                 "run": n,
                 "against": names[0],
-                "both": sum(won0[k] and won[k] for k in keys0),
-                "neither": sum(not won0[k] and not won[k] for k in keys0),
+                "paired_episodes": len(shared),
+                "both": len(both),
+                "neither": sum(not won0[k] and not won[k] for k in shared),
                 f"only {names[0]}": only_first,
                 f"only {n}": only_this,
                 "mcnemar_p": round(mcnemar_exact(only_first, only_this), 4),
+                # completion time of this run minus the first's, on the episodes both solved
+                "completion_time_diff_s": bootstrap_mean_diff(
+                    [ep[k].completion_time_s - ep0[k].completion_time_s for k in both]
+                ),
             }
         )
     return out
+
+
+def bootstrap_mean_diff(diffs: list[float], resamples: int = 10_000, seed: int = 0) -> dict[str, Any]:
+    """Mean of paired differences with a percentile-bootstrap 95% interval (seeded: the same bytes every run);
+    ``None`` values where there is no pair."""
+    d = np.asarray(diffs, dtype=np.float64)
+    if d.size == 0:
+        return {"n": 0, "mean": None, "ci95": None}
+    rng = np.random.default_rng(seed)
+    means = d[rng.integers(0, d.size, (resamples, d.size))].mean(axis=1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return {
+        "n": int(d.size),
+        "mean": round(float(d.mean()), 3),
+        "ci95": [round(float(lo), 3), round(float(hi), 3)],
+    }
 
 
 def format_markdown(result: dict[str, Any]) -> str:
     runs = result["runs"]
     tasks = list(runs[0]["summary"]["tasks"])
     lines = [
-        f"# {result['suite']}: {len(runs)} evaluations of the same {result['episodes']} episodes",
+        f"# {result['suite']}: {len(runs)} evaluations, paired on the episodes they share",
         "",
-        "| run | success rate (%) | 95% interval (%) | completion time (s) | policy calls / episode |",
-        "|---|---|---|---|---|",
+        "| run | episodes | success rate (%) | 95% interval (%) | completion time (s) | policy calls / ep. |",
+        "|---|---|---|---|---|---|",
     ]
     for r in runs:
         o = r["summary"]["overall"]
         lo, hi = o["success_rate_ci95"]
         lines.append(
-            f"| {r['label']} | {o['success_rate']} | {lo}-{hi} | {o['completion_time_s']} | "
-            f"{o['queries_per_episode']} |"
+            f"| {r['label']} | {o['episodes']} | {o['success_rate']} | {lo}-{hi} | "
+            f"{o['completion_time_s']} | {o['queries_per_episode']} |"
         )
     lines += [
         "",
@@ -158,12 +180,27 @@ def format_markdown(result: dict[str, Any]) -> str:
             f"| {t} | " + " | ".join(str(r["summary"]["tasks"][t]["success_rate"]) for r in runs) + " |"
         )
     if result["paired"]:
-        lines += ["", "Paired by episode (same task and init state), exact McNemar test:", ""]
+        lines += [
+            "",
+            "Paired by episode (same task and init state): exact McNemar test; completion-time difference on",
+            "the episodes both solved, mean with a bootstrap 95% interval:",
+            "",
+        ]
         for p in result["paired"]:
             a, b = p["against"], p["run"]
+            ct = p["completion_time_diff_s"]
+            ct_text = (
+                "no episode solved by both"
+                if not ct["n"]
+                else (
+                    f"completion time {ct['mean']:+.3f} s ({ct['ci95'][0]:+.3f} to {ct['ci95'][1]:+.3f})"
+                    f" over {ct['n']}"
+                )
+            )
             lines.append(
-                f"- {b} vs {a}: both solved {p['both']}, neither {p['neither']}, only {a} "
-                f"{p[f'only {a}']}, only {b} {p[f'only {b}']}; p = {p['mcnemar_p']}"
+                f"- {b} vs {a} ({p['paired_episodes']} paired episodes): both solved {p['both']}, neither "
+                f"{p['neither']}, only {a} {p[f'only {a}']}, only {b} {p[f'only {b}']}; "
+                f"p = {p['mcnemar_p']}; {ct_text}"
             )
     return "\n".join(lines) + "\n"
 
