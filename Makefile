@@ -8,7 +8,7 @@ comma  := ,
 REQS   := requirements/lock.txt requirements/sim.txt requirements/train.txt pyproject.toml scripts/setup.sh
 PYTEST_ARGS ?=
 
-.PHONY: setup sysdeps test test-fast snapshot demos render render-status render-quick quick train eval baseline ablation tasks-manifest lint clean
+.PHONY: setup sysdeps test test-fast snapshot demos render render-status render-quick quick train eval baseline ablation grid tasks-manifest lint clean
 
 setup: sysdeps $(STAMP)
 
@@ -118,6 +118,15 @@ ablation: setup
 	$(VENV)/bin/vla4d-model train $(BASE_DATA)_chunked --out $(ABL_POLICY) $(BASELINE_TRAIN) $(ABLATION)
 	$(VENV)/bin/vla4d-model eval $(ABL_POLICY) --suite $(SUITE) --out $(ABL_POLICY)/eval_$(SUITE) $(BASELINE_EVAL)
 	$(VENV)/bin/vla4d-model compare $(BASE_POLICY)/eval_$(SUITE) $(ABL_POLICY)/eval_$(SUITE) --out $(BASE_POLICY)_compare
+
+# The paper's ablation grid (issue tables: 4D cues, fusion, action representation, inputs, seeds) on one suite:
+# every row trains and evaluates, skipping what is done (a killed run resumes), then the tables with paired tests.
+# `make grid GRID_ARGS=--plan` shows which rows are done and what each cost. Needs `make baseline`'s chunked data.
+GRID      ?= benchmarks/grids/libero_spatial.json
+GRID_OUT  ?= data/grid_$(SUITE)
+GRID_ARGS ?=
+grid: setup
+	$(VENV)/bin/vla4d-model grid $(GRID) --out $(GRID_OUT) --tables-out benchmarks/results/policy $(GRID_ARGS)
 
 # Regenerate manifests/tasks.json from the installed LIBERO (checked in; a test compares them).
 tasks-manifest: setup

@@ -741,3 +741,46 @@ def test_action_chunk_targets_are_the_next_commands_masked_past_the_episode_end(
     assert float(action_loss(pred, item["target"][None], mask=item["mask"][None])["total"]) == 0.0
     assert float(action_loss(pred, item["target"][None])["total"]) > 0.0
     assert VLA4D(cfg, 3).head[-1].out_features == 3 * 7 + 1
+
+
+@pytest.mark.slow
+def test_grid_trains_evaluates_skips_what_is_done_and_builds_the_tables(chunked, tmp_path):
+    from vla4d_model import grid
+
+    small = {"width": 32, "heads": 2, "layers": 1, "fourier_dim": 16}
+    spec_file = tmp_path / "grid.json"
+    spec_file.write_text(
+        json.dumps(
+            {
+                "suite": "libero_spatial",
+                "dataset": str(chunked),
+                "train": {
+                    "steps": 3,
+                    "batch_size": 2,
+                    "warmup": 1,
+                    "threads": 1,
+                    "progress": False,
+                    "cache": str(tmp_path / "cache"),
+                },
+                "eval": {"episodes": 1, "max_steps": 2, "tasks": [0], "progress": False},
+                "rows": {"full": {"model": small}, "no4d": {"model": {**small, "fusion": "none"}}},
+                "tables": {"4D cues": ["full", "no4d"]},
+            }
+        )
+    )
+    spec = grid.load(spec_file)
+    first = grid.run(spec, tmp_path / "g")
+    assert set(first) == {"full", "no4d"} and all(r["train_wall_s"] is not None for r in first.values())
+    again = grid.run(spec, tmp_path / "g")  # nothing left to do: the costs measured the first time stay
+    assert [r["train_wall_s"] for r in again.values()] == [r["train_wall_s"] for r in first.values()]
+    dest = grid.tables(spec, tmp_path / "g", tmp_path / "tables")
+    table = json.loads((dest / "tables.json").read_text())["tables"]["4D cues"]
+    assert [r["row"] for r in table["runs"]] == ["full", "no4d"] and table["paired"][0][
+        "paired_episodes"
+    ] == 1
+    assert "## 4D cues" in (dest / "tables.md").read_text()
+    spec_file.write_text(
+        json.dumps({**json.loads(spec_file.read_text()), "rows": {"x": {"model": {"fuse": 1}}}})
+    )
+    with pytest.raises(grid.GridError, match=r"rows\.x\.model: unknown field\(s\) fuse"):
+        grid.load(spec_file)

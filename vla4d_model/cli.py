@@ -194,6 +194,39 @@ def compare_runs(
         )
 
 
+@app.command()
+def grid(
+    spec: Annotated[Path, typer.Argument(help="Grid JSON (benchmarks/grids/*.json)")],
+    out: Annotated[Path, typer.Option(help="Folder of the rows' policies and evaluations")] = Path(
+        "data/grid"
+    ),
+    tables_out: Annotated[
+        Path | None, typer.Option(help="Write tables.{md,json} here (e.g. benchmarks/results/policy)")
+    ] = None,
+    row: Annotated[list[str] | None, typer.Option(help="Run only these rows (repeatable)")] = None,
+    plan: Annotated[bool, typer.Option(help="Only show which rows are done and what they cost")] = False,
+) -> None:
+    """The ablation grid: each row trains and evaluates (skipping what is done; a killed run resumes), then
+    the tables with paired tests against each table's first row."""
+    from vla4d_model import grid as grid_mod  # lazy: fast CLI start
+    from vla4d_model.compare import CompareError  # lazy: fast CLI start
+    from vla4d_model.data import DatasetError  # lazy: fast CLI start
+
+    try:
+        g = grid_mod.load(spec)
+        if plan:
+            for r in grid_mod.plan(g, out):
+                console.print(json.dumps(r), markup=False, highlight=False)
+            return
+        for name, rec in grid_mod.run(g, out, rows=row).items():
+            console.print(f"{name}: {json.dumps(rec)}", markup=False, highlight=False)
+        if tables_out is not None:
+            console.print(f"[green]{grid_mod.tables(g, out, tables_out)}[/green]: tables.md, tables.json")
+    except (ValueError, FileNotFoundError, DatasetError, CompareError) as err:
+        console.print(f"[red]error:[/red] {err}", highlight=False)
+        raise typer.Exit(code=2) from None
+
+
 def main() -> None:  # pragma: no cover
     app()
 
