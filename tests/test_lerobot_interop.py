@@ -110,6 +110,19 @@ def test_export_in_lerobots_libero_layout_keeps_4d_extras_exact(chunked, tmp_pat
         export(chunked, out, progress=False)
 
 
+def _run_offline(cmd: list[str]) -> None:
+    """Runs a LeRobot command line with the hub offline; fails the test with its stderr's tail."""
+    run = subprocess.run(
+        cmd,
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env={**os.environ, "HF_HUB_OFFLINE": "1"},
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+
+
 def _lerobot_train(dataset: Path, out: Path) -> Path:
     """A few real ACT steps of LeRobot's own trainer (no pretrained backbone, a small ACT), told the policy's
     inputs with the one flag `vla4d lerobot-features` prints; returns the saved pretrained_model folder."""
@@ -139,15 +152,7 @@ def _lerobot_train(dataset: Path, out: Path) -> Path:
         f"--output_dir={out}",
         "--wandb.enable=false",
     ]
-    run = subprocess.run(
-        cmd,
-        check=False,
-        capture_output=True,
-        text=True,
-        timeout=900,
-        env={**os.environ, "HF_HUB_OFFLINE": "1"},
-    )
-    assert run.returncode == 0, run.stderr[-3000:]
+    _run_offline(cmd)
     model = next(out.rglob("pretrained_model"))
     assert (model / "model.safetensors").stat().st_size > 10_000
     return model
@@ -188,15 +193,7 @@ def test_lerobot_eval_runs_offline_on_a_policy_trained_on_the_libero_layout(chun
         "--policy.device=cpu",
         f"--output_dir={out}",
     ]
-    run = subprocess.run(
-        cmd,
-        check=False,
-        capture_output=True,
-        text=True,
-        timeout=900,
-        env={**os.environ, "HF_HUB_OFFLINE": "1"},
-    )
-    assert run.returncode == 0, run.stderr[-3000:]
+    _run_offline(cmd)
     info = json.loads((out / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 1 and "pc_success" in info["overall"]
     # The same checkpoint in vla4d's harness (vla4d-model eval): the benchmark init state, our protocol.

@@ -397,14 +397,15 @@ class Samples(torch.utils.data.Dataset):
         ep = np.asarray(self.a["episode"])
         self.rows = np.arange(ep.size) if episodes is None else np.flatnonzero(np.isin(ep, episodes))
         bounds = np.concatenate([[0], np.flatnonzero(np.diff(ep)) + 1])  # first row of each episode
-        self.first = bounds[np.searchsorted(bounds, np.arange(ep.size), side="right") - 1]  # per row
+        episode_of = np.searchsorted(bounds, np.arange(ep.size), side="right") - 1  # per row: its episode's
+        self.first = bounds[episode_of]  # first row
         self.dt = np.asarray(self.a["time_left" if cfg.dt_label == "time_left" else "chunk_dt"])
         if cfg.action_horizon == 1:
             self.targets = norm.encode(np.asarray(self.a["command"]), self.dt)
         else:  # per frame: its and the next H - 1 frames' commands, normalised once here
             self.commands = norm.encode_commands(np.asarray(self.a["action"]))
             last = np.concatenate([bounds[1:] - 1, [ep.size - 1]])  # last row of each episode
-            self.last = last[np.searchsorted(bounds, np.arange(ep.size), side="right") - 1]
+            self.last = last[episode_of]
         self.states = norm.encode_state(np.asarray(self.a["state"]))
         tasks = dict(zip(self.meta["task_indices"], self.meta["tasks"], strict=True))
         self.words = {t: vocab.encode(text, cfg.max_words) for t, text in tasks.items()}
