@@ -8,7 +8,7 @@ comma  := ,
 REQS   := requirements/lock.txt requirements/sim.txt requirements/train.txt pyproject.toml scripts/setup.sh
 PYTEST_ARGS ?=
 
-.PHONY: setup sysdeps test test-fast snapshot demos render render-status render-quick quick train eval baseline ablation grid tasks-manifest lint clean
+.PHONY: setup sysdeps test test-fast snapshot demos render render-status render-quick quick train eval baseline baseline-data baseline-train ablation ablation-train grid tasks-manifest lint clean
 
 setup: sysdeps $(STAMP)
 
@@ -97,27 +97,34 @@ eval: setup
 # reused, the rest rendered), chunked, trained and evaluated in closed loop. Every step resumes or skips when done
 # (training with the same options and data trains nothing; a killed evaluation continues from its episode log).
 # Not while `make render` runs on the same work folder (it holds its lock). make baseline SUITE=libero_object
+# The policy is the ablation grid's `full` row, `make ablation`'s the grid's `no4d` row: with the grid's shared
+# options (benchmarks/grids/libero_spatial.json; a test keeps them equal) `make grid` reuses both, trained and
+# evaluated. `make -j2 baseline-train ablation-train` trains the two side by side, a core each, on one feature
+# cache (built once: its lock makes the second training wait for it).
 BASE_DATA      ?= data/vla4d_$(SUITE)
-BASE_POLICY    ?= data/policy_$(SUITE)
-# ~9 epochs of libero_spatial's 67.8k frames (~3.5 h on 2 cores); LIBERO's standard protocol: 50 init states per task
+BASE_POLICY    ?= data/grid_$(SUITE)/full
+# ~9 epochs of libero_spatial's 67.8k frames (~2-2.5 h on one core); LIBERO's standard protocol: 50 init states
 BASELINE_TRAIN ?= --steps 20000 --batch-size 32 --val-episodes 10 --val-pick spread --threads 1
 BASELINE_EVAL  ?= --episodes 50 --workers 0 --video 1
-baseline: setup
+baseline-data: setup
 	$(VENV)/bin/vla4d build --input $(RENDER_INPUT) --suite $(SUITE) --demos-per-task 50 --shard-size 10 \
 		--work-dir $(RENDER_OUT).work --output $(BASE_DATA) --workers $(WORKERS)
 	test -f $(BASE_DATA)_chunked/meta/info.json || $(VENV)/bin/annotate chunk $(BASE_DATA) --out $(BASE_DATA)_chunked
+baseline-train: baseline-data
 	$(VENV)/bin/vla4d-model train $(BASE_DATA)_chunked --out $(BASE_POLICY) $(BASELINE_TRAIN)
-	$(VENV)/bin/vla4d-model eval $(BASE_POLICY) --suite $(SUITE) --out $(BASE_POLICY)/eval_$(SUITE) $(BASELINE_EVAL)
+baseline: baseline-train
+	$(VENV)/bin/vla4d-model eval $(BASE_POLICY) --suite $(SUITE) --out $(BASE_POLICY)/eval $(BASELINE_EVAL)
 
 # The paper's main ablation on the same suite: no 4D cues (--fusion none: no 3D points, no time), the same data,
-# training and episodes as `make baseline` (run that first: its feature cache is reused), then both evaluations
-# side by side with a paired test (vla4d-model compare -> $(BASE_POLICY)_compare/compare.{md,png}).
+# training and episodes as `make baseline`, then both evaluations side by side with a paired test
+# (vla4d-model compare -> $(BASE_POLICY)_compare/compare.{md,png}).
 ABLATION       ?= --fusion none
-ABL_POLICY     ?= $(BASE_POLICY)_no4d
-ablation: setup
+ABL_POLICY     ?= data/grid_$(SUITE)/no4d
+ablation-train: baseline-data
 	$(VENV)/bin/vla4d-model train $(BASE_DATA)_chunked --out $(ABL_POLICY) $(BASELINE_TRAIN) $(ABLATION)
-	$(VENV)/bin/vla4d-model eval $(ABL_POLICY) --suite $(SUITE) --out $(ABL_POLICY)/eval_$(SUITE) $(BASELINE_EVAL)
-	$(VENV)/bin/vla4d-model compare $(BASE_POLICY)/eval_$(SUITE) $(ABL_POLICY)/eval_$(SUITE) --out $(BASE_POLICY)_compare
+ablation: ablation-train baseline
+	$(VENV)/bin/vla4d-model eval $(ABL_POLICY) --suite $(SUITE) --out $(ABL_POLICY)/eval $(BASELINE_EVAL)
+	$(VENV)/bin/vla4d-model compare $(BASE_POLICY)/eval $(ABL_POLICY)/eval --out $(BASE_POLICY)_compare
 
 # The paper's ablation grid (issue tables: 4D cues, fusion, action representation, inputs, seeds) on one suite:
 # every row trains and evaluates, skipping what is done (a killed run resumes), then the tables with paired tests.

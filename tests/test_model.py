@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -465,6 +466,59 @@ def test_interrupted_cache_build_resumes_to_the_same_arrays(chunked, tmp_path, m
 
 
 @pytest.mark.slow
+def test_a_cache_asked_for_while_another_process_builds_it_waits_and_reuses_it(
+    chunked, tmp_path, monkeypatch
+):
+    """Two trainings started together on one dataset (grid rows side by side) must not both write the same
+    cache: the second waits on the cache's lock, names who holds it, and then uses the finished cache."""
+    import fcntl
+    import io
+    import os
+    import threading
+
+    from vla4d_model import data as data_mod
+
+    cfg = ModelConfig(**SMALL)
+    cache = tmp_path / "cache"
+    builds, waiting = [], threading.Event()
+    real_build = data_mod._build
+
+    def counting_build(*args, **kwargs):
+        builds.append(threading.current_thread().name)
+        return real_build(*args, **kwargs)
+
+    class Stderr(io.StringIO):
+        def write(self, text: str) -> int:
+            if "waiting for it" in text:
+                waiting.set()
+            return super().write(text)
+
+    err = Stderr()
+    monkeypatch.setattr(data_mod, "_build", counting_build)
+    monkeypatch.setattr(data_mod.sys, "stderr", err)
+    got: list = []
+    with open(tmp_path / "cache.lock", "a+") as held:  # "another process" (another open file description)
+        fcntl.flock(held, fcntl.LOCK_EX)
+        held.write(f"pid {os.getpid()}\n")
+        held.flush()
+        second = threading.Thread(
+            target=lambda: got.append(data_mod.build_cache(chunked, cache, cfg, progress=False)),
+            name="second",
+        )
+        second.start()
+        assert waiting.wait(120), "the second builder did not wait on the lock"
+        assert not cache.exists() and not (tmp_path / "cache.partial").exists()
+        key = data_mod._cache_key(chunked, cfg)
+        info = json.loads((chunked / "meta" / "info.json").read_text())
+        data_mod._build(chunked, cache, cfg, info, key, 0, False)  # the holder builds it
+        fcntl.flock(held, fcntl.LOCK_UN)
+    second.join(120)
+    assert got == [cache] and builds == ["MainThread"], builds  # reused, not rebuilt
+    assert f"being built by pid {os.getpid()}" in err.getvalue()
+    assert data_mod.build_cache(chunked, cache, cfg, progress=False) == cache and len(builds) == 1
+
+
+@pytest.mark.slow
 def test_interrupted_training_resumes_to_the_same_weights(chunked, tmp_path, monkeypatch):
     """Killed after its step-20 state was saved, a rerun continues from step 20 and ends byte-identical to an
     uninterrupted run; a saved state of another config is refused, naming the file and what differs."""
@@ -784,3 +838,47 @@ def test_grid_trains_evaluates_skips_what_is_done_and_builds_the_tables(chunked,
     )
     with pytest.raises(grid.GridError, match=r"rows\.x\.model: unknown field\(s\) fuse"):
         grid.load(spec_file)
+
+
+def _make_var(name: str) -> str:
+    from pathlib import Path
+
+    text = (Path(__file__).parents[1] / "Makefile").read_text()
+    match = re.search(rf"^{name}\s*\?=\s*(.*)$", text, re.MULTILINE)
+    assert match, f"Makefile has no {name}"
+    return match.group(1).strip()
+
+
+def test_make_baseline_and_ablation_train_the_grids_full_and_no4d_rows(tmp_path, monkeypatch):
+    """`make baseline` / `make ablation` write data/grid_<suite>/{full,no4d} with the options the grid file
+    gives those rows, so `make grid` finds them trained (a policy trained with other options is refused, not
+    reused) and their evaluations count as the grid's."""
+    import shlex
+    from dataclasses import asdict
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    from vla4d_model import cli, grid
+    from vla4d_model import train as train_mod
+
+    seen, done = [], {"first_loss": 0, "final_loss": 0}
+    monkeypatch.setattr(train_mod, "train", lambda cfg: seen.append(cfg) or done)
+    base = shlex.split(_make_var("BASELINE_TRAIN"))
+    for extra in ([], shlex.split(_make_var("ABLATION"))):
+        args = ["train", "data/vla4d_libero_spatial_chunked", "--out", "x", *base, *extra]
+        res = CliRunner().invoke(cli.app, args)
+        assert res.exit_code == 0, res.output
+    spec = grid.load(Path(__file__).parents[1] / "benchmarks" / "grids" / "libero_spatial.json")
+    assert Path(spec["dataset"]) == Path("data/vla4d_libero_spatial_chunked")
+    assert _make_var("BASE_POLICY") == "data/grid_$(SUITE)/full"
+    assert _make_var("ABL_POLICY") == "data/grid_$(SUITE)/no4d"
+    for cfg, row in zip(seen, ("full", "no4d"), strict=True):
+        want, _ = grid.row_configs(spec, row, tmp_path)
+
+        def trajectory(c):
+            return {k: v for k, v in asdict(c).items() if k not in ("out", "progress", "dataset")}
+
+        assert trajectory(cfg) == trajectory(want), row
+    ev = shlex.split(_make_var("BASELINE_EVAL"))
+    assert ev[ev.index("--episodes") + 1] == str(spec["eval"]["episodes"]) == "50"

@@ -25,9 +25,12 @@ H - 1 frames' recorded commands (an action chunk; steps past the episode's end a
 
 from __future__ import annotations
 
+import fcntl
 import json
+import os
 import re
 import shutil
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -140,17 +143,15 @@ def build_cache(
     root: str | Path, cache: str | Path, cfg: ModelConfig, workers: int = 0, progress: bool = True
 ) -> Path:
     """Decodes every frame of the dataset at ``root`` once into the feature cache at ``cache`` (see module
-    doc),
-    an episode at a time, in ``workers`` spawned processes (0: in this one; the same arrays either way).
+    doc), an episode at a time, in ``workers`` spawned processes (0: in this one; the same arrays either way).
 
-    Returns the cache folder; a complete cache of the same dataset and preprocessing is reused as it is.
+    Returns the cache folder; a complete cache of the same dataset and preprocessing is reused as it is. One
+    process builds a given cache at a time (``<cache>.lock``); another one asking for it meanwhile waits and
+    then reuses it.
 
     Raises:
         DatasetError: the dataset lacks a key the model needs (file and key named).
     """
-    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
-    from tqdm import tqdm
-
     root, cache = Path(root), Path(cache)
     info_path = root / "meta" / "info.json"
     if not info_path.is_file():
@@ -158,8 +159,39 @@ def build_cache(
     info = json.loads(info_path.read_text())
     _check_features(root, info, cfg)
     key = _cache_key(root, cfg)
-    if (cache / "meta.json").is_file() and json.loads((cache / "meta.json").read_text()).get("key") == key:
+    if _complete(cache, key):
         return cache
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    with open(cache.with_name(cache.name + ".lock"), "a+") as lock:
+        # One builder per cache: two trainings started together (`make -j2`, grid rows side by side) would
+        # write the same .partial arrays. The second waits for the first, then reuses its cache.
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.seek(0)
+            who = lock.read().strip() or "another process"
+            print(f"{cache}: being built by {who}; waiting for it", file=sys.stderr, flush=True)
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            if _complete(cache, key):
+                return cache
+        lock.seek(0)
+        lock.truncate()
+        lock.write(f"pid {os.getpid()}\n")
+        lock.flush()
+        return _build(root, cache, cfg, info, key, workers, progress)
+
+
+def _complete(cache: Path, key: dict[str, Any]) -> bool:
+    return (cache / "meta.json").is_file() and json.loads((cache / "meta.json").read_text()).get("key") == key
+
+
+def _build(
+    root: Path, cache: Path, cfg: ModelConfig, info: dict, key: dict[str, Any], workers: int, progress: bool
+) -> Path:
+    """The build itself, under the cache's lock (see :func:`build_cache`)."""
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+    from tqdm import tqdm
+
     partial = cache.with_name(cache.name + ".partial")
     lr_meta = LeRobotDatasetMetadata("vla4d/train", root=root)
     n, n_eps, v, s, g2 = (
