@@ -882,3 +882,77 @@ def test_make_baseline_and_ablation_train_the_grids_full_and_no4d_rows(tmp_path,
         assert trajectory(cfg) == trajectory(want), row
     ev = shlex.split(_make_var("BASELINE_EVAL"))
     assert ev[ev.index("--episodes") + 1] == str(spec["eval"]["episodes"]) == "50"
+
+
+def _provenance_of(cfg) -> dict:
+    """policy.json's provenance parts that train_command reads, as train() writes them."""
+    from dataclasses import asdict
+    from pathlib import Path
+
+    plain = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items() if k != "model"}
+    return json.loads(json.dumps({"train_config": plain, "train_key": {"model": cfg.model.to_dict()}}))
+
+
+def test_the_published_train_command_trains_the_same_run(monkeypatch):
+    """The command `vla4d-model publish` writes for a checkpoint, run again, configures the same training
+    (every option that changes the weights), including non-default model switches; a setting the command
+    cannot express is refused rather than silently dropped."""
+    from dataclasses import asdict, replace
+
+    from typer.testing import CliRunner
+
+    from vla4d_model import cli
+    from vla4d_model import train as train_mod
+    from vla4d_model.train import TrainConfig
+
+    seen, done = [], {"first_loss": 0, "final_loss": 0}
+    monkeypatch.setattr(train_mod, "train", lambda cfg: seen.append(cfg) or done)
+    model = ModelConfig(fusion="none", temporal=False, history=3, use_dt=False, point_pool="clip_mean")
+    want = TrainConfig(dataset="d", out="o", model=model, steps=20000, val_episodes=10, val_pick="spread",
+                       threads=1, augment_shift=0, seed=1)
+    argv = cli.train_command(_provenance_of(want), "d", "o")
+    assert argv[:5] == ["vla4d-model", "train", "d", "--out", "o"] and "--no-temporal" in argv
+    res = CliRunner().invoke(cli.app, argv[1:])
+    assert res.exit_code == 0, res.output
+    assert asdict(seen[0]) == asdict(want)
+    assert cli.train_command(_provenance_of(TrainConfig(dataset="d", out="o")), "d", "o")[5:] == []
+    with pytest.raises(ValueError, match=r"train_config\.weight_decay = 0\.1: vla4d-model train has no"):
+        cli.train_command(_provenance_of(replace(want, weight_decay=0.1)), "d", "o")
+    with pytest.raises(ValueError, match=r"model\.heads = 8"):
+        cli.train_command(_provenance_of(replace(want, model=replace(model, heads=8))), "d", "o")
+
+
+@pytest.mark.slow
+def test_publish_copies_a_checkpoint_with_its_own_complete_evaluation_only(chunked, tmp_path):
+    """`vla4d-model publish` writes the checkpoint + model card and the evaluation + training log + commands;
+    it says when the evaluation is not LIBERO's standard protocol, and refuses an evaluation of another
+    checkpoint or one that was cut short."""
+    from vla4d_model.cli import train_command
+    from vla4d_model.evaluate import EvalConfig, evaluate
+    from vla4d_model.policy import Policy
+    from vla4d_model.publish import PublishError, publish
+    from vla4d_model.train import TrainConfig, train
+
+    small = ModelConfig(**SMALL)
+    for out, seed in (("a", 0), ("b", 1)):
+        train(TrainConfig(dataset=chunked, out=tmp_path / out, model=small, steps=2, batch_size=2, threads=1,
+                          progress=False, seed=seed, cache=tmp_path / "cache"))
+    evaluate(EvalConfig(checkpoint=tmp_path / "a", suite="libero_spatial", tasks=(0,), episodes=1,
+                        max_steps=2, out=tmp_path / "a_eval", progress=False))
+    facts = publish(tmp_path / "a", tmp_path / "a_eval", tmp_path / "models" / "m", tmp_path / "res" / "m",
+                    "m", train_command)
+    assert not facts["protocol"]["standard"] and facts["protocol"]["episodes_per_task"] == 1
+    assert Policy.load(tmp_path / "models" / "m").cfg == small  # the copy loads as the checkpoint it is
+    card = (tmp_path / "models" / "m" / "README.md").read_text()
+    assert "not the standard protocol" in card and facts["eval_command"] in card
+    for f in ("results.json", "episodes.jsonl", "eval_run.json", "train_log.json", "loss.png", "commands.md"):
+        assert (tmp_path / "res" / "m" / f).is_file(), f
+    # SMALL's sizes (heads, fourier_dim) have no train option: said, not dropped from the command
+    cmd = facts["train_command"]
+    assert cmd.startswith("# not expressible") and "model.heads = 2" in cmd
+    assert "NOT the standard protocol" in (tmp_path / "res" / "m" / "commands.md").read_text()
+    with pytest.raises(PublishError, match=r"a_eval/eval_run\.json: evaluates another checkpoint"):
+        publish(tmp_path / "b", tmp_path / "a_eval", tmp_path / "x", tmp_path / "y", "b", train_command)
+    (tmp_path / "a_eval" / "results.json").unlink()  # as a killed evaluation leaves it
+    with pytest.raises(PublishError, match=r"results\.json: missing"):
+        publish(tmp_path / "a", tmp_path / "a_eval", tmp_path / "x", tmp_path / "y", "a", train_command)

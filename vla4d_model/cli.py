@@ -227,6 +227,70 @@ def grid(
         raise typer.Exit(code=2) from None
 
 
+# train options that do not change the weights, left out of a rebuilt command (threads is kept: the speed)
+_NOT_TRAJECTORY = ("dataset", "out", "cache", "cache_workers", "save_every")
+
+
+def train_command(provenance: dict, dataset: str, out: str) -> list[str]:
+    """The ``vla4d-model train`` argv that trains a checkpoint again, from its policy.json provenance: every
+    option whose recorded value is not this command's default. Raises ValueError for a recorded setting the
+    command has no option for (it could not be reproduced from the command line)."""
+    import inspect
+    from dataclasses import fields
+
+    from vla4d_model.config import ModelConfig  # lazy: fast CLI start
+    from vla4d_model.train import TrainConfig  # lazy: fast CLI start
+
+    params = inspect.signature(train).parameters
+    options = {n: p.default for n, p in params.items() if n not in _NOT_TRAJECTORY}
+    recorded = dict(provenance.get("train_config") or {})
+    model = dict((provenance.get("train_key") or {}).get("model") or {})
+    if "cameras" in model:
+        model["cameras"] = tuple(model["cameras"])
+    argv = ["vla4d-model", "train", dataset, "--out", out]
+    for cls, values, scope in ((TrainConfig, recorded, "train_config"), (ModelConfig, model, "model")):
+        base = cls(dataset=".", out=".") if cls is TrainConfig else cls()
+        for f in fields(cls):
+            if f.name in _NOT_TRAJECTORY or f.name in ("model", "progress") or f.name not in values:
+                continue
+            value = values[f.name]
+            if f.name not in options:
+                if value != getattr(base, f.name):
+                    raise ValueError(f"{scope}.{f.name} = {value!r}: vla4d-model train has no option for it")
+                continue
+            if value == options[f.name]:
+                continue
+            flag = f.name.replace("_", "-")
+            if isinstance(value, bool):
+                argv.append(f"--{flag}" if value else f"--no-{flag}")
+            else:
+                argv += [f"--{flag}", str(value)]
+    return argv
+
+
+@app.command()
+def publish(
+    policy: Annotated[Path, typer.Argument(help="vla4d-model train --out folder")],
+    eval_dir: Annotated[Path, typer.Option("--eval", help="Its finished vla4d-model eval --out folder")],
+    name: Annotated[str, typer.Option(help="Published name, e.g. vla4d_libero_spatial")],
+    models: Annotated[Path, typer.Option(help="Checkpoint folder's parent")] = Path("models"),
+    results: Annotated[Path, typer.Option(help="Results folder's parent")] = Path(
+        "benchmarks/results/policy"
+    ),
+) -> None:
+    """Checkpoint + model card into MODELS/NAME, evaluation + training log + exact commands into RESULTS/NAME
+    (refuses an evaluation of another checkpoint, or an incomplete one)."""
+    from vla4d_model.publish import PublishError
+    from vla4d_model.publish import publish as run  # lazy: fast CLI start
+
+    try:
+        facts = run(policy, eval_dir, models / name, results / name, name, train_command)
+    except (PublishError, ValueError, FileNotFoundError) as err:
+        console.print(f"[red]error:[/red] {err}", highlight=False)
+        raise typer.Exit(code=2) from None
+    console.print(json.dumps(facts, indent=1), markup=False, highlight=False)
+
+
 def main() -> None:  # pragma: no cover
     app()
 

@@ -222,15 +222,20 @@ EPISODES_FILE = "episodes.jsonl"
 RUN_FILE = "eval_run.json"
 
 
+def checkpoint_sha256(checkpoint: Path) -> str:
+    """The hash of what a checkpoint computes: its config (vla4d's policy.json, a LeRobot checkpoint's
+    config.json) and its weights."""
+    h = hashlib.sha256()
+    config = "config.json" if is_lerobot_checkpoint(checkpoint) else "policy.json"
+    for name in (config, "model.safetensors"):
+        h.update((Path(checkpoint) / name).read_bytes())
+    return h.hexdigest()
+
+
 def run_key(cfg: EvalConfig) -> dict[str, Any]:
     """What an episode's outcome depends on, besides its task and init state (the resume log's identity)."""
-    h = hashlib.sha256()
-    lerobot = is_lerobot_checkpoint(cfg.checkpoint)
-    config = "config.json" if lerobot else "policy.json"  # a LeRobot checkpoint's, or vla4d's
-    for name in (config, "model.safetensors"):
-        h.update((cfg.checkpoint / name).read_bytes())
     return {
-        "checkpoint_sha256": h.hexdigest(),
+        "checkpoint_sha256": checkpoint_sha256(cfg.checkpoint),
         "suite": cfg.suite,
         "max_steps": cfg.max_steps,
         "max_hold": cfg.max_hold,
