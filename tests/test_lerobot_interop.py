@@ -207,6 +207,16 @@ def test_lerobot_eval_runs_offline_on_a_policy_trained_on_the_libero_layout(chun
     ep = ours["episodes"][0]
     assert (ep["task"], ep["init_state"], ep["steps"], ep["queries"]) == (0, 0, 4, 4)  # one command per step
     assert (tmp_path / "ours" / "episodes.jsonl").is_file()
+    # The two harnesses feed the policy the same observations (vla4d_model.crosscheck.trace): the same
+    # orientation of both images and LeRobot's 8-D state, from LeRobot's own env and processors.
+    from vla4d_model.crosscheck import trace
+
+    tr = trace(model, "libero_spatial", 0, 1, 3)
+    first = tr["rows"][0]  # after the settling steps, before any command: the same state and pixels
+    assert first["state_pos_mm"] < 0.01 and first["state_rot_mrad"] < 0.1, first
+    assert first["image_mean_abs_level"] < 0.5 and first["image2_mean_abs_level"] < 0.5, tr["rows"]
+    assert tr["steps_compared"] == 3 and tr["summary"]["success_flags_equal"]
+    assert tr["summary"]["state_pos_mm"]["max"] < 3.0, tr["rows"]  # robosuite's stale substep: ~1 mm
 
 
 def test_a_lerobot_checkpoint_that_the_environment_cannot_feed_is_refused_naming_the_feature(tmp_path):

@@ -656,14 +656,43 @@ def test_closed_loop_episode_in_libero(chunked, tmp_path):
         evaluate(EvalConfig(**{**cfg.__dict__, "max_hold": 3}))
 
 
+@pytest.mark.slow
+def test_an_episode_starts_from_the_same_scene_whatever_ran_before_it():
+    """LIBERO's init states do not hold the fixtures (the cabinet, the stove): a reset places them at random.
+    The evaluation seeds each episode's reset by its init state, so an episode sees the same scene in any
+    process, after any other episodes (a resume, another worker count) and as lerobot-eval's (1000 + k)."""
+    from vla4d_data import sim
+    from vla4d_model.evaluate import EVAL_SEED, NOOP, SETTLE_STEPS, start_episode
+
+    env = sim.LiberoSim(sim.get_task("libero_spatial", 0), sim.SimConfig(cameras=("agentview",), height=64,
+                                                                          width=64))
+    try:
+        start_episode(env, 1)
+        alone = env.render()["agentview"].rgb
+        np.random.seed(7)
+        start_episode(env, 0)
+        start_episode(env, 1)
+        assert np.array_equal(env.render()["agentview"].rgb, alone)
+        env.reset()  # the same start unseeded (as before the fix): the fixtures land elsewhere
+        env.set_init_state(1)
+        env.forward()
+        for _ in range(SETTLE_STEPS):
+            env.step(NOOP)
+        env.forward()
+        assert not np.array_equal(env.render()["agentview"].rgb, alone)
+        assert EVAL_SEED == 1000  # lerobot-eval's default --seed
+    finally:
+        env.close()
+
+
 class _ProtocolEnv:
     """A stand-in for LiberoSim that records the calls of the evaluation loop and succeeds at a given step."""
 
     def __init__(self, succeed_at: int | None) -> None:
         self.succeed_at, self.calls, self.policy_steps, self.executed = succeed_at, [], 0, []
 
-    def reset(self):
-        self.calls.append("reset")
+    def reset(self, seed=None):
+        self.calls.append(f"reset {seed}")
 
     def set_init_state(self, i):
         self.calls.append(f"init {i}")
@@ -724,7 +753,7 @@ def test_the_evaluation_protocol_settles_holds_and_times_as_libero_does():
     env = _ProtocolEnv(succeed_at=37)
     policy = _ProtocolPolicy(env, dts=[0.5, 5.0, 0.0, 0.26])  # holds 10, 20 (not 100), 1, then 5 each
     ep = run_episode(env, policy, task, init=7, limit=220, max_hold=20)
-    assert env.calls[:12] == ["reset", "init 7"] + ["noop"] * 10 and env.calls[12] == "act"
+    assert env.calls[:12] == ["reset 1007", "init 7"] + ["noop"] * 10 and env.calls[12] == "act"
     assert ep.success and ep.steps == 37 and ep.completion_time_s == 1.85 and ep.queries == 5  # 10+20+1+5+1
     assert (ep.task, ep.init_state) == (3, 7)
     env = _ProtocolEnv(succeed_at=None)

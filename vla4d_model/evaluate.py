@@ -1,10 +1,11 @@
 """Closed-loop evaluation of a policy in the real LIBERO environments: success rate and completion time.
 
-LIBERO's protocol (``docs/methods.md``): per task, episodes start from the benchmark's fixed init
-states; ~10 no-op steps let the objects settle; then the policy runs up to the suite's step limit (spatial
-220, object 280, goal 300, libero_10 520 control steps at 20 Hz) and an episode succeeds when
-``check_success()`` holds after any step. Completion time (CT) is the simulated time from the policy's first
-step to success.
+LIBERO's protocol (``docs/methods.md``): per task, episodes start from the benchmark's fixed init states
+(after a reset seeded by the init state, so that the fixtures the init states do not hold are placed the same
+in every run: :data:`EVAL_SEED`); ~10 no-op steps let the objects settle; then the policy runs up to the
+suite's step limit (spatial 220, object 280, goal 300, libero_10 520 control steps at 20 Hz) and an episode
+succeeds when ``check_success()`` holds after any step. Completion time (CT) is the simulated time from the
+policy's first step to success.
 
 The policy is asked for an action, holds its command for the predicted duration dt (rounded to control
 steps, at least one, at most ``max_hold`` steps; one step when the model has no dt), checking success after
@@ -42,6 +43,12 @@ from vla4d_model.policy import Policy
 FPS = float(CONTROL_FREQ_HZ)
 SETTLE_STEPS = 10
 NOOP = np.array([0, 0, 0, 0, 0, 0, -1.0])
+# LIBERO's init states hold the joints (qpos), not the fixtures: a stove or cabinet without a joint is
+# placed by the reset's random sampler (a few mm of jitter) and set_init_state leaves it there. Unseeded, an
+# episode's scene would depend on how many resets its process ran before (the worker count, a resume). Each
+# episode's reset is seeded EVAL_SEED + its init state: lerobot-eval's default (seed 1000; episode k of a
+# task on one env is init state k), so both harnesses build the same scene.
+EVAL_SEED = 1000
 
 
 @dataclass(frozen=True)
@@ -104,6 +111,18 @@ def plan_hold(dt: float, horizon: int, max_hold: int, use_dt: bool) -> int:
     return int(np.clip(round(dt * FPS), 1, cap))
 
 
+def start_episode(env: sim.LiberoSim, init: int) -> None:
+    """The protocol's episode start: a reset seeded by the init state (see ``EVAL_SEED``), benchmark init
+    state ``init``, ``SETTLE_STEPS`` no-op steps, then a forward so that poses are those of the state reached
+    (as training frames were rendered: set_state + forward)."""
+    env.reset(seed=EVAL_SEED + init)
+    env.set_init_state(init)
+    env.forward()
+    for _ in range(SETTLE_STEPS):
+        env.step(NOOP)
+    env.forward()
+
+
 def run_episode(
     env: sim.LiberoSim,
     policy: Policy,
@@ -125,15 +144,7 @@ def run_episode(
         spent[part] += time.perf_counter() - t
         return out
 
-    def physics() -> None:
-        env.reset()
-        env.set_init_state(init)
-        env.forward()
-        for _ in range(SETTLE_STEPS):
-            env.step(NOOP)
-        env.forward()  # poses of the state reached, as training frames were rendered (set_state + forward)
-
-    timed("physics", physics)
+    timed("physics", start_episode, env, init)
     policy.reset()
     every_step = policy.cfg.history > 1
     steps = queries = 0
@@ -240,6 +251,7 @@ def run_key(cfg: EvalConfig) -> dict[str, Any]:
         "max_steps": cfg.max_steps,
         "max_hold": cfg.max_hold,
         "settle_steps": SETTLE_STEPS,
+        "reset_seed": f"{EVAL_SEED} + init state",
     }
 
 
