@@ -8,7 +8,7 @@ comma  := ,
 REQS   := requirements/lock.txt requirements/sim.txt requirements/train.txt pyproject.toml scripts/setup.sh
 PYTEST_ARGS ?=
 
-.PHONY: setup sysdeps test test-fast snapshot demos render render-status render-quick quick train eval baseline baseline-data baseline-train ablation ablation-train grid tasks-manifest lint clean
+.PHONY: setup sysdeps test test-fast snapshot demos render render-status render-quick quick train eval baseline baseline-data baseline-train publish-baseline ablation ablation-train grid tasks-manifest lint clean
 
 setup: sysdeps $(STAMP)
 
@@ -114,6 +114,12 @@ baseline-train: baseline-data
 	$(VENV)/bin/vla4d-model train $(BASE_DATA)_chunked --out $(BASE_POLICY) $(BASELINE_TRAIN)
 baseline: baseline-train
 	$(VENV)/bin/vla4d-model eval $(BASE_POLICY) --suite $(SUITE) --out $(BASE_POLICY)/eval $(BASELINE_EVAL)
+
+# The evaluated baseline as others get it: checkpoint + model card in models/vla4d_$(SUITE)/, the evaluation,
+# training log and exact commands in benchmarks/results/policy/vla4d_$(SUITE)/ (refused if the evaluation is not
+# complete or not of this checkpoint).
+publish-baseline: setup
+	$(VENV)/bin/vla4d-model publish $(BASE_POLICY) --eval $(BASE_POLICY)/eval --name vla4d_$(SUITE)
 
 # The paper's main ablation on the same suite: no 4D cues (--fusion none: no 3D points, no time), the same data,
 # training and episodes as `make baseline`, then both evaluations side by side with a paired test
