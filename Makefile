@@ -116,10 +116,11 @@ baseline: baseline-train
 	$(VENV)/bin/vla4d-model eval $(BASE_POLICY) --suite $(SUITE) --out $(BASE_POLICY)/eval $(BASELINE_EVAL)
 
 # The evaluated baseline as others get it: checkpoint + model card in models/vla4d_$(SUITE)/, the evaluation,
-# training log and exact commands in benchmarks/results/policy/vla4d_$(SUITE)/ (refused if the evaluation is not
+# training log and exact commands in benchmarks/results/policy/$(SUITE)/ (refused if the evaluation is not
 # complete or not of this checkpoint).
 publish-baseline: setup
-	$(VENV)/bin/vla4d-model publish $(BASE_POLICY) --eval $(BASE_POLICY)/eval --name vla4d_$(SUITE)
+	$(VENV)/bin/vla4d-model publish $(BASE_POLICY) --eval $(BASE_POLICY)/eval --name vla4d_$(SUITE) \
+		--results-name $(SUITE)
 
 # The paper's main ablation on the same suite: no 4D cues (--fusion none: no 3D points, no time), the same data,
 # training and episodes as `make baseline`, then both evaluations side by side with a paired test

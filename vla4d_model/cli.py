@@ -273,18 +273,21 @@ def publish(
     policy: Annotated[Path, typer.Argument(help="vla4d-model train --out folder")],
     eval_dir: Annotated[Path, typer.Option("--eval", help="Its finished vla4d-model eval --out folder")],
     name: Annotated[str, typer.Option(help="Published name, e.g. vla4d_libero_spatial")],
+    results_name: Annotated[
+        str | None, typer.Option(help="Results folder name (default: NAME), e.g. libero_spatial")
+    ] = None,
     models: Annotated[Path, typer.Option(help="Checkpoint folder's parent")] = Path("models"),
     results: Annotated[Path, typer.Option(help="Results folder's parent")] = Path(
         "benchmarks/results/policy"
     ),
 ) -> None:
-    """Checkpoint + model card into MODELS/NAME, evaluation + training log + exact commands into RESULTS/NAME
-    (refuses an evaluation of another checkpoint, or an incomplete one)."""
+    """Checkpoint + model card into MODELS/NAME, evaluation + training log + exact commands into
+    RESULTS/RESULTS_NAME (refuses an evaluation of another checkpoint, or an incomplete one)."""
     from vla4d_model.publish import PublishError
     from vla4d_model.publish import publish as run  # lazy: fast CLI start
 
     try:
-        facts = run(policy, eval_dir, models / name, results / name, name, train_command)
+        facts = run(policy, eval_dir, models / name, results / (results_name or name), name, train_command)
     except (PublishError, ValueError, FileNotFoundError) as err:
         console.print(f"[red]error:[/red] {err}", highlight=False)
         raise typer.Exit(code=2) from None
