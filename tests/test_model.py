@@ -985,3 +985,26 @@ def test_publish_copies_a_checkpoint_with_its_own_complete_evaluation_only(chunk
     (tmp_path / "a_eval" / "results.json").unlink()  # as a killed evaluation leaves it
     with pytest.raises(PublishError, match=r"results\.json: missing"):
         publish(tmp_path / "a", tmp_path / "a_eval", tmp_path / "x", tmp_path / "y", "a", train_command)
+
+
+def test_grid_plan_estimates_what_is_left_from_the_rows_measured(tmp_path):
+    """`make grid GRID_ARGS=--plan` before and during the grid: rows not run yet get CPU-hour estimates scaled
+    from the measured rows (training by samples, evaluation by episodes), and the total left is summed."""
+    from pathlib import Path
+
+    from vla4d_model import grid
+
+    spec = grid.load(Path(__file__).parents[1] / "benchmarks" / "grids" / "libero_spatial.json")
+    before = grid.plan(spec, tmp_path)
+    assert not any(r.get("done") for r in before[:-1]) and before[-1] == {"row": "total", "left_cpu_h": None}
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "row.json").write_text(
+        json.dumps({"row": "full", "train_wall_s": 7200.0, "eval_wall_s": 18000.0, "episodes": 500})
+    )
+    rows = {r["row"]: r for r in grid.plan(spec, tmp_path)}
+    assert rows["full"]["done"] and rows["full"]["train_wall_s"] == 7200.0
+    assert rows["no4d"]["estimate_train_cpu_h"] == 2.0 and rows["no4d"]["estimate_eval_cpu_h"] == 5.0
+    assert rows["fusion_concat"]["estimate_eval_cpu_h"] == 2.0  # 20 init states per task: 200 episodes
+    per_task = [r.get("eval", {}).get("episodes", 50) for n, r in spec["rows"].items() if n != "full"]
+    n50, n20 = per_task.count(50), per_task.count(20)
+    assert rows["total"]["left_cpu_h"] == round(n50 * 7.0 + n20 * 4.0, 1)

@@ -25,6 +25,8 @@ from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from vla4d_model.compare import compare, format_markdown
 from vla4d_model.config import ModelConfig
 from vla4d_model.evaluate import EvalConfig, evaluate
@@ -134,10 +136,38 @@ def tables(spec: dict[str, Any], out: str | Path, dest: str | Path) -> Path:
 
 
 def plan(spec: dict[str, Any], out: str | Path) -> list[dict[str, Any]]:
-    """Per row: done or not, and its measured cost where it ran (``row.json``)."""
+    """Per row: done or not, its measured cost where it ran (``row.json``), and for the rest an estimate in
+    CPU-hours from the rows measured so far: training scales with steps x batch size, evaluation with the
+    episodes (tasks x episodes per task); a final ``total`` row sums what is left. No measured row: no
+    estimate (``None``)."""
     out = Path(out)
-    rows = []
+    rows, per_sample, per_episode = [], [], []
     for name in spec["rows"]:
         rec = out / name / ROW_FILE
-        rows.append({"row": name, **(json.loads(rec.read_text()) if rec.is_file() else {"done": False})})
+        train_cfg, eval_cfg = row_configs(spec, name, out)
+        samples = train_cfg.steps * train_cfg.batch_size
+        episodes = len(eval_cfg.tasks or range(10)) * eval_cfg.episodes
+        row = {"row": name, "train_samples": samples, "episodes": episodes}
+        if rec.is_file():
+            row.update(json.loads(rec.read_text()))
+            row["done"] = True
+            if row.get("train_wall_s"):
+                per_sample.append(row["train_wall_s"] / samples)
+            if row.get("eval_wall_s") and row.get("episodes"):
+                per_episode.append(row["eval_wall_s"] / row["episodes"])
+        else:
+            row["done"] = False
+        rows.append(row)
+    s_cost = float(np.median(per_sample)) if per_sample else None
+    e_cost = float(np.median(per_episode)) if per_episode else None
+    left = 0.0
+    for row in rows:
+        if row["done"]:
+            continue
+        t = None if s_cost is None else s_cost * row["train_samples"] / 3600
+        e = None if e_cost is None else e_cost * row["episodes"] / 3600
+        row["estimate_train_cpu_h"] = None if t is None else round(t, 2)
+        row["estimate_eval_cpu_h"] = None if e is None else round(e, 2)
+        left = None if left is None or t is None or e is None else left + t + e
+    rows.append({"row": "total", "left_cpu_h": None if left is None else round(left, 1)})
     return rows
