@@ -332,6 +332,17 @@ def test_compare_pairs_episodes_and_tests_the_difference(tmp_path):
         compare([a, goal])
     res = CliRunner().invoke(app, ["compare", str(a), str(tmp_path / "nothing")])
     assert res.exit_code == 2 and "nothing/results.json: not found" in res.output
+    # Our own held-out layouts (vla4d-model eval --layout-seed) are other episodes than the benchmark's under
+    # the same (task, index): never paired with them.
+    val = _eval_folder(tmp_path, "v", "libero_spatial", full)
+    (val / "eval_run.json").write_text(json.dumps({"suite": "libero_spatial", "max_steps": None,
+                                                    "starts": "layouts seed 1"}))
+    with pytest.raises(CompareError, match=r"policy_v/eval: starts 'layouts seed 1', but .* 'benchmark init"):
+        compare([a, val])
+    from vla4d_model.evaluate import EvalConfig
+
+    with pytest.raises(ValueError, match="layout_seed 0 is the demos' base seed"):
+        EvalConfig(checkpoint=a, layout_seed=0)
 
 
 # -- slow: the real thing on a tiny rendered dataset -------------------------------------------------
@@ -681,6 +692,30 @@ def test_an_episode_starts_from_the_same_scene_whatever_ran_before_it():
         env.forward()
         assert not np.array_equal(env.render()["agentview"].rgb, alone)
         assert EVAL_SEED == 1000  # lerobot-eval's default --seed
+    finally:
+        env.close()
+
+
+@pytest.mark.slow
+def test_validation_episodes_start_from_held_out_layouts_made_as_the_demos_are():
+    """`vla4d-model eval --layout-seed S`: episode k starts from the layout the demos' attempt k would have
+    with base seed S (perturbed within the BDDL regions, settled, the model rebuilt from its XML), the same in
+    any order, and not a benchmark init state."""
+    from vla4d_data import sim
+    from vla4d_model.evaluate import start_episode
+
+    env = sim.LiberoSim(sim.get_task("libero_spatial", 0), sim.SimConfig(cameras=("agentview",), height=64,
+                                                                          width=64))
+    try:
+        start_episode(env, 1, layout_seed=5)
+        first, state = env.render()["agentview"].rgb, env.get_state()
+        start_episode(env, 0, layout_seed=5)
+        other = env.get_state()
+        start_episode(env, 1, layout_seed=5)
+        assert np.array_equal(env.get_state(), state) and np.array_equal(env.render()["agentview"].rgb, first)
+        assert not np.allclose(other, state)
+        start_episode(env, 1)  # the benchmark's init state 1
+        assert not np.allclose(env.get_state()[1:], state[1:], atol=1e-3)
     finally:
         env.close()
 

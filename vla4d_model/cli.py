@@ -141,6 +141,13 @@ def evaluate(
     workers: Annotated[
         int, typer.Option(help="Processes running episodes (0: one per CPU); results do not depend on it")
     ] = 1,
+    layout_seed: Annotated[
+        int | None,
+        typer.Option(
+            help="Validate on vla4d's own held-out layouts from this base seed (not 0, the demos') instead "
+            "of the benchmark's init states: model selection without the test"
+        ),
+    ] = None,
 ) -> None:
     """Closed-loop evaluation in LIBERO: success rate and completion time per task."""
     from vla4d_data import sim  # lazy: fast CLI start
@@ -159,6 +166,7 @@ def evaluate(
                 out=out,
                 video=video,
                 workers=workers,
+                layout_seed=layout_seed,
             )
         )
     except (ValueError, FileNotFoundError, IndexError, sim.SimError) as err:

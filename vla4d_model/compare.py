@@ -51,6 +51,7 @@ def load_run(folder: str | Path) -> dict[str, Any]:
         "suite": suite,
         "episodes": episodes,
         "max_steps": run_key.get("max_steps"),
+        "starts": run_key.get("starts", "benchmark init states"),  # before the key had it: the benchmark's
         "config": config,
     }
 
@@ -89,7 +90,7 @@ def compare(folders: list[str | Path]) -> dict[str, Any]:
     first = runs[0]
     keys0 = [(e.task, e.init_state) for e in first["episodes"]]
     for r in runs[1:]:
-        for what in ("suite", "max_steps"):
+        for what in ("suite", "max_steps", "starts"):
             if r[what] != first[what]:
                 raise CompareError(
                     f"{r['folder']}: {what} {r[what]!r}, but {first['folder']} has {first[what]!r}"

@@ -49,6 +49,7 @@ NOOP = np.array([0, 0, 0, 0, 0, 0, -1.0])
 # episode's reset is seeded EVAL_SEED + its init state: lerobot-eval's default (seed 1000; episode k of a
 # task on one env is init state k), so both harnesses build the same scene.
 EVAL_SEED = 1000
+DEMO_BASE_SEED = 0  # `make demos` (vla4d_data.sources.demos.DemoConfig.seed): evaluation never starts there
 
 
 @dataclass(frozen=True)
@@ -63,6 +64,9 @@ class EvalConfig:
     video: int = 0
     workers: int = 1  # processes running episodes (0: one per CPU)
     progress: bool = True
+    # None: the benchmark's init states (the test). An int S: held-out layouts of vla4d's own, seeded from
+    # base seed S as the demos are from theirs (`make demos` uses 0), for model selection without the test.
+    layout_seed: int | None = None
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -73,6 +77,9 @@ class EvalConfig:
             raise ValueError(f"workers must be >= 0, got {self.workers}")
         if self.video and self.out is None:
             raise ValueError("video needs an out folder to write the MP4s to")
+        if self.layout_seed is not None and self.layout_seed == DEMO_BASE_SEED:
+            raise ValueError(f"layout_seed {self.layout_seed} is the demos' base seed: those layouts are the "
+                             "training data; give another")
 
 
 @dataclass
@@ -111,10 +118,25 @@ def plan_hold(dt: float, horizon: int, max_hold: int, use_dt: bool) -> int:
     return int(np.clip(round(dt * FPS), 1, cap))
 
 
-def start_episode(env: sim.LiberoSim, init: int) -> None:
+def start_episode(env: sim.LiberoSim, init: int, layout_seed: int | None = None) -> None:
     """The protocol's episode start: a reset seeded by the init state (see ``EVAL_SEED``), benchmark init
     state ``init``, ``SETTLE_STEPS`` no-op steps, then a forward so that poses are those of the state reached
-    (as training frames were rendered: set_state + forward)."""
+    (as training frames were rendered: set_state + forward).
+
+    With ``layout_seed`` S, episode ``init`` starts instead from a layout of vla4d's own, made as the demos'
+    are (``prepare_layout``: seeded reset, perturbation within the BDDL regions, settling; then the model
+    rebuilt from its own XML), from the seed the demos' attempt ``init`` would have with base seed S."""
+    if layout_seed is not None:
+        from vla4d_data.sources.demos import attempt_seed
+        from vla4d_data.sources.expert.layout import prepare_layout
+        from vla4d_data.sources.expert.rollout import PERTURB_SUITES
+
+        seed = attempt_seed(layout_seed, env.task.suite, env.task.index, init)
+        rng = np.random.default_rng([seed, 0x5EED])
+        prepare_layout(env, seed, rng, perturb=env.task.suite in PERTURB_SUITES)
+        env.reset_from_xml(env.model_xml(), env.get_state())
+        env.forward()
+        return
     env.reset(seed=EVAL_SEED + init)
     env.set_init_state(init)
     env.forward()
@@ -131,6 +153,7 @@ def run_episode(
     limit: int,
     max_hold: int,
     video: list[np.ndarray] | None = None,
+    layout_seed: int | None = None,
 ) -> Episode:
     """One closed-loop episode from benchmark init state ``init``. With ``video`` (a list), a frame is
     appended
@@ -144,7 +167,7 @@ def run_episode(
         spent[part] += time.perf_counter() - t
         return out
 
-    timed("physics", start_episode, env, init)
+    timed("physics", start_episode, env, init, layout_seed)
     policy.reset()
     every_step = policy.cfg.history > 1
     steps = queries = 0
@@ -252,6 +275,7 @@ def run_key(cfg: EvalConfig) -> dict[str, Any]:
         "max_hold": cfg.max_hold,
         "settle_steps": SETTLE_STEPS,
         "reset_seed": f"{EVAL_SEED} + init state",
+        "starts": "benchmark init states" if cfg.layout_seed is None else f"layouts seed {cfg.layout_seed}",
     }
 
 
@@ -313,8 +337,16 @@ def load_policy(checkpoint: Path) -> Policy | LeRobotPolicy:
 class Runner:
     """Runs episodes of one checkpoint, keeping the environment of the last task it ran (one per process)."""
 
-    def __init__(self, checkpoint: Path, suite: str, max_steps: int | None, max_hold: int) -> None:
+    def __init__(
+        self,
+        checkpoint: Path,
+        suite: str,
+        max_steps: int | None,
+        max_hold: int,
+        layout_seed: int | None = None,
+    ) -> None:
         self.policy = load_policy(checkpoint)
+        self.layout_seed = layout_seed
         self.size = self.policy.provenance.get("observation_size", [128, 128])
         self.suite, self.max_steps, self.max_hold = suite, max_steps, max_hold
         self.env: sim.LiberoSim | None = None
@@ -338,6 +370,7 @@ class Runner:
             self.max_steps or self.task.step_limit,
             self.max_hold,
             video,
+            self.layout_seed,
         )
         if video_dir is not None:
             video_dir.mkdir(parents=True, exist_ok=True)
@@ -405,7 +438,7 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
         )
         bar.update(1)
 
-    args = (cfg.checkpoint, cfg.suite, cfg.max_steps, cfg.max_hold)
+    args = (cfg.checkpoint, cfg.suite, cfg.max_steps, cfg.max_hold, cfg.layout_seed)
     workers = min(cfg.workers or procs.cpu_count(), max(len(todo), 1))
     if workers <= 1:
         runner = Runner(*args)

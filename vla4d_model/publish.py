@@ -49,10 +49,12 @@ def _check_eval(policy_dir: Path, eval_dir: Path) -> dict[str, Any]:
     if len(set(per_task.values())) != 1:
         raise PublishError(f"{results_file}: tasks with unequal episode counts {per_task} (a partial run?)")
     n = next(iter(per_task.values()))
+    starts = run.get("starts", "benchmark init states")
     result["protocol"] = {
         "tasks": sorted(per_task),
         "episodes_per_task": n,
-        "standard": n == STANDARD_EPISODES and len(per_task) == SUITE_TASKS,
+        "starts": starts,
+        "standard": (n, len(per_task), starts) == (STANDARD_EPISODES, SUITE_TASKS, "benchmark init states"),
     }
     return result
 
