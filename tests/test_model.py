@@ -262,7 +262,8 @@ def _eval_folder(root, name, suite, outcomes, fusion="attention"):
     policy.json."""
     from dataclasses import asdict
 
-    from vla4d_model.evaluate import RUN_FILE, Episode, summarize
+    from vla4d_model.evaluate import RUN_FILE, Episode
+    from vla4d_model.results import summarize
 
     ckpt, out = root / f"policy_{name}", root / f"policy_{name}" / "eval"
     out.mkdir(parents=True)

@@ -151,8 +151,9 @@ def evaluate(
 ) -> None:
     """Closed-loop evaluation in LIBERO: success rate and completion time per task."""
     from vla4d_data import sim  # lazy: fast CLI start
-    from vla4d_model.evaluate import EvalConfig, format_markdown  # lazy: fast CLI start
+    from vla4d_model.evaluate import EvalConfig  # lazy: fast CLI start
     from vla4d_model.evaluate import evaluate as run  # lazy: fast CLI start
+    from vla4d_model.results import format_markdown  # lazy: fast CLI start
 
     try:
         result = run(

@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 
 from vla4d_model.config import ModelConfig, differing_keys
-from vla4d_model.evaluate import RUN_FILE, Episode, summarize
+from vla4d_model.evaluate import RUN_FILE, Episode
+from vla4d_model.results import summarize
 
 
 class CompareError(ValueError):

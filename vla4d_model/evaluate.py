@@ -39,6 +39,7 @@ from vla4d_data.schema import CONTROL_FREQ_HZ
 from vla4d_model.config import ACTION_CONVENTION, differing_keys
 from vla4d_model.lerobot_policy import LeRobotPolicy, is_lerobot_checkpoint
 from vla4d_model.policy import Policy
+from vla4d_model.results import format_markdown, plot, summarize
 
 FPS = float(CONTROL_FREQ_HZ)
 SETTLE_STEPS = 10
@@ -219,37 +220,6 @@ def run_episode(
         round(time.perf_counter() - t0, 2),
         *(round(spent[k], 3) for k in ("physics", "render", "inference")),
     )
-
-
-def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
-    """Exact binomial confidence interval (percent) for k successes in n episodes."""
-    from scipy.stats import beta
-
-    a = 1.0 - level
-    lo = 0.0 if k == 0 else float(beta.ppf(a / 2, k, n - k + 1))
-    hi = 1.0 if k == n else float(beta.ppf(1 - a / 2, k + 1, n - k))
-    return round(100 * lo, 1), round(100 * hi, 1)
-
-
-def summarize(episodes: list[Episode]) -> dict[str, Any]:
-    def block(eps: list[Episode]) -> dict[str, Any]:
-        ct = [e.completion_time_s for e in eps if e.success]
-        k = sum(e.success for e in eps)
-        return {
-            "episodes": len(eps),
-            "success_rate": round(100.0 * k / len(eps), 2),
-            "success_rate_ci95": list(clopper_pearson(k, len(eps))),
-            "completion_time_s": round(float(np.mean(ct)), 3) if ct else None,
-            "queries_per_episode": round(float(np.mean([e.queries for e in eps])), 2),
-        }
-
-    tasks = sorted({e.task for e in episodes})
-    per_task = {str(t): block([e for e in episodes if e.task == t]) for t in tasks}
-    overall = block(episodes)
-    overall["success_rate_mean_over_tasks"] = round(
-        float(np.mean([b["success_rate"] for b in per_task.values()])), 2
-    )
-    return {"overall": overall, "tasks": per_task}
 
 
 EPISODES_FILE = "episodes.jsonl"
@@ -478,51 +448,3 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
         (cfg.out / "results.md").write_text(format_markdown(result))
         plot(result, cfg.out / "results.png")
     return result
-
-
-def format_markdown(result: dict[str, Any]) -> str:
-    s = result["summary"]
-    lines = [
-        f"# Closed-loop evaluation: {result['config']['checkpoint']} on {result['config']['suite']}",
-        "",
-        (
-            "| task | episodes | success rate (%) | 95% interval (%) | completion time (s) | policy calls / "
-            "episode |"
-        ),
-        "|---|---|---|---|---|---|",
-    ]
-    rows = [*s["tasks"].items(), ("all", s["overall"])]
-    for t, b in rows:
-        lo, hi = b["success_rate_ci95"]
-        lines.append(
-            f"| {t} | {b['episodes']} | {b['success_rate']} | {lo}-{hi} | {b['completion_time_s']} | "
-            f"{b['queries_per_episode']} |"
-        )
-    return "\n".join(lines) + "\n"
-
-
-def plot(result: dict[str, Any], path: Path) -> Path:
-    """Per-task success rate (with its 95% interval) and completion time, as a PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    tasks = result["summary"]["tasks"]
-    names = list(tasks)
-    x = np.arange(len(names))
-    sr = np.array([tasks[t]["success_rate"] for t in names])
-    ci = np.array([tasks[t]["success_rate_ci95"] for t in names]).reshape(-1, 2)
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(max(6.0, 1.0 * len(names) + 3), 3.2), constrained_layout=True)
-    a1.bar(x, sr, color="tab:blue")
-    a1.errorbar(x, sr, yerr=np.stack([sr - ci[:, 0], ci[:, 1] - sr]), fmt="none", ecolor="k", capsize=3, lw=1)
-    a1.set_xticks(x, names), a1.set_ylim(0, 100), a1.set_xlabel("task"), a1.set_ylabel("success rate (%)")
-    o = result["summary"]["overall"]
-    a1.set_title(f"{result['config']['suite']}: {o['success_rate']}% of {o['episodes']} episodes")
-    ct = [tasks[t]["completion_time_s"] for t in names]
-    a2.bar(x, [c or 0 for c in ct], color="tab:green")
-    a2.set_xticks(x, names), a2.set_xlabel("task"), a2.set_ylabel("completion time of successes (s)")
-    a2.set_title(f"mean {o['completion_time_s']} s" if o["completion_time_s"] is not None else "no successes")
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
