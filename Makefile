@@ -8,7 +8,7 @@ comma  := ,
 REQS   := requirements/lock.txt requirements/sim.txt requirements/train.txt pyproject.toml scripts/setup.sh
 PYTEST_ARGS ?=
 
-.PHONY: setup sysdeps test test-fast snapshot demos render render-status render-quick quick train eval baseline baseline-data baseline-train publish-baseline ablation ablation-train grid tasks-manifest lint clean
+.PHONY: setup sysdeps test test-fast snapshot demos render render-status render-quick quick train eval baseline baseline-data baseline-train publish-baseline act-baseline ablation ablation-train grid tasks-manifest lint clean
 
 setup: sysdeps $(STAMP)
 
@@ -132,6 +132,15 @@ ablation-train: baseline-data
 ablation: ablation-train baseline
 	$(VENV)/bin/vla4d-model eval $(ABL_POLICY) --suite $(SUITE) --out $(ABL_POLICY)/eval $(BASELINE_EVAL)
 	$(VENV)/bin/vla4d-model compare $(BASE_POLICY)/eval $(ABL_POLICY)/eval --out $(BASE_POLICY)_compare
+
+# LeRobot's ACT on the same data (issue 25's baseline row): exported to LeRobot's LIBERO layout, trained from scratch
+# with lerobot-train (dim 256, 2+1 layers, chunk 20: benchmarks/results/lerobot_act_cost.md; ~8 CPU-hours on one
+# core), evaluated by vla4d-model eval on ACT_EPISODES init states per task. Resumable; needs `make baseline-data`.
+ACT_OUT      ?= data/lerobot_act_$(SUITE)
+ACT_EPISODES ?= 10
+ACT_STEPS    ?= 20000
+act-baseline: baseline-data
+	scripts/lerobot_act_baseline.sh $(VENV) $(BASE_DATA)_chunked $(ACT_OUT) $(SUITE) $(ACT_EPISODES) $(ACT_STEPS)
 
 # The paper's ablation grid (issue tables: 4D cues, fusion, action representation, inputs, seeds) on one suite:
 # every row trains and evaluates, skipping what is done (a killed run resumes), then the tables with paired tests.
