@@ -81,7 +81,7 @@ def publish(
     suite = result["config"]["suite"]
     proto = result["protocol"]
     try:
-        train_cmd = shlex.join(train_command(prov, f"data/vla4d_{suite}_chunked", str(model_out)))
+        train_cmd = shlex.join(train_command(prov, f"data/vla4d_{suite}_chunked", f"data/policy_{name}"))
     except ValueError as err:  # trained through the Python API with a setting the command lacks
         train_cmd = f"# not expressible as a vla4d-model train command ({err}); policy.json's provenance " \
             "holds its TrainConfig and ModelConfig"
@@ -95,6 +95,8 @@ def publish(
         eval_argv += ["--max-steps", str(cfg["max_steps"])]
     if cfg.get("max_hold", 20) != 20:
         eval_argv += ["--max-hold", str(cfg["max_hold"])]
+    if cfg.get("layout_seed") is not None:
+        eval_argv += ["--layout-seed", str(cfg["layout_seed"])]
     train_hours = log["summary"]["wall_s"] / 3600 * (prov.get("train_config", {}).get("threads") or 1)
     eval_hours = sum(e["wall_s"] for e in result["episodes"]) / 3600
     overall = result["summary"]["overall"]
