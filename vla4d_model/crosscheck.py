@@ -84,7 +84,7 @@ def trace(checkpoint: Path, suite: str, task_index: int, episodes: int, steps: i
                     "state_fingers_mm": round(float(d[6:].max()) * 1000, 3),
                 }
                 for key in ours_pol.cams:
-                    a = (ours_pol._images[key][0] * 255).round()
+                    a = (ours_pol.images[key][0] * 255).round()
                     b = (obs[key][0] * 255).round()
                     row[f"{key.rsplit('.', 1)[-1]}_mean_abs_level"] = round(float((a - b).abs().mean()), 3)
                 cmd, _ = ours_pol.act(state, task.language)

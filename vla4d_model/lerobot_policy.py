@@ -113,6 +113,11 @@ class LeRobotPolicy:
             images[key] = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None].float() / 255.0
         self._images = images
 
+    @property
+    def images(self) -> dict[str, Any] | None:
+        """The last observation's images as the checkpoint gets them: {feature key: (1, 3, H, W) float}."""
+        return self._images
+
     def act(self, state: np.ndarray, instruction: str) -> tuple[np.ndarray, float]:
         torch = self._torch
         if self._images is None:
