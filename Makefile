@@ -103,7 +103,7 @@ eval: setup
 # cache (built once: its lock makes the second training wait for it).
 BASE_DATA      ?= data/vla4d_$(SUITE)
 BASE_POLICY    ?= data/grid_$(SUITE)/full
-# ~9 epochs of libero_spatial's 67.8k frames (~2-2.5 h on one core); LIBERO's standard protocol: 50 init states
+# ~9 epochs of libero_spatial's 67.8k frames (~1.7 h on one core, 105 samples/s); LIBERO: 50 init states
 BASELINE_TRAIN ?= --steps 20000 --batch-size 32 --val-episodes 10 --val-pick spread --threads 1
 BASELINE_EVAL  ?= --episodes 50 --workers 0 --video 1
 baseline-data: setup
