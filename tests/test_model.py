@@ -225,6 +225,17 @@ def test_evaluation_refuses_a_policy_of_another_frame_rate(tmp_path):
         check_executable(policy, tmp_path)
 
 
+def test_an_evaluation_stopped_part_way_has_covered_every_task_evenly():
+    """Episodes run init state by init state across the tasks: the first 30 of 10 tasks x 50 are init states
+    0-2 of every task, so a running rate read at a session's end is not one task's rate."""
+    from vla4d_model.evaluate import episode_order
+
+    order = episode_order(list(range(10)), 50)
+    assert sorted(order) == [(t, i) for t in range(10) for i in range(50)]  # each episode once
+    first = order[:30]
+    assert {t for t, _ in first} == set(range(10)) and {i for _, i in first} == {0, 1, 2}
+
+
 def test_validation_episodes_last_or_spread_over_a_suites_tasks():
     from vla4d_model.train import pick_validation
 

@@ -375,6 +375,12 @@ def _run_in_worker(task_index: int, init: int, video_dir: Path | None) -> Episod
     return _RUNNER.run(task_index, init, video_dir)
 
 
+def episode_order(tasks: list[int], episodes: int) -> list[tuple[int, int]]:
+    """The order episodes run in: init state by init state, every task at each, so that an evaluation stopped
+    part way (a session's end, a kill) has covered all tasks evenly and its running rate is not one task's."""
+    return [(t, i) for i in range(episodes) for t in tasks]
+
+
 def evaluate(cfg: EvalConfig) -> dict[str, Any]:
     """Runs the closed-loop evaluation; returns (and with ``out`` writes) the per-episode results and summary.
 
@@ -394,7 +400,7 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
         write_json(cfg.out, RUN_FILE, key)  # atomic: a torn record would block every resume
     wanted = [(t.index, i) for t in tasks for i in range(cfg.episodes)]
     results = {k: done[k] for k in wanted if k in done}
-    todo = [k for k in wanted if k not in done]
+    todo = [k for k in episode_order([t.index for t in tasks], cfg.episodes) if k not in done]
     videos = cfg.out / "videos" if cfg.out is not None else None
     bar = tqdm(total=len(wanted), initial=len(results), desc=f"eval {cfg.suite}", disable=not cfg.progress)
 
