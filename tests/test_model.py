@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import sys
 
 import numpy as np
 import pytest
@@ -518,7 +519,7 @@ def test_a_cache_asked_for_while_another_process_builds_it_waits_and_reuses_it(
 
     err = Stderr()
     monkeypatch.setattr(data_mod, "_build", counting_build)
-    monkeypatch.setattr(data_mod.sys, "stderr", err)
+    monkeypatch.setattr(sys, "stderr", err)
     got: list = []
     with open(tmp_path / "cache.lock", "a+") as held:  # "another process" (another open file description)
         fcntl.flock(held, fcntl.LOCK_EX)
@@ -537,7 +538,7 @@ def test_a_cache_asked_for_while_another_process_builds_it_waits_and_reuses_it(
         fcntl.flock(held, fcntl.LOCK_UN)
     second.join(120)
     assert got == [cache] and builds == ["MainThread"], builds  # reused, not rebuilt
-    assert f"being built by pid {os.getpid()}" in err.getvalue()
+    assert f"feature cache {cache}: pid {os.getpid()} holds" in err.getvalue()
     assert data_mod.build_cache(chunked, cache, cfg, progress=False) == cache and len(builds) == 1
 
 

@@ -494,3 +494,25 @@ def test_merge_group_size_follows_the_shards_video_size(tmp_path):
     assert pipeline_merge.group_size(roots * 50) == 8
     assert pipeline_merge.group_size(roots) == 4  # never more than the sources
     assert pipeline_merge.group_size([shard("big", 150.0)] * 10) == 2  # big sources: pairs
+
+
+def test_a_second_build_in_a_work_folder_is_refused_and_a_killed_ones_lock_is_gone(tmp_path):
+    """`vla4d build` holds <work>/LOCK: a second build there is refused naming the holder's pid; the lock
+    dies with its process, so after a `kill -9` the rerun starts at once."""
+    work = tmp_path / "work"
+    script = (
+        "import time; from pathlib import Path; from vla4d_data import procs\n"
+        f"with procs.file_lock(Path({str(work / 'LOCK')!r}), 'test', wait=False):\n"
+        "    print('held', flush=True); time.sleep(600)"
+    )
+    holder = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        refused = rf"another build is running in .*pid {holder.pid} holds"
+        with pytest.raises(RuntimeError, match=refused), pipeline.work_lock(work):
+            pass
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait()
+    with pipeline.work_lock(work):  # the killed holder's lock is gone
+        assert (work / "LOCK").read_text() == f"pid {os.getpid()}\n"

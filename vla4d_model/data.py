@@ -25,12 +25,9 @@ H - 1 frames' recorded commands (an action chunk; steps past the episode's end a
 
 from __future__ import annotations
 
-import fcntl
 import json
-import os
 import re
 import shutil
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,6 +36,7 @@ import numpy as np
 import torch
 
 from annotate.chunking.labels import chunk_actions
+from vla4d_data import procs
 from vla4d_data import schema as C
 from vla4d_data import schema as K
 from vla4d_data.render.lerobot_io import dataset_fingerprint, read_episode, write_json
@@ -162,22 +160,12 @@ def build_cache(
     if _complete(cache, key):
         return cache
     cache.parent.mkdir(parents=True, exist_ok=True)
-    with open(cache.with_name(cache.name + ".lock"), "a+") as lock:
-        # One builder per cache: two trainings started together (`make -j2`, grid rows side by side) would
-        # write the same .partial arrays. The second waits for the first, then reuses its cache.
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            lock.seek(0)
-            who = lock.read().strip() or "another process"
-            print(f"{cache}: being built by {who}; waiting for it", file=sys.stderr, flush=True)
-            fcntl.flock(lock, fcntl.LOCK_EX)
-            if _complete(cache, key):
-                return cache
-        lock.seek(0)
-        lock.truncate()
-        lock.write(f"pid {os.getpid()}\n")
-        lock.flush()
+    # One builder per cache: two trainings started together (`make -j2`, grid rows side by side) would
+    # write the same .partial arrays. The second waits for the first, then reuses its cache.
+    lock = cache.with_name(cache.name + ".lock")
+    with procs.file_lock(lock, f"feature cache {cache}", wait=True) as waited:
+        if waited and _complete(cache, key):
+            return cache
         return _build(root, cache, cfg, info, key, workers, progress)
 
 

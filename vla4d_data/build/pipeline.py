@@ -24,7 +24,6 @@ folder must be on storage every node sees.
 
 from __future__ import annotations
 
-import fcntl
 import json
 import logging
 import time
@@ -33,8 +32,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from vla4d_data import procs, sim
 from vla4d_data import schema as C
-from vla4d_data import sim
 from vla4d_data.build import engines as eng
 from vla4d_data.build import manifest as pipeline_manifest
 from vla4d_data.build import merge as pipeline_merge
@@ -172,13 +171,11 @@ def format_status(st: dict[str, Any]) -> str:
 @contextmanager
 def work_lock(work: Path) -> Iterator[None]:
     """One build per work folder at a time (the lock dies with the process, even on ``kill -9``)."""
-    work.mkdir(parents=True, exist_ok=True)
-    with open(work / "LOCK", "w") as fh:
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise RuntimeError(f"another build is running in {work} (it holds {work / 'LOCK'})") from None
-        yield
+    try:
+        with procs.file_lock(work / "LOCK", f"vla4d build in {work}", wait=False):
+            yield
+    except procs.LockHeld as e:
+        raise RuntimeError(f"another build is running in {work}: {e}") from None
 
 
 def run(cfg: BuildConfig) -> dict[str, Any]:
