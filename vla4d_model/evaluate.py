@@ -417,12 +417,19 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
     args = (cfg.checkpoint, cfg.suite, cfg.max_steps, cfg.max_hold, cfg.layout_seed)
     workers = min(cfg.workers or procs.cpu_count(), max(len(todo), 1))
     if workers <= 1:
+        import torch
+
+        # One torch thread, as each worker process runs: the same float kernels whatever the worker count, and
+        # faster (a 1M-parameter network gains nothing from more, and spinning threads slow the renderer).
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
         runner = Runner(*args)
         try:
             for t, i in todo:
                 finished((t, i), runner.run(t, i, videos if i < cfg.video else None))
         finally:
             runner.close()
+            torch.set_num_threads(threads)
     else:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
