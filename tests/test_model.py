@@ -237,6 +237,41 @@ def test_an_evaluation_stopped_part_way_has_covered_every_task_evenly():
     assert {t for t, _ in first} == set(range(10)) and {i for _, i in first} == {0, 1, 2}
 
 
+def test_input_reliance_finds_the_inputs_a_network_uses_and_only_those():
+    """Permutation importance on a network that reads only the proprioception (the shortcut the suite models
+    of 2026-12-17 took): shuffling the state moves its actions, shuffling any other input moves nothing."""
+    from vla4d_model.reliance import INPUTS, fed_inputs, permutation_reliance
+
+    gen = torch.Generator().manual_seed(0)
+    b = 64
+    batch = {
+        "images": torch.randint(0, 255, (b, 1, 2, 3, 8, 8), generator=gen, dtype=torch.uint8),
+        "points": torch.randn(b, 1, 2, 4, 3, generator=gen),
+        "times": torch.rand(b, 1, generator=gen),
+        "state": torch.randn(b, 9, generator=gen),
+        "words": torch.randint(0, 20, (b, 24), generator=gen),
+    }
+    w = torch.randn(9, 8, generator=gen)
+
+    def proprio_only(images, points, times, state, words):
+        return state @ w  # (B, 7 + 1): dx, dtheta, grip, dt from the state alone
+
+    batch["target"] = proprio_only(**{k: batch[k] for k in INPUTS}) + 0.1
+    r = permutation_reliance(proprio_only, batch, seed=0)
+    assert r["samples"] == b and r["error"]["spatial"] == pytest.approx(0.1, abs=1e-4)
+    assert r["shuffled"]["state"]["spatial_change"] > 0.5 and r["shuffled"]["state"]["grip_flips"] > 0.2
+    for name in ("images", "points", "times", "words"):
+        assert r["shuffled"][name] == {"spatial_change": 0.0, "grip_flips": 0.0, "dt_change": 0.0}
+
+    def images_only(images, points, times, state, words):
+        return images.float().flatten(1)[:, :8] / 255
+
+    r = permutation_reliance(images_only, batch, seed=0)
+    assert r["shuffled"]["images"]["spatial_change"] > 0.1 and r["shuffled"]["state"]["spatial_change"] == 0.0
+    fed = fed_inputs(ModelConfig(fusion="none", proprio=False))
+    assert fed == {"images": True, "points": False, "times": False, "state": False, "words": True}
+
+
 def test_validation_episodes_last_or_spread_over_a_suites_tasks():
     from vla4d_model.train import pick_validation
 
@@ -540,6 +575,40 @@ def test_a_cache_asked_for_while_another_process_builds_it_waits_and_reuses_it(
     assert got == [cache] and builds == ["MainThread"], builds  # reused, not rebuilt
     assert f"feature cache {cache}: pid {os.getpid()} holds" in err.getvalue()
     assert data_mod.build_cache(chunked, cache, cfg, progress=False) == cache and len(builds) == 1
+
+
+@pytest.mark.slow
+def test_reliance_command_measures_a_trained_checkpoint_on_its_dataset(chunked, tmp_path):
+    """`vla4d-model reliance POLICY DATASET --out D` on a real (briefly) trained checkpoint without
+    proprioception: the table and JSON are written, the state is reported as not fed and its shuffling moves
+    nothing, the images are fed."""
+    from typer.testing import CliRunner
+
+    from vla4d_model.cli import app
+    from vla4d_model.train import TrainConfig, train
+
+    cache = tmp_path / "cache"
+    train(
+        TrainConfig(
+            dataset=chunked,
+            out=tmp_path / "pol",
+            model=ModelConfig(**{**SMALL, "proprio": False}),
+            cache=cache,
+            steps=3,
+            batch_size=4,
+            threads=1,
+            progress=False,
+        )
+    )
+    args = [str(tmp_path / "pol"), str(chunked), "--samples", "16", "--cache", str(cache)]
+    res = CliRunner().invoke(app, ["reliance", *args, "--out", str(tmp_path / "rel")])
+    assert res.exit_code == 0, res.output
+    assert "| proprioception | no | 0.0 |" in res.output
+    r = json.loads((tmp_path / "rel" / "reliance.json").read_text())
+    assert r["samples"] == 16 and r["fed"]["images"] and not r["fed"]["state"]
+    assert r["shuffled"]["state"]["spatial_change"] == 0.0
+    bad = CliRunner().invoke(app, ["reliance", str(tmp_path / "nothing"), str(chunked)])
+    assert bad.exit_code == 2 and "not a vla4d policy checkpoint" in bad.output
 
 
 @pytest.mark.slow

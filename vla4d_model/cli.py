@@ -204,6 +204,33 @@ def compare_runs(
 
 
 @app.command()
+def reliance(
+    checkpoint: Annotated[Path, typer.Argument(help="vla4d policy folder (policy.json + model.safetensors)")],
+    dataset: Annotated[Path, typer.Argument(help="Chunked vla4d dataset it was trained on (or another)")],
+    samples: Annotated[int, typer.Option(help="Frames sampled (seeded)")] = 512,
+    seed: Annotated[int, typer.Option(help="Seed of the sample and of the shuffles")] = 0,
+    cache: Annotated[
+        Path | None, typer.Option(help="Feature cache (default <dataset>.cache-<size>px)")
+    ] = None,
+    out: Annotated[Path | None, typer.Option(help="Write reliance.{json,md} here")] = None,
+) -> None:
+    """Which inputs the policy's actions depend on: each input (images, 3D points, times, proprioception,
+    instruction) shuffled across a sample of frames, and how far the predicted actions move, beside the
+    model's own error (permutation importance)."""
+    from vla4d_model.reliance import format_markdown, input_reliance, write
+
+    try:
+        result = input_reliance(checkpoint, dataset, samples, seed, cache)
+    except (FileNotFoundError, ValueError) as err:
+        console.print(f"[red]error:[/red] {err}", highlight=False)
+        raise typer.Exit(code=2) from None
+    typer.echo(format_markdown(result))
+    if out is not None:
+        write(result, out)
+        console.print(f"[green]{out}[/green]: reliance.json, reliance.md", highlight=False)
+
+
+@app.command()
 def grid(
     spec: Annotated[Path, typer.Argument(help="Grid JSON (benchmarks/grids/*.json)")],
     out: Annotated[Path, typer.Option(help="Folder of the rows' policies and evaluations")] = Path(
