@@ -166,12 +166,43 @@ def test_proprio_has_one_sign_per_rotation_and_is_standardised_on_training_frame
     assert raw.state_mean is None and np.array_equal(raw.encode_state(state), state)
 
 
+def test_time_from_now_ignores_the_episode_clock_and_keeps_the_history_offsets():
+    """time_origin="now": the network sees each frame's time relative to the current frame, so the same
+    frames at another point of the episode give the same actions (no clock to replay a trajectory by); from
+    the episode start they differ."""
+    torch.manual_seed(0)
+    b = 3
+    for history in (1, 3):
+        x = {
+            "images": torch.randint(0, 255, (b, history, 2, 3, 32, 32), dtype=torch.uint8),
+            "points": torch.randn(b, history, 2, 4, 3),
+            "times": torch.tensor([[0.5 * k for k in range(history)]] * b) + 1.0,
+            "state": torch.randn(b, 9),
+            "words": torch.randint(2, 10, (b, 24)),
+        }
+        later = {**x, "times": x["times"] + 7.5}
+        for origin, same in (("now", True), ("episode", False)):
+            torch.manual_seed(1)
+            cfg = ModelConfig(**{**SMALL, "image_size": 32, "history": history, "time_origin": origin})
+            m = VLA4D(cfg, vocab_size=12).eval()
+            with torch.no_grad():
+                a, c = m(**x), m(**later)
+            assert torch.allclose(a, c, atol=1e-6) == same, (history, origin)
+    with pytest.raises(ValueError, match="time_origin"):
+        ModelConfig(time_origin="start")
+
+
 def test_a_policy_json_from_before_the_new_switches_loads_with_its_own_behaviour():
     old = ModelConfig().to_dict()
-    for k in ("point_pool", "fusion_identity", "proprio_norm"):
+    for k in ("point_pool", "fusion_identity", "proprio_norm", "time_origin"):
         old.pop(k)
     cfg = ModelConfig.from_dict(old)
-    assert (cfg.point_pool, cfg.fusion_identity, cfg.proprio_norm) == ("clip_mean", False, False)
+    assert (cfg.point_pool, cfg.fusion_identity, cfg.proprio_norm, cfg.time_origin) == (
+        "clip_mean",
+        False,
+        False,
+        "episode",
+    )
     assert ModelConfig.from_dict(ModelConfig().to_dict()) == ModelConfig()
 
 

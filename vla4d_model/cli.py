@@ -64,6 +64,9 @@ def train(
     action_horizon: Annotated[
         int, typer.Option(help="Commands per policy call (1: the chunk's command held for dt; H>1: chunk)")
     ] = 1,
+    time_origin: Annotated[
+        str, typer.Option(help="Frame times from the episode start (episode) or the current frame (now)")
+    ] = "episode",
 ) -> None:
     """Train on a chunked dataset; writes model.safetensors, policy.json, train_log.json and loss.png.
 
@@ -90,6 +93,7 @@ def train(
             use_dt=use_dt,
             dt_label=dt_label,
             action_horizon=action_horizon,
+            time_origin=time_origin,
         )
         summary = run(
             TrainConfig(

@@ -15,8 +15,14 @@ from typing import Any, Literal
 Fusion = Literal["attention", "concat", "weight", "none"]
 DtLabel = Literal["time_left", "dt"]
 PointPool = Literal["workspace_mean", "clip_mean"]
+TimeOrigin = Literal["episode", "now"]
 # Values of fields added after the first model, for a policy.json written before them (its behaviour).
-LEGACY = {"point_pool": "clip_mean", "fusion_identity": False, "proprio_norm": False}
+LEGACY = {
+    "point_pool": "clip_mean",
+    "fusion_identity": False,
+    "proprio_norm": False,
+    "time_origin": "episode",
+}
 # The executed action: each predicted command is an OSC_POSE delta per control step of the dataset's fps,
 # held for the predicted dt (rounded to control steps; with an action horizon > 1, the predicted commands
 # are executed in order for dt); recorded in policy.json, checked by evaluation.
@@ -55,6 +61,10 @@ class ModelConfig:
     # (the paper's action). H > 1: the next H per-step commands (an action chunk, as ACT / OpenVLA-OFT),
     # executed in order for dt (at most H steps), then the policy observes again.
     action_horizon: int = 1
+    # What a frame's time psi(t) is measured from: "episode", its start (with history 1, the absolute clock,
+    # which keeps running after a failed grasp: a shortcut the 6,000-step models leaned on hardest); "now",
+    # the current frame (history frames at -0.25 s, -0.5 s, ...; with history 1 the time carries nothing).
+    time_origin: TimeOrigin = "episode"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "cameras", tuple(self.cameras))
@@ -76,6 +86,8 @@ class ModelConfig:
             raise ValueError(f"dt_label must be 'time_left' or 'dt', got {self.dt_label!r}")
         if self.point_pool not in ("workspace_mean", "clip_mean"):
             raise ValueError(f"point_pool must be 'workspace_mean' or 'clip_mean', got {self.point_pool!r}")
+        if self.time_origin not in ("episode", "now"):
+            raise ValueError(f"time_origin must be 'episode' or 'now', got {self.time_origin!r}")
         if self.action_horizon < 1:
             raise ValueError(f"action_horizon must be >= 1, got {self.action_horizon}")
         if self.history < 1 or self.history_stride < 1:

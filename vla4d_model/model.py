@@ -164,6 +164,8 @@ class VLA4D(nn.Module):
         f_v = (f_v + self.patch_pos + self.frame_pos[:, :f]).reshape(b, f * v * g2, cfg.width)
         f_4d = None
         if self.space_time is not None:
+            if cfg.time_origin == "now":  # each frame's time relative to the current (last) frame
+                times = times - times[:, -1:]
             t = times[:, :, None, None, None].expand(b, f, v, g2, 1).reshape(b, f * v * g2, 1)
             f_4d = self.space_time(points.reshape(b, f * v * g2, 3), t)  # (B, F*V*G, W)
             if cfg.fusion_identity:  # which view, patch and frame each 4D feature belongs to
