@@ -39,7 +39,7 @@ def train(
     ] = "attention",
     spatial: Annotated[bool, typer.Option(help="Spatial embedding psi(p3D)")] = True,
     temporal: Annotated[bool, typer.Option(help="Temporal embedding psi(t)")] = True,
-    proprio: Annotated[bool, typer.Option(help="Proprioception token")] = True,
+    proprio: Annotated[bool, typer.Option(help="Proprioception token (off: see README, reliance)")] = False,
     use_dt: Annotated[bool, typer.Option(help="Predict the action duration dt")] = True,
     dt_label: Annotated[
         str, typer.Option(help="time_left (in the frame's chunk) or dt (the chunk's)")

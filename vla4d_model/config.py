@@ -48,7 +48,11 @@ class ModelConfig:
     spatial: bool = True  # psi(p3D): the 3D point of each visual token (from depth and the camera)
     temporal: bool = True  # psi(t): the time of each visual token's frame
     fusion: Fusion = "attention"  # how 4D cues enter the visual tokens
-    proprio: bool = True  # a proprioception token (eef pose, gripper)
+    # A proprioception token (eef pose, gripper). Off by default: with it (standardised) the suite models
+    # fitted their data from the robot's pose alone and ignored the images (vla4d-model reliance: images
+    # 0.002, proprioception 0.87); they failed every benchmark episode they ran, where the same training
+    # without it solved 15 of 20 held-out layouts (benchmarks/results/policy/reliance_libero_spatial_20k/).
+    proprio: bool = False
     use_dt: bool = True  # predict the action's duration dt (else every action lasts one control step)
     dt_label: DtLabel = "time_left"  # the dt target of a frame: the time left in its chunk, or the chunk's dt
     max_words: int = 24  # instruction tokens (words) kept
