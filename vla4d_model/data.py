@@ -137,6 +137,11 @@ def _as_is(item: Any) -> Any:  # the loader's collate: keep the numpy arrays (mo
     return item
 
 
+def default_cache(dataset: Path, cfg: ModelConfig) -> Path:
+    """Where a dataset's feature cache for ``cfg``'s preprocessing lives unless told: beside the dataset."""
+    return dataset.with_name(f"{dataset.name}.cache-{cfg.image_size}px")
+
+
 def build_cache(
     root: str | Path, cache: str | Path, cfg: ModelConfig, workers: int = 0, progress: bool = True
 ) -> Path:

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from vla4d_model.config import ModelConfig
-from vla4d_model.data import Samples, build_cache
+from vla4d_model.data import Samples, build_cache, default_cache
 from vla4d_model.policy import Policy
 
 INPUTS = ("images", "points", "times", "state", "words")
@@ -41,8 +41,8 @@ def fed_inputs(cfg: ModelConfig) -> dict[str, bool]:
     """Which inputs the network of ``cfg`` reads at all (the others cannot matter)."""
     return {
         "images": True,
-        "points": cfg.fusion != "none" and cfg.spatial,
-        "times": cfg.fusion != "none" and cfg.temporal,
+        "points": cfg.uses_4d and cfg.spatial,
+        "times": cfg.uses_4d and cfg.temporal,
         "state": cfg.proprio,
         "words": True,
     }
@@ -100,7 +100,7 @@ def input_reliance(
     checkpoint, dataset = Path(checkpoint), Path(dataset)
     policy = Policy.load(checkpoint)
     cfg = policy.cfg
-    cache = Path(cache) if cache else dataset.with_name(f"{dataset.name}.cache-{cfg.image_size}px")
+    cache = Path(cache) if cache else default_cache(dataset, cfg)
     data = Samples(build_cache(dataset, cache, cfg, progress=False), cfg, policy.vocab, policy.norm)
     rows = np.sort(np.random.default_rng(seed).choice(len(data), min(samples, len(data)), replace=False))
     batch = torch.utils.data.default_collate([data[int(i)] for i in rows])

@@ -29,7 +29,7 @@ from vla4d_data import schema as C
 from vla4d_data.provenance import package_versions
 from vla4d_data.render.lerobot_io import dataset_fingerprint
 from vla4d_model.config import ACTION_CONVENTION, ModelConfig, differing_keys
-from vla4d_model.data import Samples, build_cache, training_stats
+from vla4d_model.data import Samples, build_cache, default_cache, training_stats
 from vla4d_model.model import action_loss, count_parameters
 from vla4d_model.policy import POLICY_FILE, WEIGHTS_FILE, Policy
 
@@ -73,7 +73,7 @@ class TrainConfig:
     def cache_dir(self) -> Path:
         if self.cache is not None:
             return self.cache
-        return self.dataset.with_name(f"{self.dataset.name}.cache-{self.model.image_size}px")
+        return default_cache(self.dataset, self.model)
 
 
 def pick_validation(episodes: list[int], n: int, how: str) -> list[int]:
