@@ -420,7 +420,8 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
         import torch
 
         # One torch thread, as each worker process runs: the same float kernels whatever the worker count, and
-        # faster (a 1M-parameter network gains nothing from more, and spinning threads slow the renderer).
+        # faster (1.7x, benchmarks/policy_call_threads.py: a 1M-parameter network gains nothing from more
+        # threads, and spinning ones slow the renderer).
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
         runner = Runner(*args)
