@@ -481,6 +481,22 @@ def test_train_learns_saves_and_reloads_deterministically(chunked, tmp_path):
         build_cache(chunked.parent / "rendered", tmp_path / "c2", ModelConfig(**SMALL), progress=False)
 
 
+def test_default_caches_of_different_preprocessing_never_share_a_folder(tmp_path):
+    """A `--patch 8` run beside a default one (or grid rows of other point pooling) must not rebuild, and so
+    delete, the other's cache: the default cache path differs wherever the cache key does, and the defaults
+    keep the plain `<dataset>.cache-64px` name."""
+    from vla4d_model.data import default_cache
+
+    ds = tmp_path / "vla4d_libero_spatial_chunked"
+    configs = [ModelConfig(), ModelConfig(patch=8), ModelConfig(point_pool="clip_mean"),
+               ModelConfig(cameras=("agentview",)), ModelConfig(image_size=128, patch=32)]
+    paths = [default_cache(ds, c) for c in configs]
+    assert paths[0].name == "vla4d_libero_spatial_chunked.cache-64px"
+    assert len(set(paths)) == len(paths), paths
+    # Configs that differ only outside the cache key (the network) share the cache.
+    assert default_cache(ds, ModelConfig(layers=2, proprio=True, action_horizon=8)) == paths[0]
+
+
 @pytest.mark.slow
 def test_interrupted_cache_build_resumes_to_the_same_arrays(chunked, tmp_path, monkeypatch):
     """A feature-cache build killed mid-way leaves only a .partial folder and, rerun, decodes just the

@@ -138,8 +138,19 @@ def _as_is(item: Any) -> Any:  # the loader's collate: keep the numpy arrays (mo
 
 
 def default_cache(dataset: Path, cfg: ModelConfig) -> Path:
-    """Where a dataset's feature cache for ``cfg``'s preprocessing lives unless told: beside the dataset."""
-    return dataset.with_name(f"{dataset.name}.cache-{cfg.image_size}px")
+    """Where a dataset's feature cache for ``cfg``'s preprocessing lives unless told: beside the dataset,
+    ``<dataset>.cache-<size>px``, suffixed with whatever else of the cache key differs from the defaults (the
+    patch grid, the point pooling, the cameras), so that runs of different preprocessing (grid rows side by
+    side, a ``--patch 8`` run beside a default one) never rebuild each other's cache."""
+    base = ModelConfig()
+    name = f"{dataset.name}.cache-{cfg.image_size}px"
+    if cfg.grid != base.image_size // base.patch:
+        name += f"-grid{cfg.grid}"
+    if cfg.point_pool != base.point_pool:
+        name += f"-{cfg.point_pool}"
+    if tuple(cfg.cameras) != tuple(base.cameras):
+        name += "-" + "+".join(cfg.cameras)
+    return dataset.with_name(name)
 
 
 def build_cache(
