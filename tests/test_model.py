@@ -114,6 +114,36 @@ def _looking_down(h: int = 64):
     return K, T
 
 
+def test_sub_patch_points_are_each_tokens_own_finer_points():
+    """`point_sub=2`: the points are computed on a grid twice as fine, and each token reads exactly the four
+    sub-patch points inside its own patch (their clipped mean is its one-point value); the network runs on
+    them with as many tokens as before."""
+    from vla4d_model.model import token_points
+
+    K, T = _looking_down()
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(0.8, 1.2, (64, 64)).astype(np.float32)  # uneven, so every sub-patch differs
+    cfg = ModelConfig(point_sub=2, width=32, heads=2, layers=1)
+    assert cfg.grid == 4 and cfg.point_grid == 8
+    fine = patch_points(depth, K, T, grid=cfg.point_grid, pool="clip_mean")  # (64, 3), row-major 8 x 8
+    coarse = patch_points(depth, K, T, grid=cfg.grid, pool="clip_mean")  # (16, 3)
+    tok = token_points(torch.from_numpy(fine)[None, None, None], cfg)[0, 0, 0].numpy()  # (16, 12)
+    assert tok.shape == (16, 12)
+    for i in range(4):
+        for j in range(4):
+            own = fine.reshape(8, 8, 3)[2 * i : 2 * i + 2, 2 * j : 2 * j + 2].reshape(4, 3)
+            assert np.array_equal(tok[4 * i + j].reshape(4, 3), own)
+            assert np.allclose(own.mean(axis=0), coarse[4 * i + j], atol=1e-5)
+    assert torch.equal(token_points(torch.from_numpy(coarse)[None, None, None], ModelConfig()),
+                       torch.from_numpy(coarse)[None, None, None])  # point_sub=1: unchanged
+    m = VLA4D(cfg, 12)
+    out = m(torch.randint(0, 255, (2, 1, 2, 3, 64, 64), dtype=torch.uint8), torch.randn(2, 1, 2, 64, 3),
+            torch.rand(2, 1), torch.randn(2, 9), torch.tensor([[2, 3], [4, 0]]))
+    assert out.shape == (2, 8) and torch.isfinite(out).all()
+    with pytest.raises(ValueError, match="point_sub"):
+        ModelConfig(point_sub=0)
+
+
 def test_workspace_pooling_leaves_far_background_out_of_a_patch_point():
     """A patch half on the table (z = 0.8) and half on the sky box (500 m away): the workspace mean is the
     table half's point, where the clipped mean is dragged to the box's edge; a patch of sky only falls back
@@ -493,7 +523,9 @@ def test_default_caches_of_different_preprocessing_never_share_a_folder(tmp_path
     paths = [default_cache(ds, c) for c in configs]
     assert paths[0].name == "vla4d_libero_spatial_chunked.cache-64px"
     assert len(set(paths)) == len(paths), paths
-    # Configs that differ only outside the cache key (the network) share the cache.
+    # Configs that differ only outside the cache key (the network) share the cache; so do two that need the
+    # same points (8 x 8 per view: 8 px patches, or 16 px patches with 2 x 2 sub-patch points).
+    assert default_cache(ds, ModelConfig(point_sub=2)) == paths[1]
     assert default_cache(ds, ModelConfig(layers=2, proprio=True, action_horizon=8)) == paths[0]
 
 

@@ -58,6 +58,9 @@ def train(
     point_pool: Annotated[
         str, typer.Option(help="A patch's 3D point: workspace_mean (in-workspace pixels) or clip_mean")
     ] = "workspace_mean",
+    point_sub: Annotated[
+        int, typer.Option(help="3D points per token side (S > 1: a token reads its S x S sub-patches')")
+    ] = 1,
     fusion_identity: Annotated[bool, typer.Option(help="Fusion keys/values carry patch identity")] = True,
     proprio_norm: Annotated[bool, typer.Option(help="Standardise proprioception")] = True,
     augment_shift: Annotated[int, typer.Option(help="Random image shift, pixels (0: none)")] = 4,
@@ -81,6 +84,7 @@ def train(
             image_size=image_size,
             patch=patch,
             point_pool=point_pool,
+            point_sub=point_sub,
             fusion_identity=fusion_identity,
             proprio_norm=proprio_norm,
             width=width,

@@ -58,6 +58,10 @@ class ModelConfig:
     max_words: int = 24  # instruction tokens (words) kept
     dropout: float = 0.0
     point_pool: PointPool = "workspace_mean"  # a patch's 3D point: mean of its in-workspace pixels
+    # 3D points per visual token and side: 1, one point per patch; S > 1, the patch's S x S sub-patches each
+    # give a point (pooled the same way) and the token's spatial embedding psi reads all S^2 of them, so a
+    # token's geometry is finer than its appearance at no extra tokens.
+    point_sub: int = 1
     fusion_identity: bool = True  # fusion keys/values carry each token's view and patch embedding, so a token
     # can find its own point by position, not only by appearance
     proprio_norm: bool = True  # proprioception standardised with the training frames' mean and std
@@ -92,6 +96,8 @@ class ModelConfig:
             raise ValueError(f"point_pool must be 'workspace_mean' or 'clip_mean', got {self.point_pool!r}")
         if self.time_origin not in ("episode", "now"):
             raise ValueError(f"time_origin must be 'episode' or 'now', got {self.time_origin!r}")
+        if self.point_sub < 1 or (self.image_size // self.patch * self.point_sub) > self.image_size:
+            raise ValueError(f"point_sub must be >= 1 and at most the patch side, got {self.point_sub}")
         if self.action_horizon < 1:
             raise ValueError(f"action_horizon must be >= 1, got {self.action_horizon}")
         if self.history < 1 or self.history_stride < 1:
@@ -103,6 +109,11 @@ class ModelConfig:
     def grid(self) -> int:
         """Patches per image side."""
         return self.image_size // self.patch
+
+    @property
+    def point_grid(self) -> int:
+        """3D points per image side: ``grid * point_sub``."""
+        return self.grid * self.point_sub
 
     @property
     def out_dim(self) -> int:

@@ -61,7 +61,7 @@ def _cache_key(root: Path, cfg: ModelConfig) -> dict[str, Any]:
         "dataset": dataset_fingerprint(root),
         "cameras": list(cfg.cameras),
         "image_size": cfg.image_size,
-        "grid": cfg.grid,
+        "grid": cfg.point_grid,  # the points' grid (the images do not depend on the patch)
         "point_pool": cfg.point_pool,
     }
 
@@ -102,7 +102,7 @@ class EpisodeFeatures(torch.utils.data.Dataset):
         if self.ds is None:
             self.ds = LeRobotDataset("vla4d/train", root=self.root, depth_output_unit="m", return_uint8=True)
         fr = read_episode(self.ds, self.episodes[i])
-        cams, s, g2 = self.cfg.cameras, self.cfg.image_size, self.cfg.grid**2
+        cams, s, g2 = self.cfg.cameras, self.cfg.image_size, self.cfg.point_grid**2
         n = fr[C.TIMESTAMP].shape[0]
         images, points = (
             np.zeros((n, len(cams), 3, s, s), np.uint8),
@@ -116,7 +116,7 @@ class EpisodeFeatures(torch.utils.data.Dataset):
             intr, extr = fr[C.intrinsics_key(cam)].numpy(), fr[C.extrinsics_key(cam)].numpy()
             for t in range(n):
                 images[t, c], points[t, c] = view_inputs(
-                    rgb[t], depth[t], intr[t], extr[t], s, self.cfg.grid, self.cfg.point_pool
+                    rgb[t], depth[t], intr[t], extr[t], s, self.cfg.point_grid, self.cfg.point_pool
                 )
         return {
             "images": images,
@@ -144,8 +144,8 @@ def default_cache(dataset: Path, cfg: ModelConfig) -> Path:
     side, a ``--patch 8`` run beside a default one) never rebuild each other's cache."""
     base = ModelConfig()
     name = f"{dataset.name}.cache-{cfg.image_size}px"
-    if cfg.grid != base.image_size // base.patch:
-        name += f"-grid{cfg.grid}"
+    if cfg.point_grid != base.point_grid:
+        name += f"-grid{cfg.point_grid}"
     if cfg.point_pool != base.point_pool:
         name += f"-{cfg.point_pool}"
     if tuple(cfg.cameras) != tuple(base.cameras):
@@ -203,7 +203,7 @@ def _build(
         lr_meta.total_episodes,
         len(cfg.cameras),
         cfg.image_size,
-        cfg.grid**2,
+        cfg.point_grid**2,
     )
     first = [int(lr_meta.episodes[e]["dataset_from_index"]) for e in range(n_eps)] + [
         n

@@ -46,14 +46,15 @@ class SpaceTimeEmbedding(nn.Module):
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
-        self.spatial = FourierFeatures(3, cfg.fourier_dim, cfg.spatial_sigma) if cfg.spatial else None
+        n_points = 3 * cfg.point_sub**2  # a token's points (one per sub-patch), concatenated
+        self.spatial = FourierFeatures(n_points, cfg.fourier_dim, cfg.spatial_sigma) if cfg.spatial else None
         self.temporal = FourierFeatures(1, cfg.fourier_dim, cfg.temporal_sigma) if cfg.temporal else None
         n = cfg.fourier_dim * (int(cfg.spatial) + int(cfg.temporal))
         self.w_p = nn.Linear(n, n, bias=False)
         self.mlp = nn.Sequential(nn.Linear(n, cfg.width), nn.GELU(), nn.Linear(cfg.width, cfg.width))
 
     def forward(self, points: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
-        """points (B, N, 3) metres, times (B, N, 1) seconds -> (B, N, width)."""
+        """points (B, N, 3 S^2) metres (a token's S^2 points), times (B, N, 1) seconds -> (B, N, width)."""
         parts = []
         if self.spatial is not None:
             parts.append(self.spatial(points))
@@ -111,7 +112,8 @@ class PatchEncoder(nn.Module):
 class VLA4D(nn.Module):
     """The policy network. Inputs (a batch of samples, V views, F = history frames, G = grid^2 patches):
 
-    * ``images`` (B, F, V, 3, S, S) uint8; ``points`` (B, F, V, G, 3) world metres; ``times`` (B, F) seconds
+    * ``images`` (B, F, V, 3, S, S) uint8; ``points`` (B, F, V, G S^2, 3) world metres (the point grid,
+      ``ModelConfig.point_grid`` squared); ``times`` (B, F) seconds
       from the episode start of each frame;
     * ``state`` (B, 9) proprioception (eef position, quaternion, gripper) in the dataset's convention;
     * ``words`` (B, L) int64 word ids (0 = padding).
@@ -167,7 +169,7 @@ class VLA4D(nn.Module):
             if cfg.time_origin == "now":  # each frame's time relative to the current (last) frame
                 times = times - times[:, -1:]
             t = times[:, :, None, None, None].expand(b, f, v, g2, 1).reshape(b, f * v * g2, 1)
-            f_4d = self.space_time(points.reshape(b, f * v * g2, 3), t)  # (B, F*V*G, W)
+            f_4d = self.space_time(token_points(points, cfg).reshape(b, f * v * g2, -1), t)  # (B, F*V*G, W)
             if cfg.fusion_identity:  # which view, patch and frame each 4D feature belongs to
                 ident = (self.patch_pos + self.frame_pos[:, :f]).expand(b, f, v, g2, cfg.width)
                 f_4d = f_4d + ident.reshape(b, f * v * g2, cfg.width)
@@ -182,6 +184,17 @@ class VLA4D(nn.Module):
         pad[:, x.shape[1] - 1 - n_words : x.shape[1] - 1] = words == 0  # padding words are not attended to
         x = self.transformer(x, src_key_padding_mask=pad)
         return self.head(self.norm(x[:, -1]))
+
+
+def token_points(points: torch.Tensor, cfg: ModelConfig) -> torch.Tensor:
+    """(B, F, V, P^2, 3) points on the row-major P x P point grid (P = grid * point_sub, S = point_sub) ->
+    (B, F, V, G, 3 S^2): each token's S x S sub-patch points, row-major within the patch, concatenated."""
+    s, g = cfg.point_sub, cfg.grid
+    if s == 1:
+        return points
+    b, f, v = points.shape[:3]
+    x = points.reshape(b, f, v, g, s, g, s, 3).permute(0, 1, 2, 3, 5, 4, 6, 7)
+    return x.reshape(b, f, v, g * g, s * s * 3)
 
 
 def action_loss(

@@ -84,7 +84,8 @@ class Policy:
         for cam in self.cfg.cameras:
             f = frames[cam]
             img, p = view_inputs(
-                f.rgb, f.depth, f.K, f.T_world_cam, self.cfg.image_size, self.cfg.grid, self.cfg.point_pool
+                f.rgb, f.depth, f.K, f.T_world_cam, self.cfg.image_size, self.cfg.point_grid,
+                self.cfg.point_pool,
             )
             imgs.append(img)
             pts.append(p)
