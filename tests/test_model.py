@@ -114,6 +114,25 @@ def _looking_down(h: int = 64):
     return K, T
 
 
+def test_a_cache_of_other_preprocessing_is_refused_not_rebuilt_under_its_readers(tmp_path):
+    """An explicit --cache that holds this dataset's cache of another grid (a run reading it may be going) is
+    refused naming what differs, and left as it is; a cache of an older dataset or cache version is
+    rebuilt."""
+    from vla4d_model.data import CACHE_VERSION, DatasetError, _refuse_other_preprocessing
+
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    old = {"version": CACHE_VERSION, "dataset": "sha256:aa", "cameras": ["agentview", "wrist"],
+           "image_size": 64, "grid": 4, "point_pool": "workspace_mean"}
+    (cache / "meta.json").write_text(json.dumps({"key": old}))
+    with pytest.raises(DatasetError, match=r"meta\.json: .*other preprocessing \(grid 4 \(needed: 8\)\)"):
+        _refuse_other_preprocessing(cache, {**old, "grid": 8})
+    assert json.loads((cache / "meta.json").read_text())["key"] == old
+    _refuse_other_preprocessing(cache, {**old, "dataset": "sha256:bb", "grid": 8})  # re-rendered: rebuild
+    _refuse_other_preprocessing(cache, {**old, "version": CACHE_VERSION + 1})  # new cache format: rebuild
+    _refuse_other_preprocessing(tmp_path / "none", old)  # nothing there yet
+
+
 def test_sub_patch_points_are_each_tokens_own_finer_points():
     """`point_sub=2`: the points are computed on a grid twice as fine, and each token reads exactly the four
     sub-patch points inside its own patch (their clipped mean is its one-point value); the network runs on

@@ -175,6 +175,7 @@ def build_cache(
     key = _cache_key(root, cfg)
     if _complete(cache, key):
         return cache
+    _refuse_other_preprocessing(cache, key)
     cache.parent.mkdir(parents=True, exist_ok=True)
     # One builder per cache: two trainings started together (`make -j2`, grid rows side by side) would
     # write the same .partial arrays. The second waits for the first, then reuses its cache.
@@ -183,6 +184,24 @@ def build_cache(
         if waited and _complete(cache, key):
             return cache
         return _build(root, cache, cfg, info, key, workers, progress)
+
+
+def _refuse_other_preprocessing(cache: Path, key: dict[str, Any]) -> None:
+    """A complete cache of this dataset made with other preprocessing (another grid, pooling, cameras, size)
+    belongs to other runs, which may be reading it: rebuilding it in place would swap their inputs under them
+    and start a rebuild race. Only a cache of an older dataset or cache version is rebuilt in place."""
+    meta = cache / "meta.json"
+    if not meta.is_file():
+        return
+    old = json.loads(meta.read_text()).get("key") or {}
+    if old.get("dataset") != key["dataset"] or old.get("version") != key["version"]:
+        return
+    diff = [f"{k} {old.get(k)!r} (needed: {v!r})" for k, v in key.items() if old.get(k) != v]
+    raise DatasetError(
+        f"{meta}: this feature cache was made with other preprocessing ({', '.join(diff)}); give another "
+        "cache folder (the default, <dataset>.cache-<size>px[-grid<G>...], is one per preprocessing) or "
+        "delete it"
+    )
 
 
 def _complete(cache: Path, key: dict[str, Any]) -> bool:
