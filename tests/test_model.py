@@ -114,6 +114,24 @@ def _looking_down(h: int = 64):
     return K, T
 
 
+def test_a_run_saved_before_a_new_model_switch_still_resumes_and_counts_as_trained():
+    """A training state or policy written before a ModelConfig field existed (its default being the old
+    behaviour) matches today's key for that default and only for it, so a long run resumes across the
+    upgrade instead of being refused as another run."""
+    from dataclasses import asdict
+
+    from vla4d_model.train import TrainConfig, _comparable
+
+    plain = json.loads(json.dumps(asdict(TrainConfig(dataset=".", out=".")), default=str))
+    key = {**plain, "cache": {"grid": 4}}
+    old = json.loads(json.dumps(key))
+    del old["model"]["point_sub"]  # written before the switch
+    assert _comparable(old) == _comparable(key)
+    newer = json.loads(json.dumps(asdict(TrainConfig(dataset=".", out=".", model=ModelConfig(point_sub=2))),
+                                  default=str))
+    assert _comparable(old) != _comparable({**newer, "cache": {"grid": 4}})
+
+
 def test_a_cache_of_other_preprocessing_is_refused_not_rebuilt_under_its_readers(tmp_path):
     """An explicit --cache that holds this dataset's cache of another grid (a run reading it may be going) is
     refused naming what differs, and left as it is; a cache of an older dataset or cache version is

@@ -141,6 +141,18 @@ def _state_key(cfg: TrainConfig, cache: Path) -> dict[str, Any]:
     return {**keep, "cache": json.loads((cache / "meta.json").read_text())["key"]}
 
 
+def _comparable(key: Any) -> Any:
+    """A training key as JSON has it (tuples are lists), its model config completed with the defaults of
+    fields added since it was written (``ModelConfig.from_dict``), so that a run saved before a new switch
+    (whose default is the old behaviour) still resumes, and is still recognised as trained."""
+    if not isinstance(key, dict):
+        return key
+    k = json.loads(json.dumps(key))
+    if isinstance(k.get("model"), dict):
+        k["model"] = ModelConfig.from_dict(k["model"]).to_dict()
+    return k
+
+
 def _load_state(path: Path, key: dict[str, Any]) -> dict[str, Any] | None:
     if not path.exists():
         return None
@@ -152,9 +164,9 @@ def _load_state(path: Path, key: dict[str, Any]) -> dict[str, Any] | None:
                          f"over") from err
     if not isinstance(state, dict):
         raise TypeError(f"{path}: not a training state written by vla4d-model train; delete it to start over")
-    if state.get("key") != key:
-        old = state.get("key", {})
-        diff = differing_keys(key, old)
+    if _comparable(state.get("key")) != _comparable(key):
+        old = _comparable(state.get("key", {}))
+        diff = differing_keys(_comparable(key), old)
         raise ValueError(
             f"{path}: the saved state of another training run ({', '.join(diff)} differ); delete it "
             f"to start over, or train into another --out"
@@ -172,7 +184,7 @@ def _refuse_another_policy(out: Path, key: dict[str, Any]) -> None:
         saved = json.loads(policy.read_text()).get("provenance", {}).get("train_key")
     except (json.JSONDecodeError, AttributeError):
         saved = None
-    diff = differing_keys(json.loads(json.dumps(key)), saved) if isinstance(saved, dict) else ["train_key"]
+    diff = differing_keys(_comparable(key), _comparable(saved)) if isinstance(saved, dict) else ["train_key"]
     if diff:
         raise ValueError(f"{out}: holds the policy of another training run ({policy}: {', '.join(diff)} "
                          f"differ); give another --out or delete that folder")
@@ -185,7 +197,7 @@ def _finished(out: Path, key: dict[str, Any]) -> dict[str, Any] | None:
     if not all((out / f).is_file() for f in (POLICY_FILE, WEIGHTS_FILE, "train_log.json")):
         return None
     saved = json.loads((out / POLICY_FILE).read_text()).get("provenance", {}).get("train_key")
-    if saved != json.loads(json.dumps(key)):  # as JSON has it (tuples are lists there)
+    if _comparable(saved) != _comparable(key):
         return None
     return {**json.loads((out / "train_log.json").read_text())["summary"], "already_trained": True}
 
