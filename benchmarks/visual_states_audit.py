@@ -77,10 +77,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("demos", type=Path, help="demo folder (make demos output: <suite>/<task>_demo.hdf5)")
     ap.add_argument("--json", type=Path, help="write the per-task counts here")
+    ap.add_argument("--suite", action="append", help="audit only these suites (repeatable; default all)")
     args = ap.parse_args()
-    files = sorted(args.demos.glob("*/*_demo.hdf5"))
+    files = sorted(
+        p for p in args.demos.glob("*/*_demo.hdf5") if not args.suite or p.parent.name in args.suite
+    )
     if not files:
-        raise SystemExit(f"{args.demos}: no <suite>/*_demo.hdf5 files")
+        which = f" of {', '.join(args.suite)}" if args.suite else ""
+        raise SystemExit(f"{args.demos}: no <suite>/*_demo.hdf5 files{which}")
     rows = [audit_file(p) for p in tqdm(files, desc="audit", unit="task")]
     rows.sort(key=lambda r: (r["suite"], r["task_index"]))
     table = Table(title="frames whose burner/site visibility the rule changes (recorded steps)")
