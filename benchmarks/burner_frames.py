@@ -60,7 +60,7 @@ def main() -> None:
         )
         curves.append(n)
         if e == args.show:
-            shown = (rgb[0], rgb[-1])
+            shown = (rgb[0], rgb[-1], ep["task"])
     k = args.min_px
     off_then_on = sum(r["burner_px_first"] < k and r["first_frame_shown"] is not None for r in rows)
     summary = {
@@ -109,12 +109,12 @@ def main() -> None:
         ax[0].set_ylabel(f"burner pixels ({args.camera})")
         ax[0].set_title(f"{len(rows)} episodes: {off_then_on} off at frame 0, then shown")
         if shown is not None:
-            first, last = shown
+            first, last, task = shown
             for a, img, t in ((ax[1], first, "first frame"), (ax[2], last, "last frame")):
                 a.imshow(img)
-                a.set_title(f"episode {args.show}, {t}")
+                a.set_title(f"episode {args.show} ({task[:28]}), {t}", fontsize=8)
                 a.axis("off")
-        fig.suptitle(rows[0]["task"] if rows else "")
+        fig.suptitle(" | ".join(sorted({r["task"] for r in rows})))
         fig.tight_layout()
         args.png.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(args.png, dpi=90)
