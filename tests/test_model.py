@@ -533,6 +533,7 @@ def test_train_learns_saves_and_reloads_deterministically(chunked, tmp_path):
     assert (
         record["provenance"]["observation_size"] == [128, 128] and record["config"]["fusion"] == "attention"
     )
+    assert record["provenance"]["render_reflection"] is True  # rendered with LIBERO's mirror reflections
     # A reloaded policy predicts what the trained one does.
     pol = Policy.load(tmp_path / "a")
     from vla4d_model.data import Samples
@@ -1241,3 +1242,23 @@ def test_grid_plan_estimates_what_is_left_from_the_rows_measured(tmp_path):
     per_task = [r.get("eval", {}).get("episodes", 50) for n, r in spec["rows"].items() if n != "full"]
     n50, n20 = per_task.count(50), per_task.count(20)
     assert rows["total"]["left_cpu_h"] == round(n50 * 7.0 + n20 * 4.0, 1)
+
+
+def test_policy_records_a_reflection_off_render_so_evaluation_renders_the_same(tmp_path):
+    """A dataset rendered with `--no-reflection` (the ~2x faster renderer, no mirror image on the stove) must
+    give a policy that evaluation renders without reflections too: the setting comes from the episodes'
+    recorded render config; a dataset without sidecars is taken as LIBERO's look (on)."""
+    from vla4d_data import schema as C
+    from vla4d_data.render.lerobot_io import write_sidecar
+    from vla4d_model.evaluate import Runner
+    from vla4d_model.policy import Policy
+    from vla4d_model.train import render_reflection
+
+    assert render_reflection(tmp_path / "none") is True
+    write_sidecar(tmp_path / "ds", 0, {C.EP_RENDER_CONFIG: {"reflection": False}}, np.zeros(3), "<mujoco/>")
+    assert render_reflection(tmp_path / "ds") is False
+    pol = Policy(ModelConfig(**SMALL), Vocab(("a",)), Normalizer((0.0,) * 6, (1.0,) * 6, 0.1))
+    pol.provenance = {"observation_size": [64, 64], "render_reflection": False}
+    pol.save(tmp_path / "p")
+    runner = Runner(tmp_path / "p", "libero_spatial", max_steps=None, max_hold=5)
+    assert runner.size == [64, 64] and runner.reflection is False

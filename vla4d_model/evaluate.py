@@ -318,6 +318,8 @@ class Runner:
         self.policy = load_policy(checkpoint)
         self.layout_seed = layout_seed
         self.size = self.policy.provenance.get("observation_size", [128, 128])
+        # rendered as the training frames were (a policy.json from before this field: LIBERO's look, on)
+        self.reflection = bool(self.policy.provenance.get("render_reflection", True))
         self.suite, self.max_steps, self.max_hold = suite, max_steps, max_hold
         self.env: sim.LiberoSim | None = None
         self.task: sim.TaskSpec | None = None
@@ -329,7 +331,12 @@ class Runner:
             self.task = sim.get_task(self.suite, task_index)
             self.env = sim.LiberoSim(
                 self.task,
-                sim.SimConfig(cameras=self.policy.cfg.cameras, height=self.size[0], width=self.size[1]),
+                sim.SimConfig(
+                    cameras=self.policy.cfg.cameras,
+                    height=self.size[0],
+                    width=self.size[1],
+                    reflection=self.reflection,
+                ),
             )
         video: list[np.ndarray] | None = [] if video_dir is not None else None
         ep = run_episode(

@@ -27,7 +27,7 @@ import torch
 
 from vla4d_data import schema as C
 from vla4d_data.provenance import package_versions
-from vla4d_data.render.lerobot_io import dataset_fingerprint
+from vla4d_data.render.lerobot_io import dataset_fingerprint, read_sidecar
 from vla4d_model.config import ACTION_CONVENTION, ModelConfig, differing_keys
 from vla4d_model.data import Samples, build_cache, default_cache, training_stats
 from vla4d_model.model import action_loss, count_parameters
@@ -74,6 +74,16 @@ class TrainConfig:
         if self.cache is not None:
             return self.cache
         return default_cache(self.dataset, self.model)
+
+
+def render_reflection(dataset: Path) -> bool:
+    """Whether the dataset's frames were rendered with mirror reflections (its episode 0's recorded render
+    config; LIBERO's look, on, where a dataset records none)."""
+    try:
+        record, _, _ = read_sidecar(dataset, 0)
+    except FileNotFoundError:
+        return True
+    return bool(record.get(C.EP_RENDER_CONFIG, {}).get("reflection", True))
 
 
 def pick_validation(episodes: list[int], n: int, how: str) -> list[int]:
@@ -365,6 +375,8 @@ def train(cfg: TrainConfig) -> dict[str, Any]:
         "dataset_fingerprint": dataset_fingerprint(cfg.dataset),
         # the resolution the cameras were rendered at: closed-loop evaluation renders at the same
         "observation_size": list(info["features"][C.image_key(cfg.model.cameras[0])]["shape"][:2]),
+        # the renderer's settings beyond the size (mirror reflections): evaluation renders with the same
+        "render_reflection": render_reflection(cfg.dataset),
         # what a command means: evaluation executes it at this rate and refuses a policy of another one
         "dataset_fps": float(info["fps"]),
         "action_convention": ACTION_CONVENTION,
