@@ -101,14 +101,21 @@ eval: setup
 # options (benchmarks/grids/libero_spatial.json; a test keeps them equal) `make grid` reuses both, trained and
 # evaluated. `make -j2 baseline-train ablation-train` trains the two side by side, a core each, on one feature
 # cache (built once: its lock makes the second training wait for it).
-BASE_DATA      ?= data/vla4d_$(SUITE)
+# The model's own render of the suite: at its 64 px input size and without mirror reflections (~2x faster to
+# render: the only reflective geom is the stove's base; the policy records it and evaluation renders the same),
+# in its own work folder (the full build's 128 px shards are not reused). BASE_RENDER= renders as `make render`.
+BASE_RENDER    ?= --height 64 --width 64 --no-reflection
+BASE_DATA      ?= data/vla4d_$(SUITE)_64nr
 BASE_POLICY    ?= data/grid_$(SUITE)/full
 # ~9 epochs of libero_spatial's 67.8k frames (~1.7 h on one core, 105 samples/s); LIBERO: 50 init states
 BASELINE_TRAIN ?= --steps 20000 --batch-size 32 --val-episodes 10 --val-pick spread --threads 1
 BASELINE_EVAL  ?= --episodes 50 --workers 0 --video 1
 baseline-data: setup
+ifeq ($(RENDER_INPUT),$(DEMOS))
+	$(VENV)/bin/vla4d demos generate --out $(DEMOS) --suite $(SUITE) --num 50 --workers $(WORKERS)
+endif
 	$(VENV)/bin/vla4d build --input $(RENDER_INPUT) --suite $(SUITE) --demos-per-task 50 --shard-size 10 \
-		--work-dir $(RENDER_OUT).work --output $(BASE_DATA) --workers $(WORKERS)
+		--work-dir $(BASE_DATA).work --output $(BASE_DATA) --workers $(WORKERS) $(BASE_RENDER)
 	test -f $(BASE_DATA)_chunked/meta/info.json || $(VENV)/bin/annotate chunk $(BASE_DATA) --out $(BASE_DATA)_chunked
 baseline-train: baseline-data
 	$(VENV)/bin/vla4d-model train $(BASE_DATA)_chunked --out $(BASE_POLICY) $(BASELINE_TRAIN)

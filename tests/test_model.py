@@ -1129,11 +1129,12 @@ def test_make_baseline_and_ablation_train_the_grids_full_and_no4d_rows(tmp_path,
     monkeypatch.setattr(train_mod, "train", lambda cfg: seen.append(cfg) or done)
     base = shlex.split(_make_var("BASELINE_TRAIN"))
     for extra in ([], shlex.split(_make_var("ABLATION"))):
-        args = ["train", "data/vla4d_libero_spatial_chunked", "--out", "x", *base, *extra]
+        args = ["train", "data/vla4d_libero_spatial_64nr_chunked", "--out", "x", *base, *extra]
         res = CliRunner().invoke(cli.app, args)
         assert res.exit_code == 0, res.output
     spec = grid.load(Path(__file__).parents[1] / "benchmarks" / "grids" / "libero_spatial.json")
-    assert Path(spec["dataset"]) == Path("data/vla4d_libero_spatial_chunked")
+    assert Path(spec["dataset"]) == Path("data/vla4d_libero_spatial_64nr_chunked")
+    assert _make_var("BASE_DATA").replace("$(SUITE)", "libero_spatial") + "_chunked" == spec["dataset"]
     assert _make_var("BASE_POLICY") == "data/grid_$(SUITE)/full"
     assert _make_var("ABL_POLICY") == "data/grid_$(SUITE)/no4d"
     for cfg, row in zip(seen, ("full", "no4d"), strict=True):
