@@ -101,20 +101,23 @@ eval: setup
 # options (benchmarks/grids/libero_spatial.json; a test keeps them equal) `make grid` reuses both, trained and
 # evaluated. `make -j2 baseline-train ablation-train` trains the two side by side, a core each, on one feature
 # cache (built once: its lock makes the second training wait for it).
-# The model's own render of the suite: at its 64 px input size and without mirror reflections (~2x faster to
-# render: the only reflective geom is the stove's base; the policy records it and evaluation renders the same),
-# in its own work folder (the full build's 128 px shards are not reused). BASE_RENDER= renders as `make render`.
+# The model's own render of the suite: at its 64 px input size and without mirror reflections (the only
+# reflective geom is the stove's base; the policy records it and evaluation renders the same; about as fast to
+# render as 128 px, 4x smaller), in its own work folder (the full build's 128 px shards are not reused).
+# BASE_RENDER= renders as `make render`. BASE_DEMOS=20 generates and renders the first 20 demos of each task
+# (the same demos as the first 20 of 50: attempts are seeded) into data/vla4d_<suite>_64nr_d20.
 BASE_RENDER    ?= --height 64 --width 64 --no-reflection
-BASE_DATA      ?= data/vla4d_$(SUITE)_64nr
+BASE_DEMOS     ?= 50
+BASE_DATA      ?= data/vla4d_$(SUITE)_64nr$(if $(filter-out 50,$(BASE_DEMOS)),_d$(BASE_DEMOS))
 BASE_POLICY    ?= data/grid_$(SUITE)/full
 # ~9 epochs of libero_spatial's 67.8k frames (~1.7 h on one core, 105 samples/s); LIBERO: 50 init states
 BASELINE_TRAIN ?= --steps 20000 --batch-size 32 --val-episodes 10 --val-pick spread --threads 1
 BASELINE_EVAL  ?= --episodes 50 --workers 0 --video 1
 baseline-data: setup
 ifeq ($(RENDER_INPUT),$(DEMOS))
-	$(VENV)/bin/vla4d demos generate --out $(DEMOS) --suite $(SUITE) --num 50 --workers $(WORKERS)
+	$(VENV)/bin/vla4d demos generate --out $(DEMOS) --suite $(SUITE) --num $(BASE_DEMOS) --workers $(WORKERS)
 endif
-	$(VENV)/bin/vla4d build --input $(RENDER_INPUT) --suite $(SUITE) --demos-per-task 50 --shard-size 10 \
+	$(VENV)/bin/vla4d build --input $(RENDER_INPUT) --suite $(SUITE) --demos-per-task $(BASE_DEMOS) --shard-size 10 \
 		--work-dir $(BASE_DATA).work --output $(BASE_DATA) --workers $(WORKERS) $(BASE_RENDER)
 	test -f $(BASE_DATA)_chunked/meta/info.json || $(VENV)/bin/annotate chunk $(BASE_DATA) --out $(BASE_DATA)_chunked
 baseline-train: baseline-data

@@ -1112,6 +1112,16 @@ def _make_var(name: str) -> str:
     return match.group(1).strip()
 
 
+def _make_value(name: str, **overrides: str) -> str:
+    """A Makefile variable as make itself evaluates it (conditionals and functions included)."""
+    import subprocess
+    from pathlib import Path
+
+    args = ["make", "-s", "--no-print-directory", "-C", str(Path(__file__).parents[1])]
+    args += ["--eval", "print-%: ; @echo $($*)", f"print-{name}", *(f"{k}={v}" for k, v in overrides.items())]
+    return subprocess.run(args, check=True, capture_output=True, text=True).stdout.strip()
+
+
 def test_make_baseline_and_ablation_train_the_grids_full_and_no4d_rows(tmp_path, monkeypatch):
     """`make baseline` / `make ablation` write data/grid_<suite>/{full,no4d} with the options the grid file
     gives those rows, so `make grid` finds them trained (a policy trained with other options is refused, not
@@ -1134,7 +1144,10 @@ def test_make_baseline_and_ablation_train_the_grids_full_and_no4d_rows(tmp_path,
         assert res.exit_code == 0, res.output
     spec = grid.load(Path(__file__).parents[1] / "benchmarks" / "grids" / "libero_spatial.json")
     assert Path(spec["dataset"]) == Path("data/vla4d_libero_spatial_64nr_chunked")
-    assert _make_var("BASE_DATA").replace("$(SUITE)", "libero_spatial") + "_chunked" == spec["dataset"]
+    assert _make_value("BASE_DATA", SUITE="libero_spatial") + "_chunked" == spec["dataset"]
+    # fewer demos per task render into their own folder, never into the 50-demo dataset the grid reads
+    d20 = _make_value("BASE_DATA", SUITE="libero_spatial", BASE_DEMOS="20")
+    assert d20 == "data/vla4d_libero_spatial_64nr_d20"
     assert _make_var("BASE_POLICY") == "data/grid_$(SUITE)/full"
     assert _make_var("ABL_POLICY") == "data/grid_$(SUITE)/no4d"
     for cfg, row in zip(seen, ("full", "no4d"), strict=True):
