@@ -110,7 +110,8 @@ BASE_RENDER    ?= --height 64 --width 64 --no-reflection
 BASE_DEMOS     ?= 50
 BASE_DATA      ?= data/vla4d_$(SUITE)_64nr$(if $(filter-out 50,$(BASE_DEMOS)),_d$(BASE_DEMOS))
 BASE_POLICY    ?= data/grid_$(SUITE)/full
-# ~9 epochs of libero_spatial's 67.8k frames (~1.7 h on one core, 105 samples/s); LIBERO: 50 init states
+# ~9 epochs of libero_spatial's 67.8k frames (~1.7 h on one core, 105 samples/s; 194 samples/s with --threads 2
+# measured on a 2-core Xeon, session 35); LIBERO: 50 init states
 BASELINE_TRAIN ?= --steps 20000 --batch-size 32 --val-episodes 10 --val-pick spread --threads 1
 BASELINE_EVAL  ?= --episodes 50 --workers 0 --video 1
 baseline-data: setup
