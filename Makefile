@@ -105,10 +105,13 @@ eval: setup
 # reflective geom is the stove's base; the policy records it and evaluation renders the same; about as fast to
 # render as 128 px, 4x smaller), in its own work folder (the full build's 128 px shards are not reused).
 # BASE_RENDER= renders as `make render`. BASE_DEMOS=20 generates and renders the first 20 demos of each task
-# (the same demos as the first 20 of 50: attempts are seeded) into data/vla4d_<suite>_64nr_d20.
+# (the same demos as the first 20 of 50: attempts are seeded) into data/vla4d_<suite>_64nr_d20. Every BASE_DEMOS
+# shares one work folder (shards are keyed by their file and demos' content, as `make render`'s subsets are), so
+# a later 50-demo build reuses a 20-demo build's shards, the first two of each task.
 BASE_RENDER    ?= --height 64 --width 64 --no-reflection
 BASE_DEMOS     ?= 50
 BASE_DATA      ?= data/vla4d_$(SUITE)_64nr$(if $(filter-out 50,$(BASE_DEMOS)),_d$(BASE_DEMOS))
+BASE_WORK      ?= data/vla4d_$(SUITE)_64nr.work
 BASE_POLICY    ?= data/grid_$(SUITE)/full
 # ~9 epochs of libero_spatial's 67.8k frames (~1.7 h on one core, 105 samples/s; 194 samples/s with --threads 2
 # measured on a 2-core Xeon, session 35); LIBERO: 50 init states
@@ -119,7 +122,7 @@ ifeq ($(RENDER_INPUT),$(DEMOS))
 	$(VENV)/bin/vla4d demos generate --out $(DEMOS) --suite $(SUITE) --num $(BASE_DEMOS) --workers $(WORKERS)
 endif
 	$(VENV)/bin/vla4d build --input $(RENDER_INPUT) --suite $(SUITE) --demos-per-task $(BASE_DEMOS) --shard-size 10 \
-		--work-dir $(BASE_DATA).work --output $(BASE_DATA) --workers $(WORKERS) $(BASE_RENDER)
+		--work-dir $(BASE_WORK) --output $(BASE_DATA) --workers $(WORKERS) $(BASE_RENDER)
 	test -f $(BASE_DATA)_chunked/meta/info.json || $(VENV)/bin/annotate chunk $(BASE_DATA) --out $(BASE_DATA)_chunked
 baseline-train: baseline-data
 	$(VENV)/bin/vla4d-model train $(BASE_DATA)_chunked --out $(BASE_POLICY) $(BASELINE_TRAIN)

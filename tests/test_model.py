@@ -1148,6 +1148,9 @@ def test_make_baseline_and_ablation_train_the_grids_full_and_no4d_rows(tmp_path,
     # fewer demos per task render into their own folder, never into the 50-demo dataset the grid reads
     d20 = _make_value("BASE_DATA", SUITE="libero_spatial", BASE_DEMOS="20")
     assert d20 == "data/vla4d_libero_spatial_64nr_d20"
+    # ... from the same work folder, whose shards the 50-demo build reuses
+    work = _make_value("BASE_WORK", SUITE="libero_spatial")
+    assert _make_value("BASE_WORK", SUITE="libero_spatial", BASE_DEMOS="20") == work
     assert _make_var("BASE_POLICY") == "data/grid_$(SUITE)/full"
     assert _make_var("ABL_POLICY") == "data/grid_$(SUITE)/no4d"
     for cfg, row in zip(seen, ("full", "no4d"), strict=True):
