@@ -1173,6 +1173,24 @@ def _provenance_of(cfg) -> dict:
     return json.loads(json.dumps({"train_config": plain, "train_key": {"model": cfg.model.to_dict()}}))
 
 
+def test_published_commands_name_the_dataset_the_checkpoint_was_trained_on():
+    """`vla4d-model publish` rebuilds the train command on the checkpoint's recorded dataset (the model's own
+    64 px render is not `make render`'s 128 px one) and says which make command builds it."""
+    from vla4d_model.publish import data_command, dataset_path
+
+    prov = {"dataset": "data/vla4d_libero_spatial_64nr_chunked"}
+    assert dataset_path(prov, "libero_spatial") == "data/vla4d_libero_spatial_64nr_chunked"
+    assert dataset_path({"dataset": "/tmp/x/vla4d_libero_goal_64nr_d20_chunked"}, "libero_goal") == \
+        "data/vla4d_libero_goal_64nr_d20_chunked"
+    assert dataset_path({}, "libero_10") == "data/vla4d_libero_10_chunked"
+    assert data_command("data/vla4d_libero_spatial_64nr_chunked", "libero_spatial") == \
+        "make baseline-data SUITE=libero_spatial"
+    assert data_command("data/vla4d_libero_goal_64nr_d20_chunked", "libero_goal") == \
+        "make baseline-data SUITE=libero_goal BASE_DEMOS=20"
+    assert data_command("data/vla4d_libero_10_chunked", "libero_10").startswith("# ")
+    assert _make_value("BASE_DATA", SUITE="libero_goal", BASE_DEMOS="20") == "data/vla4d_libero_goal_64nr_d20"
+
+
 def test_the_published_train_command_trains_the_same_run(monkeypatch):
     """The command `vla4d-model publish` writes for a checkpoint, run again, configures the same training
     (every option that changes the weights), including non-default model switches; a setting the command
@@ -1207,6 +1225,8 @@ def test_publish_copies_a_checkpoint_with_its_own_complete_evaluation_only(chunk
     """`vla4d-model publish` writes the checkpoint + model card and the evaluation + training log + commands;
     it says when the evaluation is not LIBERO's standard protocol, and refuses an evaluation of another
     checkpoint or one that was cut short."""
+    from pathlib import Path
+
     from vla4d_model.cli import train_command
     from vla4d_model.evaluate import EvalConfig, evaluate
     from vla4d_model.policy import Policy
@@ -1231,6 +1251,8 @@ def test_publish_copies_a_checkpoint_with_its_own_complete_evaluation_only(chunk
     cmd = facts["train_command"]
     assert cmd.startswith("# not expressible") and "model.heads = 2" in cmd
     assert "NOT the standard protocol" in (tmp_path / "res" / "m" / "commands.md").read_text()
+    # the rebuilt command trains on the recorded dataset (its folder name under data/), not a guessed one
+    assert facts["data_command"].startswith(f"# data/{Path(chunked).name}: ")
     with pytest.raises(PublishError, match=r"a_eval/eval_run\.json: evaluates another checkpoint"):
         publish(tmp_path / "b", tmp_path / "a_eval", tmp_path / "x", tmp_path / "y", "b", train_command)
     (tmp_path / "a_eval" / "results.json").unlink()  # as a killed evaluation leaves it

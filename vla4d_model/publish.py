@@ -12,6 +12,7 @@ recorded configuration (``vla4d_model.cli.train_command``): it reproduces the tr
 from __future__ import annotations
 
 import json
+import re
 import shlex
 import shutil
 from collections.abc import Callable
@@ -80,8 +81,9 @@ def publish(
     log = json.loads((policy_dir / "train_log.json").read_text())
     suite = result["config"]["suite"]
     proto = result["protocol"]
+    dataset = dataset_path(prov, suite)
     try:
-        train_cmd = shlex.join(train_command(prov, f"data/vla4d_{suite}_chunked", f"data/policy_{name}"))
+        train_cmd = shlex.join(train_command(prov, dataset, f"data/policy_{name}"))
     except ValueError as err:  # trained through the Python API with a setting the command lacks
         train_cmd = f"# not expressible as a vla4d-model train command ({err}); policy.json's provenance " \
             "holds its TrainConfig and ModelConfig"
@@ -110,6 +112,7 @@ def publish(
         "parameters": log["summary"].get("parameters"),
         "train_cpu_hours": round(train_hours, 2),
         "eval_cpu_hours": round(eval_hours, 2),
+        "data_command": data_command(dataset, suite),
         "train_command": train_cmd,
         "eval_command": shlex.join(eval_argv),
         "dataset_fingerprint": prov.get("dataset_fingerprint"),
@@ -141,6 +144,25 @@ def publish(
     return facts
 
 
+def dataset_path(prov: dict[str, Any], suite: str) -> str:
+    """The dataset the checkpoint was trained on, as a path under ``data/`` (the recorded one; an absolute
+    path keeps its folder name), for the rebuilt train command."""
+    recorded = prov.get("dataset") or (prov.get("train_config") or {}).get("dataset")
+    if not recorded:
+        return f"data/vla4d_{suite}_chunked"
+    path = Path(recorded)
+    return f"data/{path.name}" if path.is_absolute() else path.as_posix()
+
+
+def data_command(dataset: str, suite: str) -> str:
+    """The make command that builds ``dataset`` (the Makefile's names): `make baseline-data` for the
+    model's own 64 px render (BASE_DEMOS when not 50), otherwise a comment saying where it comes from."""
+    m = re.fullmatch(rf"data/vla4d_{re.escape(suite)}_64nr(?:_d(\d+))?_chunked", dataset)
+    if m:
+        return f"make baseline-data SUITE={suite}" + (f" BASE_DEMOS={m[1]}" if m[1] else "")
+    return f"# {dataset}: `make render`'s {suite} frames, chunked with `annotate chunk`"
+
+
 def commands_md(facts: dict[str, Any]) -> str:
     p = facts["protocol"]
     if p["standard"]:
@@ -153,11 +175,12 @@ def commands_md(facts: dict[str, Any]) -> str:
         "",
         (
             f"Evaluation: {scope}. The train command is rebuilt from the checkpoint's recorded configuration "
-            "(`vla4d-model publish`); the dataset is `make baseline`'s (render, then `annotate chunk`), "
-            f"fingerprint {facts['dataset_fingerprint']}."
+            "(`vla4d-model publish`); the first command builds its dataset (render, then `annotate chunk`; "
+            f"deterministic), fingerprint {facts['dataset_fingerprint']}."
         ),
         "",
         "```bash",
+        facts.get("data_command", ""),
         facts["train_command"],
         facts["eval_command"],
         "```",
@@ -210,9 +233,10 @@ def model_card(facts: dict[str, Any], result: dict[str, Any], prov: dict[str, An
         facts["eval_command"],
         "```",
         "",
-        "Train it again:",
+        "Train it again (the first command builds its dataset):",
         "",
         "```bash",
+        facts["data_command"],
         facts["train_command"],
         "```",
         "",
