@@ -99,8 +99,8 @@ eval: setup
 # Not while `make render` runs on the same work folder (it holds its lock). make baseline SUITE=libero_object
 # The policy is the ablation grid's `full` row, `make ablation`'s the grid's `no4d` row: with the grid's shared
 # options (benchmarks/grids/libero_spatial.json; a test keeps them equal) `make grid` reuses both, trained and
-# evaluated. `make -j2 baseline-train ablation-train` trains the two side by side, a core each, on one feature
-# cache (built once: its lock makes the second training wait for it).
+# evaluated. `make -j2 baseline-train ablation-train BASE_THREADS=1` trains the two side by side, a core each, on
+# one feature cache (built once: its lock makes the second training wait for it).
 # The model's own render of the suite: at its 64 px input size and without mirror reflections (the only
 # reflective geom is the stove's base; the policy records it and evaluation renders the same; about as fast to
 # render as 128 px, 4x smaller), in its own work folder (the full build's 128 px shards are not reused).
@@ -113,9 +113,12 @@ BASE_DEMOS     ?= 50
 BASE_DATA      ?= data/vla4d_$(SUITE)_64nr$(if $(filter-out 50,$(BASE_DEMOS)),_d$(BASE_DEMOS))
 BASE_WORK      ?= data/vla4d_$(SUITE)_64nr.work
 BASE_POLICY    ?= data/grid_$(SUITE)/full
-# ~9 epochs of libero_spatial's 67.8k frames (~1.7 h on one core, 105 samples/s; 194 samples/s with --threads 2
-# measured on a 2-core Xeon, session 35); LIBERO: 50 init states
-BASELINE_TRAIN ?= --steps 20000 --batch-size 32 --val-episodes 10 --val-pick spread --threads 1
+# The published libero_spatial model's training (models/vla4d_libero_spatial): 7,500 steps x 32, ~3.5 epochs of
+# the suite's 67.8k frames, 20.6 min at 2 threads (194 samples/s on a 2-core Xeon, session 35; 105 with one).
+# BASE_THREADS=1 when two trainings share the cores (make -j2 baseline-train ablation-train); threads do not
+# enter the training key. LIBERO's standard evaluation: 50 init states per task.
+BASE_THREADS   ?= 2
+BASELINE_TRAIN ?= --steps 7500 --batch-size 32 --val-episodes 10 --val-pick spread --threads $(BASE_THREADS)
 BASELINE_EVAL  ?= --episodes 50 --workers 0 --video 1
 baseline-data: setup
 ifeq ($(RENDER_INPUT),$(DEMOS))

@@ -29,10 +29,10 @@ OLD_DEFAULT = ModelConfig(**LEGACY)  # the first model: clipped-mean points, no 
 CHOSEN = ModelConfig()
 
 
-def _train_rate(dataset: Path, model: ModelConfig, augment: int, steps: int, batch: int, work: Path,
-                caches: Path) -> float:
+def _train_rate(dataset: Path, model: ModelConfig, augment: int, threads: int, steps: int, batch: int,
+                work: Path, caches: Path) -> float:
     cfg = TrainConfig(dataset=dataset, out=work / "out", model=model, steps=steps, batch_size=batch,
-                      augment_shift=augment, threads=1, save_every=0, progress=False,
+                      augment_shift=augment, threads=threads, save_every=0, progress=False,
                       cache=caches / f"cache-{model.point_pool}")
     return float(train(cfg)["samples_per_s"])
 
@@ -48,22 +48,29 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--cache-dir", type=Path, default=None, help="keep the feature caches here (reused)")
+    ap.add_argument("--chosen-threads", type=int, default=0,
+                    help="also time the chosen config at this many torch threads (the published training's "
+                         "--threads 2); 0: one thread only")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    runs = {"old_default": (OLD_DEFAULT, 0), "chosen": (CHOSEN, 4)}
+    runs = {"old_default": (OLD_DEFAULT, 0, 1), "chosen": (CHOSEN, 4, 1)}
+    if args.chosen_threads > 1:
+        runs[f"chosen_{args.chosen_threads}_threads"] = (CHOSEN, 4, args.chosen_threads)
     rates: dict[str, list[float]] = {k: [] for k in runs}
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.rounds):
-            for name, (model, augment) in runs.items():
+            for name, (model, augment, threads) in runs.items():
                 work = Path(tmp) / f"{name}-{r}"
                 caches = args.cache_dir or Path(tmp)
-                rate = _train_rate(args.dataset, model, augment, args.steps, args.batch_size, work, caches)
+                rate = _train_rate(args.dataset, model, augment, threads, args.steps, args.batch_size, work,
+                                   caches)
                 rates[name].append(rate)
                 print(f"round {r}: {name} {rates[name][-1]:.1f} samples/s", flush=True)
     med = {k: statistics.median(v) for k, v in rates.items()}
     out = {"dataset": str(args.dataset), "steps": args.steps, "batch_size": args.batch_size,
            "rounds": args.rounds, "samples_per_s": rates, "median_samples_per_s": med,
-           "chosen_over_old": round(med["chosen"] / med["old_default"], 3)}
+           "chosen_over_old": round(med["chosen"] / med["old_default"], 3),
+           **{f"{k}_over_old": round(med[k] / med["old_default"], 3) for k in med if k.endswith("_threads")}}
     print(f"training: chosen {med['chosen']:.1f} vs old default {med['old_default']:.1f} samples/s "
           f"({out['chosen_over_old']}x), medians of {args.rounds}")
     if args.checkpoint is not None:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import sys
 
 import numpy as np
@@ -1103,15 +1102,6 @@ def test_grid_trains_evaluates_skips_what_is_done_and_builds_the_tables(chunked,
         grid.load(spec_file)
 
 
-def _make_var(name: str) -> str:
-    from pathlib import Path
-
-    text = (Path(__file__).parents[1] / "Makefile").read_text()
-    match = re.search(rf"^{name}\s*\?=\s*(.*)$", text, re.MULTILINE)
-    assert match, f"Makefile has no {name}"
-    return match.group(1).strip()
-
-
 def _make_value(name: str, **overrides: str) -> str:
     """A Makefile variable as make itself evaluates it (conditionals and functions included)."""
     import subprocess
@@ -1137,8 +1127,8 @@ def test_make_baseline_and_ablation_train_the_grids_full_and_no4d_rows(tmp_path,
 
     seen, done = [], {"first_loss": 0, "final_loss": 0}
     monkeypatch.setattr(train_mod, "train", lambda cfg: seen.append(cfg) or done)
-    base = shlex.split(_make_var("BASELINE_TRAIN"))
-    for extra in ([], shlex.split(_make_var("ABLATION"))):
+    base = shlex.split(_make_value("BASELINE_TRAIN"))
+    for extra in ([], shlex.split(_make_value("ABLATION"))):
         args = ["train", "data/vla4d_libero_spatial_64nr_chunked", "--out", "x", *base, *extra]
         res = CliRunner().invoke(cli.app, args)
         assert res.exit_code == 0, res.output
@@ -1151,8 +1141,8 @@ def test_make_baseline_and_ablation_train_the_grids_full_and_no4d_rows(tmp_path,
     # ... from the same work folder, whose shards the 50-demo build reuses
     work = _make_value("BASE_WORK", SUITE="libero_spatial")
     assert _make_value("BASE_WORK", SUITE="libero_spatial", BASE_DEMOS="20") == work
-    assert _make_var("BASE_POLICY") == "data/grid_$(SUITE)/full"
-    assert _make_var("ABL_POLICY") == "data/grid_$(SUITE)/no4d"
+    assert _make_value("BASE_POLICY", SUITE="libero_spatial") == "data/grid_libero_spatial/full"
+    assert _make_value("ABL_POLICY", SUITE="libero_goal") == "data/grid_libero_goal/no4d"
     for cfg, row in zip(seen, ("full", "no4d"), strict=True):
         want, _ = grid.row_configs(spec, row, tmp_path)
 
@@ -1160,7 +1150,7 @@ def test_make_baseline_and_ablation_train_the_grids_full_and_no4d_rows(tmp_path,
             return {k: v for k, v in asdict(c).items() if k not in ("out", "progress", "dataset")}
 
         assert trajectory(cfg) == trajectory(want), row
-    ev = shlex.split(_make_var("BASELINE_EVAL"))
+    ev = shlex.split(_make_value("BASELINE_EVAL"))
     assert ev[ev.index("--episodes") + 1] == str(spec["eval"]["episodes"]) == "50"
 
 

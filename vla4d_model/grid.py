@@ -5,7 +5,7 @@ evaluates (or resumes its episode log), and the tables are built from the commit
 A grid is a JSON file (``benchmarks/grids/*.json``)::
 
     {"suite": "libero_spatial", "dataset": "data/vla4d_libero_spatial_64nr_chunked",
-     "train": {"steps": 20000, "batch_size": 32, ...},        # TrainConfig fields shared by every row
+     "train": {"steps": 7500, "batch_size": 32, ...},          # TrainConfig fields shared by every row
      "eval": {"episodes": 50, "workers": 0},                   # EvalConfig fields shared by every row
      "rows": {"full": {}, "no4d": {"model": {"fusion": "none"}},
               "spatial_only": {"model": {"temporal": false}, "eval": {"episodes": 20}}, ...},
