@@ -7,6 +7,7 @@ import json
 import math
 import sys
 
+import make_util
 import numpy as np
 import pytest
 import torch
@@ -1102,16 +1103,6 @@ def test_grid_trains_evaluates_skips_what_is_done_and_builds_the_tables(chunked,
         grid.load(spec_file)
 
 
-def _make_value(name: str, **overrides: str) -> str:
-    """A Makefile variable as make itself evaluates it (conditionals and functions included)."""
-    import subprocess
-    from pathlib import Path
-
-    args = ["make", "-s", "--no-print-directory", "-C", str(Path(__file__).parents[1])]
-    args += ["--eval", "print-%: ; @echo $($*)", f"print-{name}", *(f"{k}={v}" for k, v in overrides.items())]
-    return subprocess.run(args, check=True, capture_output=True, text=True).stdout.strip()
-
-
 def test_make_baseline_and_ablation_train_the_grids_full_and_no4d_rows(tmp_path, monkeypatch):
     """`make baseline` / `make ablation` write data/grid_<suite>/{full,no4d} with the options the grid file
     gives those rows, so `make grid` finds them trained (a policy trained with other options is refused, not
@@ -1127,22 +1118,22 @@ def test_make_baseline_and_ablation_train_the_grids_full_and_no4d_rows(tmp_path,
 
     seen, done = [], {"first_loss": 0, "final_loss": 0}
     monkeypatch.setattr(train_mod, "train", lambda cfg: seen.append(cfg) or done)
-    base = shlex.split(_make_value("BASELINE_TRAIN"))
-    for extra in ([], shlex.split(_make_value("ABLATION"))):
+    base = shlex.split(make_util.make_value("BASELINE_TRAIN"))
+    for extra in ([], shlex.split(make_util.make_value("ABLATION"))):
         args = ["train", "data/vla4d_libero_spatial_64nr_chunked", "--out", "x", *base, *extra]
         res = CliRunner().invoke(cli.app, args)
         assert res.exit_code == 0, res.output
     spec = grid.load(Path(__file__).parents[1] / "benchmarks" / "grids" / "libero_spatial.json")
     assert Path(spec["dataset"]) == Path("data/vla4d_libero_spatial_64nr_chunked")
-    assert _make_value("BASE_DATA", SUITE="libero_spatial") + "_chunked" == spec["dataset"]
+    assert make_util.make_value("BASE_DATA", SUITE="libero_spatial") + "_chunked" == spec["dataset"]
     # fewer demos per task render into their own folder, never into the 50-demo dataset the grid reads
-    d20 = _make_value("BASE_DATA", SUITE="libero_spatial", BASE_DEMOS="20")
+    d20 = make_util.make_value("BASE_DATA", SUITE="libero_spatial", BASE_DEMOS="20")
     assert d20 == "data/vla4d_libero_spatial_64nr_d20"
     # ... from the same work folder, whose shards the 50-demo build reuses
-    work = _make_value("BASE_WORK", SUITE="libero_spatial")
-    assert _make_value("BASE_WORK", SUITE="libero_spatial", BASE_DEMOS="20") == work
-    assert _make_value("BASE_POLICY", SUITE="libero_spatial") == "data/grid_libero_spatial/full"
-    assert _make_value("ABL_POLICY", SUITE="libero_goal") == "data/grid_libero_goal/no4d"
+    work = make_util.make_value("BASE_WORK", SUITE="libero_spatial")
+    assert make_util.make_value("BASE_WORK", SUITE="libero_spatial", BASE_DEMOS="20") == work
+    assert make_util.make_value("BASE_POLICY", SUITE="libero_spatial") == "data/grid_libero_spatial/full"
+    assert make_util.make_value("ABL_POLICY", SUITE="libero_goal") == "data/grid_libero_goal/no4d"
     for cfg, row in zip(seen, ("full", "no4d"), strict=True):
         want, _ = grid.row_configs(spec, row, tmp_path)
 
@@ -1150,7 +1141,7 @@ def test_make_baseline_and_ablation_train_the_grids_full_and_no4d_rows(tmp_path,
             return {k: v for k, v in asdict(c).items() if k not in ("out", "progress", "dataset")}
 
         assert trajectory(cfg) == trajectory(want), row
-    ev = shlex.split(_make_value("BASELINE_EVAL"))
+    ev = shlex.split(make_util.make_value("BASELINE_EVAL"))
     assert ev[ev.index("--episodes") + 1] == str(spec["eval"]["episodes"]) == "50"
 
 
@@ -1178,7 +1169,8 @@ def test_published_commands_name_the_dataset_the_checkpoint_was_trained_on():
     assert data_command("data/vla4d_libero_goal_64nr_d20_chunked", "libero_goal") == \
         "make baseline-data SUITE=libero_goal BASE_DEMOS=20"
     assert data_command("data/vla4d_libero_10_chunked", "libero_10").startswith("# ")
-    assert _make_value("BASE_DATA", SUITE="libero_goal", BASE_DEMOS="20") == "data/vla4d_libero_goal_64nr_d20"
+    d20 = make_util.make_value("BASE_DATA", SUITE="libero_goal", BASE_DEMOS="20")
+    assert d20 == "data/vla4d_libero_goal_64nr_d20"
 
 
 def test_the_published_train_command_trains_the_same_run(monkeypatch):
