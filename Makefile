@@ -161,7 +161,9 @@ act-baseline: baseline-data
 
 # The paper's ablation grid (issue tables: 4D cues, fusion, action representation, inputs, seeds) on one suite:
 # every row trains and evaluates, skipping what is done (a killed run resumes), then the tables with paired tests.
-# `make grid GRID_ARGS=--plan` shows which rows are done and what each cost. Needs `make baseline`'s chunked data.
+# `make grid GRID_ARGS=--plan` shows which rows are done and what each cost. Needs `make baseline`'s chunked data
+# for the rows not yet in the grid's committed store (benchmarks/results/policy/grid_<suite>: each finished row,
+# restored on a new machine without training or evaluating; commit it after a session's rows).
 GRID      ?= benchmarks/grids/libero_spatial.json
 GRID_OUT  ?= data/grid_$(SUITE)
 GRID_ARGS ?=

@@ -120,16 +120,16 @@ def test_a_run_saved_before_a_new_model_switch_still_resumes_and_counts_as_train
     upgrade instead of being refused as another run."""
     from dataclasses import asdict
 
-    from vla4d_model.train import TrainConfig, _comparable
+    from vla4d_model.train import TrainConfig, comparable
 
     plain = json.loads(json.dumps(asdict(TrainConfig(dataset=".", out=".")), default=str))
     key = {**plain, "cache": {"grid": 4}}
     old = json.loads(json.dumps(key))
     del old["model"]["point_sub"]  # written before the switch
-    assert _comparable(old) == _comparable(key)
+    assert comparable(old) == comparable(key)
     newer = json.loads(json.dumps(asdict(TrainConfig(dataset=".", out=".", model=ModelConfig(point_sub=2))),
                                   default=str))
-    assert _comparable(old) != _comparable({**newer, "cache": {"grid": 4}})
+    assert comparable(old) != comparable({**newer, "cache": {"grid": 4}})
 
 
 def test_a_cache_of_other_preprocessing_is_refused_not_rebuilt_under_its_readers(tmp_path):
@@ -1082,6 +1082,8 @@ def test_grid_trains_evaluates_skips_what_is_done_and_builds_the_tables(chunked,
                 "eval": {"episodes": 1, "max_steps": 2, "tasks": [0], "progress": False},
                 "rows": {"full": {"model": small}, "no4d": {"model": {**small, "fusion": "none"}}},
                 "tables": {"4D cues": ["full", "no4d"]},
+                "store": str(tmp_path / "store"),
+                "store_weights": ["full"],
             }
         )
     )
@@ -1090,6 +1092,12 @@ def test_grid_trains_evaluates_skips_what_is_done_and_builds_the_tables(chunked,
     assert set(first) == {"full", "no4d"} and all(r["train_wall_s"] is not None for r in first.values())
     again = grid.run(spec, tmp_path / "g")  # nothing left to do: the costs measured the first time stay
     assert [r["train_wall_s"] for r in again.values()] == [r["train_wall_s"] for r in first.values()]
+    # each finished row went to the store (weights only for the main rows named), and a new machine's empty
+    # out folder gets both rows back from it, with the costs measured when they ran
+    assert (tmp_path / "store" / "full" / "model.safetensors").is_file()
+    assert not (tmp_path / "store" / "no4d" / "model.safetensors").exists()
+    fresh = grid.run(spec, tmp_path / "g_new")
+    assert fresh == again
     dest = grid.tables(spec, tmp_path / "g", tmp_path / "tables")
     table = json.loads((dest / "tables.json").read_text())["tables"]["4D cues"]
     assert [r["row"] for r in table["runs"]] == ["full", "no4d"] and table["paired"][0][
@@ -1250,6 +1258,8 @@ def test_grid_plan_estimates_what_is_left_from_the_rows_measured(tmp_path):
     from vla4d_model import grid
 
     spec = grid.load(Path(__file__).parents[1] / "benchmarks" / "grids" / "libero_spatial.json")
+    spec.pop("store")  # the committed store's rows count as done: here only what runs in tmp_path
+    assert spec["train"]["threads"] == 2  # training CPU-hours: wall x 2
     before = grid.plan(spec, tmp_path)
     assert not any(r.get("done") for r in before[:-1]) and before[-1] == {"row": "total", "left_cpu_h": None}
     (tmp_path / "full").mkdir()
@@ -1258,11 +1268,11 @@ def test_grid_plan_estimates_what_is_left_from_the_rows_measured(tmp_path):
     )
     rows = {r["row"]: r for r in grid.plan(spec, tmp_path)}
     assert rows["full"]["done"] and rows["full"]["train_wall_s"] == 7200.0
-    assert rows["no4d"]["estimate_train_cpu_h"] == 2.0 and rows["no4d"]["estimate_eval_cpu_h"] == 5.0
+    assert rows["no4d"]["estimate_train_cpu_h"] == 4.0 and rows["no4d"]["estimate_eval_cpu_h"] == 5.0
     assert rows["fusion_concat"]["estimate_eval_cpu_h"] == 2.0  # 20 init states per task: 200 episodes
     per_task = [r.get("eval", {}).get("episodes", 50) for n, r in spec["rows"].items() if n != "full"]
     n50, n20 = per_task.count(50), per_task.count(20)
-    assert rows["total"]["left_cpu_h"] == round(n50 * 7.0 + n20 * 4.0, 1)
+    assert rows["total"]["left_cpu_h"] == round(n50 * 9.0 + n20 * 6.0, 1)
 
 
 def test_policy_records_a_reflection_off_render_so_evaluation_renders_the_same(tmp_path):
@@ -1283,3 +1293,49 @@ def test_policy_records_a_reflection_off_render_so_evaluation_renders_the_same(t
     pol.save(tmp_path / "p")
     runner = Runner(tmp_path / "p", "libero_spatial", max_steps=None, max_hold=5)
     assert runner.size == [64, 64] and runner.reflection is False
+
+
+def test_a_grid_row_found_in_its_committed_store_is_restored_not_rerun(tmp_path, monkeypatch):
+    """A grid outlives its machine through its store: the published model and its 500 episodes, adopted as
+    the `full` row, are restored into a fresh out folder without training or evaluating (no dataset needed);
+    a grid file that changes the row's training or asks for more episodes is not answered from the store."""
+    import shutil
+    from pathlib import Path
+
+    from vla4d_model import grid
+
+    root = Path(__file__).parents[1]
+    spec_file = tmp_path / "grid.json"
+    committed = json.loads((root / "benchmarks" / "grids" / "libero_spatial.json").read_text())
+    spec_file.write_text(json.dumps({**committed, "store": str(tmp_path / "store")}))
+    spec = grid.load(spec_file)
+    record = grid.adopt(spec, "full", root / "models" / "vla4d_libero_spatial",
+                        root / "benchmarks" / "results" / "policy" / "libero_spatial")
+    assert record["episodes"] == 500 and record["success_rate"] == 77.6
+    # the committed store holds the same row
+    stored = json.loads((root / committed["store"] / "full" / "row.json").read_text())
+    assert stored["checkpoint_sha256"] == record["checkpoint_sha256"]
+
+    def must_not_run(cfg):
+        raise AssertionError(f"ran {cfg}")
+
+    monkeypatch.setattr(grid, "train", must_not_run)
+    monkeypatch.setattr(grid, "evaluate", must_not_run)
+    done = grid.run(spec, tmp_path / "g", rows=["full"])
+    assert done["full"]["success_rate"] == 77.6
+    assert (tmp_path / "g" / "full" / "model.safetensors").is_file()
+    assert (tmp_path / "g" / "full" / "eval" / "episodes.jsonl").is_file()
+    plan = {r["row"]: r for r in grid.plan(spec, tmp_path / "fresh")}
+    assert plan["full"]["done"] and not plan["no4d"]["done"]
+    # other training options for the row: refused with the key that differs, not reused
+    changed = {**json.loads(spec_file.read_text()), "train": {**committed["train"], "steps": 100}}
+    spec_file.write_text(json.dumps(changed))
+    with pytest.raises(grid.GridError, match="steps"):
+        grid.run(grid.load(spec_file), tmp_path / "g2", rows=["full"])
+    # more init states than stored: its weights are stored, so the row resumes (here: train is called)
+    spec_file.write_text(json.dumps({**changed, "train": committed["train"],
+                                     "eval": {**committed["eval"], "episodes": 60}}))
+    with pytest.raises(AssertionError, match="ran TrainConfig"):
+        grid.run(grid.load(spec_file), tmp_path / "g3", rows=["full"])
+    assert (tmp_path / "g3" / "full" / "eval" / "episodes.jsonl").is_file()  # restored to resume from
+    shutil.rmtree(tmp_path / "store")

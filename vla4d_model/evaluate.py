@@ -236,10 +236,11 @@ def checkpoint_sha256(checkpoint: Path) -> str:
     return h.hexdigest()
 
 
-def run_key(cfg: EvalConfig) -> dict[str, Any]:
-    """What an episode's outcome depends on, besides its task and init state (the resume log's identity)."""
+def run_key(cfg: EvalConfig, sha256: str | None = None) -> dict[str, Any]:
+    """What an episode's outcome depends on, besides its task and init state (the resume log's identity);
+    ``sha256``: the checkpoint's hash when known (its files need not be at hand)."""
     return {
-        "checkpoint_sha256": checkpoint_sha256(cfg.checkpoint),
+        "checkpoint_sha256": sha256 or checkpoint_sha256(cfg.checkpoint),
         "suite": cfg.suite,
         "max_steps": cfg.max_steps,
         "max_hold": cfg.max_hold,

@@ -16,11 +16,21 @@ second seed: ``{"train": {"seed": 1}}``). Rows write ``<out>/<row>/`` (the polic
 a row that is complete costs nothing on a rerun, so a killed grid is started again with the same command. Each
 table's first row is its reference. ``row.json`` records each row's measured cost (training wall seconds and
 the sum of its episodes' wall seconds), which ``--plan`` uses to say what is left.
+
+A grid outlives its machine through its **store** (``"store": "benchmarks/results/policy/grid_<suite>"``): a
+committed folder that receives each finished row (``policy.json``, ``train_log.json``, ``row.json`` with the
+checkpoint's hash and the data's fingerprint, ``eval/`` with the episode log, ``eval_run.json`` and results;
+the weights of the rows in ``"store_weights"``, the main rows). A row found complete in the store is restored
+into ``<out>`` and costs nothing, without the dataset at hand; a stored row trained with other options than
+the grid file's, or evaluated under another protocol, is refused with the keys that differ. A stored row whose
+episodes no longer cover the row's evaluation (more init states asked) resumes its evaluation from the stored
+episodes when its weights are stored, and is run again otherwise.
 """
 
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import fields
 from pathlib import Path
 from typing import Any
@@ -28,11 +38,14 @@ from typing import Any
 import numpy as np
 
 from vla4d_model.compare import compare, format_markdown
-from vla4d_model.config import ModelConfig
-from vla4d_model.evaluate import EvalConfig, evaluate
-from vla4d_model.train import TrainConfig, train
+from vla4d_model.config import ModelConfig, differing_keys
+from vla4d_model.evaluate import EPISODES_FILE, RUN_FILE, EvalConfig, checkpoint_sha256, evaluate, run_key
+from vla4d_model.policy import POLICY_FILE, WEIGHTS_FILE
+from vla4d_model.train import TrainConfig, comparable, train, trajectory_key
 
 ROW_FILE = "row.json"
+TRAIN_LOG = "train_log.json"
+STORED_EVAL = (EPISODES_FILE, RUN_FILE, "results.json", "results.md")
 
 
 class GridError(ValueError):
@@ -61,6 +74,9 @@ def load(path: str | Path) -> dict[str, Any]:
         missing = [n for n in names if n not in spec["rows"]]
         if missing or len(names) < 2:
             raise GridError(f"{path}: tables.{table}: needs two or more rows of 'rows'; unknown {missing}")
+    unknown_weights = sorted(set(spec.get("store_weights", [])) - set(spec["rows"]))
+    if unknown_weights:
+        raise GridError(f"{path}: store_weights: no row(s) {', '.join(unknown_weights)}")
     spec["_path"] = str(path)
     return spec
 
@@ -83,14 +99,139 @@ def row_configs(spec: dict[str, Any], name: str, out: Path) -> tuple[TrainConfig
     return train_cfg, eval_cfg
 
 
+def store_of(spec: dict[str, Any]) -> Path | None:
+    return Path(spec["store"]) if spec.get("store") else None
+
+
+def _wanted_episodes(cfg: EvalConfig) -> set[tuple[int, int]]:
+    return {(t, i) for t in (cfg.tasks or range(10)) for i in range(cfg.episodes)}
+
+
+def _stored_row(spec: dict[str, Any], name: str, train_cfg: TrainConfig, eval_cfg: EvalConfig) -> str | None:
+    """Whether the store holds row ``name``: None (not there), ``"complete"`` (its episodes cover the row's
+    evaluation) or ``"partial"``; raises GridError for a stored row of other training options or another
+    evaluation protocol."""
+    store = store_of(spec)
+    folder = store / name if store else None
+    needed = [POLICY_FILE, TRAIN_LOG, ROW_FILE, *(f"eval/{f}" for f in STORED_EVAL)]
+    if folder is None or not all((folder / f).is_file() for f in needed):
+        return None
+    record = json.loads((folder / ROW_FILE).read_text())
+    saved = json.loads((folder / POLICY_FILE).read_text()).get("provenance", {}).get("train_key") or {}
+    saved = comparable({k: v for k, v in saved.items() if k != "cache"})
+    diff = differing_keys(comparable(trajectory_key(train_cfg)), saved)
+    if diff:
+        raise GridError(f"{folder}: stored row {name!r} was trained with other options than "
+                        f"{spec['_path']} gives it ({', '.join(diff)} differ); delete {folder} to rerun it")
+    sha = record.get("checkpoint_sha256")
+    if (folder / WEIGHTS_FILE).is_file() and checkpoint_sha256(folder) != sha:
+        raise GridError(f"{folder}: {ROW_FILE}'s checkpoint_sha256 is not its policy's; delete {folder}")
+    ran = json.loads((folder / "eval" / RUN_FILE).read_text())
+    diff = differing_keys(run_key(eval_cfg, sha256=sha), ran)
+    if diff:
+        raise GridError(f"{folder}/eval: stored row {name!r} was evaluated otherwise than "
+                        f"{spec['_path']} asks ({', '.join(diff)} differ); delete {folder} to rerun it")
+    lines = (folder / "eval" / EPISODES_FILE).read_text().splitlines()
+    have = {(e["task"], e["init_state"]) for e in map(json.loads, filter(str.strip, lines))}
+    return "complete" if _wanted_episodes(eval_cfg) <= have else "partial"
+
+
+def _copy_files(src: Path, dst: Path, names: tuple[str, ...] | list[str]) -> None:
+    for f in names:
+        if (src / f).is_file():
+            (dst / f).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(src / f, dst / f)
+
+
+def _restore(spec: dict[str, Any], name: str, folder: Path) -> None:
+    """The stored row into ``folder`` (a policy already there is left as it is: train and eval check it)."""
+    src = store_of(spec) / name
+    if not (folder / POLICY_FILE).is_file():
+        _copy_files(src, folder, [POLICY_FILE, WEIGHTS_FILE, TRAIN_LOG])
+    if not (folder / "eval" / RUN_FILE).is_file():
+        _copy_files(src / "eval", folder / "eval", STORED_EVAL)
+    _copy_files(src, folder, [ROW_FILE])
+
+
+def _store(spec: dict[str, Any], name: str, folder: Path, record: dict[str, Any]) -> None:
+    """A finished row into the store (its weights too when it is a main row), the row record last, so a
+    store interrupted while copying never reads as complete."""
+    dst = store_of(spec) / name
+    dst.mkdir(parents=True, exist_ok=True)
+    (dst / ROW_FILE).unlink(missing_ok=True)
+    weights = [WEIGHTS_FILE] if name in spec.get("store_weights", []) else []
+    _copy_files(folder, dst, [POLICY_FILE, TRAIN_LOG, *weights])
+    _copy_files(folder / "eval", dst / "eval", STORED_EVAL)
+    (dst / ROW_FILE).write_text(json.dumps(record, indent=1) + "\n")
+
+
+def adopt(spec: dict[str, Any], name: str, policy: str | Path, eval_dir: str | Path) -> dict[str, Any]:
+    """Stores a row trained and evaluated outside the grid (e.g. the published model and its 500 episodes as
+    the ``full`` row), after checking that it is the row: the same training options and evaluation protocol,
+    its episodes those of this checkpoint. ``train_log.json`` is read beside the policy, else beside the
+    evaluation (where ``vla4d-model publish`` puts it). Returns the row record."""
+    policy, eval_dir = Path(policy), Path(eval_dir)
+    if store_of(spec) is None:
+        raise GridError(f"{spec['_path']}: no store to adopt row {name!r} into")
+    if name not in spec["rows"]:
+        raise GridError(f"{spec['_path']}: no row {name!r}")
+    sha = checkpoint_sha256(policy)
+    ran = json.loads((eval_dir / RUN_FILE).read_text())
+    if ran.get("checkpoint_sha256") != sha:
+        raise GridError(f"{eval_dir / RUN_FILE}: episodes of another checkpoint than {policy}")
+    log_dir = policy if (policy / TRAIN_LOG).is_file() else eval_dir
+    log = json.loads((log_dir / TRAIN_LOG).read_text())
+    episodes = [json.loads(x) for x in (eval_dir / EPISODES_FILE).read_text().splitlines() if x.strip()]
+    prov = json.loads((policy / POLICY_FILE).read_text()).get("provenance", {})
+    overall = json.loads((eval_dir / "results.json").read_text())["summary"]["overall"]
+    record = {
+        "row": name,
+        "train_wall_s": log["summary"].get("wall_s"),
+        "eval_wall_s": round(sum(e["wall_s"] for e in episodes), 1),
+        "episodes": len(episodes),
+        "success_rate": overall["success_rate"],
+        "checkpoint_sha256": sha,
+        "dataset_fingerprint": prov.get("dataset_fingerprint"),
+        "adopted_from": {"policy": str(policy), "eval": str(eval_dir)},
+    }
+    dst = store_of(spec) / name
+    staging = dst.with_name(f".{name}.adopting")
+    shutil.rmtree(staging, ignore_errors=True)
+    weights = [WEIGHTS_FILE] if name in spec.get("store_weights", []) else []
+    _copy_files(policy, staging, [POLICY_FILE, *weights])
+    _copy_files(log_dir, staging, [TRAIN_LOG])
+    _copy_files(eval_dir, staging / "eval", STORED_EVAL)
+    (staging / ROW_FILE).write_text(json.dumps(record, indent=1) + "\n")
+    train_cfg, eval_cfg = row_configs(spec, name, Path("."))
+    try:
+        state = _stored_row({**spec, "store": str(staging.parent)}, staging.name, train_cfg, eval_cfg)
+    except GridError:
+        shutil.rmtree(staging)
+        raise
+    if state != "complete":
+        shutil.rmtree(staging)
+        raise GridError(f"{eval_dir}: its episodes do not cover row {name!r}'s evaluation")
+    shutil.rmtree(dst, ignore_errors=True)
+    staging.rename(dst)
+    return record
+
+
 def run(spec: dict[str, Any], out: str | Path, rows: list[str] | None = None) -> dict[str, Any]:
-    """Trains and evaluates every row (or ``rows``), skipping what is done; returns {row: its row.json}."""
+    """Trains and evaluates every row (or ``rows``), skipping what is done here or in the store; returns
+    {row: its row.json}."""
     out = Path(out)
     done = {}
     for name in rows or list(spec["rows"]):
         if name not in spec["rows"]:
             raise GridError(f"{spec['_path']}: no row {name!r}")
         train_cfg, eval_cfg = row_configs(spec, name, out)
+        stored = _stored_row(spec, name, train_cfg, eval_cfg)
+        if stored == "complete":
+            _restore(spec, name, out / name)
+            done[name] = json.loads((out / name / ROW_FILE).read_text())
+            continue
+        if stored == "partial" and (store_of(spec) / name / WEIGHTS_FILE).is_file():
+            _restore(spec, name, out / name)  # its evaluation resumes from the stored episodes
         summary = train(train_cfg)
         result = evaluate(eval_cfg)
         record = {
@@ -103,9 +244,23 @@ def run(spec: dict[str, Any], out: str | Path, rows: list[str] | None = None) ->
         old = out / name / ROW_FILE
         if record["train_wall_s"] is None and old.is_file():  # keep the cost measured when it trained
             record["train_wall_s"] = json.loads(old.read_text()).get("train_wall_s")
+        policy = json.loads((out / name / POLICY_FILE).read_text())
+        record["checkpoint_sha256"] = checkpoint_sha256(out / name)
+        record["dataset_fingerprint"] = policy.get("provenance", {}).get("dataset_fingerprint")
         old.write_text(json.dumps(record, indent=1) + "\n")
+        if store_of(spec) is not None:
+            _store(spec, name, out / name, record)
         done[name] = record
     return done
+
+
+def _eval_dir(spec: dict[str, Any], out: Path, name: str) -> Path | None:
+    """Row ``name``'s finished evaluation: in ``out``, else in the store; None when neither has one."""
+    store = store_of(spec)
+    for folder in (out / name / "eval", *([store / name / "eval"] if store else [])):
+        if (folder / "results.json").is_file():
+            return folder
+    return None
 
 
 def tables(spec: dict[str, Any], out: str | Path, dest: str | Path) -> Path:
@@ -116,13 +271,14 @@ def tables(spec: dict[str, Any], out: str | Path, dest: str | Path) -> Path:
     result: dict[str, Any] = {"suite": spec["suite"], "grid": spec["_path"], "tables": {}}
     lines = [f"# Ablation tables, {spec['suite']} (grid {spec['_path']})", ""]
     for table, names in spec["tables"].items():
-        have = [n for n in names if (out / n / "eval" / "results.json").is_file()]
+        evals = {n: _eval_dir(spec, out, n) for n in names}
+        have = [n for n in names if evals[n] is not None]
         lines += [f"## {table}", ""]
         if len(have) < 2 or have[0] != names[0]:
             lines += [f"not evaluated yet: {', '.join(n for n in names if n not in have)}", ""]
             result["tables"][table] = {"missing": [n for n in names if n not in have]}
             continue
-        cmp = compare([out / n / "eval" for n in have])
+        cmp = compare([evals[n] for n in have])
         for r, n in zip(cmp["runs"], have, strict=True):
             r["row"] = n
         result["tables"][table] = cmp
@@ -137,13 +293,16 @@ def tables(spec: dict[str, Any], out: str | Path, dest: str | Path) -> Path:
 
 def plan(spec: dict[str, Any], out: str | Path) -> list[dict[str, Any]]:
     """Per row: done or not, its measured cost where it ran (``row.json``), and for the rest an estimate in
-    CPU-hours from the rows measured so far: training scales with steps x batch size, evaluation with the
-    episodes (tasks x episodes per task); a final ``total`` row sums what is left. No measured row: no
+    CPU-hours from the rows measured so far: training (wall seconds x its threads) scales with steps x batch
+    size, evaluation (the episodes' summed wall seconds, one thread each) with the episodes (tasks x episodes
+    per task); a final ``total`` row sums what is left. Rows in the store count as done. No measured row: no
     estimate (``None``)."""
     out = Path(out)
     rows, per_sample, per_episode = [], [], []
     for name in spec["rows"]:
         rec = out / name / ROW_FILE
+        if not rec.is_file() and store_of(spec) is not None:
+            rec = store_of(spec) / name / ROW_FILE
         train_cfg, eval_cfg = row_configs(spec, name, out)
         samples = train_cfg.steps * train_cfg.batch_size
         episodes = len(eval_cfg.tasks or range(10)) * eval_cfg.episodes
@@ -151,8 +310,8 @@ def plan(spec: dict[str, Any], out: str | Path) -> list[dict[str, Any]]:
         if rec.is_file():
             row.update(json.loads(rec.read_text()))
             row["done"] = True
-            if row.get("train_wall_s"):
-                per_sample.append(row["train_wall_s"] / samples)
+            if row.get("train_wall_s"):  # CPU seconds: wall x the training's torch threads
+                per_sample.append(row["train_wall_s"] * (train_cfg.threads or 1) / samples)
             if row.get("eval_wall_s") and row.get("episodes"):
                 per_episode.append(row["eval_wall_s"] / row["episodes"])
         else:

@@ -141,17 +141,22 @@ def _evaluate(policy: Policy, data: Samples, batch_size: int) -> dict[str, float
 STATE_FILE = "train_state.pt"
 
 
-def _state_key(cfg: TrainConfig, cache: Path) -> dict[str, Any]:
-    """What the training trajectory depends on: a saved state resumes only a run with the same key."""
-    keep = {
+def trajectory_key(cfg: TrainConfig) -> dict[str, Any]:
+    """The options the training trajectory depends on (model, steps, batch, seed, ...), without the data:
+    the training key less its feature cache's key, comparable without the dataset at hand."""
+    return {
         k: (str(v) if isinstance(v, Path) else v)
         for k, v in asdict(cfg).items()
         if k not in ("out", "cache", "threads", "cache_workers", "save_every", "progress", "dataset")
     }
-    return {**keep, "cache": json.loads((cache / "meta.json").read_text())["key"]}
 
 
-def _comparable(key: Any) -> Any:
+def _state_key(cfg: TrainConfig, cache: Path) -> dict[str, Any]:
+    """What the training trajectory depends on: a saved state resumes only a run with the same key."""
+    return {**trajectory_key(cfg), "cache": json.loads((cache / "meta.json").read_text())["key"]}
+
+
+def comparable(key: Any) -> Any:
     """A training key as JSON has it (tuples are lists), its model config completed with the defaults of
     fields added since it was written (``ModelConfig.from_dict``), so that a run saved before a new switch
     (whose default is the old behaviour) still resumes, and is still recognised as trained."""
@@ -174,9 +179,9 @@ def _load_state(path: Path, key: dict[str, Any]) -> dict[str, Any] | None:
                          f"over") from err
     if not isinstance(state, dict):
         raise TypeError(f"{path}: not a training state written by vla4d-model train; delete it to start over")
-    if _comparable(state.get("key")) != _comparable(key):
-        old = _comparable(state.get("key", {}))
-        diff = differing_keys(_comparable(key), old)
+    if comparable(state.get("key")) != comparable(key):
+        old = comparable(state.get("key", {}))
+        diff = differing_keys(comparable(key), old)
         raise ValueError(
             f"{path}: the saved state of another training run ({', '.join(diff)} differ); delete it "
             f"to start over, or train into another --out"
@@ -194,7 +199,7 @@ def _refuse_another_policy(out: Path, key: dict[str, Any]) -> None:
         saved = json.loads(policy.read_text()).get("provenance", {}).get("train_key")
     except (json.JSONDecodeError, AttributeError):
         saved = None
-    diff = differing_keys(_comparable(key), _comparable(saved)) if isinstance(saved, dict) else ["train_key"]
+    diff = differing_keys(comparable(key), comparable(saved)) if isinstance(saved, dict) else ["train_key"]
     if diff:
         raise ValueError(f"{out}: holds the policy of another training run ({policy}: {', '.join(diff)} "
                          f"differ); give another --out or delete that folder")
@@ -207,7 +212,7 @@ def _finished(out: Path, key: dict[str, Any]) -> dict[str, Any] | None:
     if not all((out / f).is_file() for f in (POLICY_FILE, WEIGHTS_FILE, "train_log.json")):
         return None
     saved = json.loads((out / POLICY_FILE).read_text()).get("provenance", {}).get("train_key")
-    if _comparable(saved) != _comparable(key):
+    if comparable(saved) != comparable(key):
         return None
     return {**json.loads((out / "train_log.json").read_text())["summary"], "already_trained": True}
 
