@@ -5,7 +5,9 @@ Training: each config trains ``--steps`` steps on the same chunked dataset (its 
 timed), alternated over ``--rounds`` rounds so that both see the same machine load; the medians of samples/s
 and their ratio are printed. Evaluation (with ``--checkpoint``): ``--episodes`` closed-loop episodes of that
 policy on the suite's task 0, per episode the seconds spent in physics (reset, settling, control steps,
-success checks), rendering and inference (``vla4d_model.evaluate.Episode``), medians over the episodes.
+success checks), rendering and inference (``vla4d_model.evaluate.Episode``), medians over the episodes. With
+``--eval-log``: the same split over a finished evaluation's ``episodes.jsonl`` (e.g. the committed 500),
+solved and failed episodes apart, with the per-call and per-step costs.
 
     .venv/bin/python benchmarks/train_throughput.py data/vla4d_libero_spatial_t0_chunked --steps 40 \\
         --rounds 3 --checkpoint data/policy_t0 --episodes 3 --json benchmarks/results/train_throughput.json
@@ -37,6 +39,21 @@ def _train_rate(dataset: Path, model: ModelConfig, augment: int, threads: int, s
     return float(train(cfg)["samples_per_s"])
 
 
+def eval_log_split(path: Path) -> dict:
+    """Medians of an evaluation log's per-episode time split (solved / failed / all episodes), and the median
+    cost of one policy call's rendering and inference and of one control step's physics."""
+    eps = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    keys = ("wall_s", "physics_s", "render_s", "inference_s", "steps", "queries")
+    groups = {"solved": [e for e in eps if e["success"]], "failed": [e for e in eps if not e["success"]],
+              "all": eps}
+    median = {g: {"episodes": len(v), **{k: round(statistics.median(e[k] for e in v), 3) for k in keys}}
+              for g, v in groups.items() if v}
+    per = {"render_ms_per_call": statistics.median(1000 * e["render_s"] / e["queries"] for e in eps),
+           "inference_ms_per_call": statistics.median(1000 * e["inference_s"] / e["queries"] for e in eps),
+           "physics_ms_per_step": statistics.median(1000 * e["physics_s"] / e["steps"] for e in eps)}
+    return {"median_s": median, "per_unit": {k: round(v, 2) for k, v in per.items()}}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("dataset", type=Path, help="a chunked vla4d dataset")
@@ -47,6 +64,8 @@ def main() -> None:
     ap.add_argument("--suite", default="libero_spatial")
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--eval-log", type=Path, default=None,
+                    help="a finished evaluation's episodes.jsonl: report its time split too")
     ap.add_argument("--cache-dir", type=Path, default=None, help="keep the feature caches here (reused)")
     ap.add_argument("--chosen-threads", type=int, default=0,
                     help="also time the chosen config at this many torch threads (the published training's "
@@ -87,6 +106,12 @@ def main() -> None:
         print(f"evaluation episode (median of {len(eps)}, {steps:.0f} steps): wall {split['wall_s']:.1f} s = "
               f"physics {split['physics_s']:.1f} + render {split['render_s']:.1f} + inference "
               f"{split['inference_s']:.1f} s")
+    if args.eval_log is not None:
+        out["eval_log"] = {"path": str(args.eval_log), **eval_log_split(args.eval_log)}
+        for outcome, split in out["eval_log"]["median_s"].items():
+            print(f"{args.eval_log} {outcome} ({split['episodes']} episodes): wall {split['wall_s']:.1f} s = "
+                  f"physics {split['physics_s']:.1f} + render {split['render_s']:.1f} + inference "
+                  f"{split['inference_s']:.2f} s")
     if args.json:
         args.json.write_text(json.dumps(out, indent=1) + "\n")
 
