@@ -1062,6 +1062,8 @@ def test_action_chunk_targets_are_the_next_commands_masked_past_the_episode_end(
 
 @pytest.mark.slow
 def test_grid_trains_evaluates_skips_what_is_done_and_builds_the_tables(chunked, tmp_path):
+    import shutil
+
     from vla4d_model import grid
 
     small = {"width": 32, "heads": 2, "layers": 1, "fourier_dim": 16}
@@ -1098,6 +1100,14 @@ def test_grid_trains_evaluates_skips_what_is_done_and_builds_the_tables(chunked,
     assert not (tmp_path / "store" / "no4d" / "model.safetensors").exists()
     fresh = grid.run(spec, tmp_path / "g_new")
     assert fresh == again
+    # a session stopped during no4d's evaluation (no row record; the episode log as committed) and a new
+    # machine (no out folder): no4d's weights are not stored, so the same command trains it again, to the
+    # same bytes, and its evaluation resumes from the stored episodes (other bytes would be refused there)
+    (tmp_path / "store" / "no4d" / "row.json").unlink()
+    shutil.rmtree(tmp_path / "g")
+    resumed = grid.run(spec, tmp_path / "g", rows=["no4d"])["no4d"]
+    assert resumed["checkpoint_sha256"] == again["no4d"]["checkpoint_sha256"]
+    assert resumed["eval_wall_s"] == again["no4d"]["eval_wall_s"]  # the stored episode, not a new one
     dest = grid.tables(spec, tmp_path / "g", tmp_path / "tables")
     table = json.loads((dest / "tables.json").read_text())["tables"]["4D cues"]
     assert [r["row"] for r in table["runs"]] == ["full", "no4d"] and table["paired"][0][
@@ -1332,10 +1342,12 @@ def test_a_grid_row_found_in_its_committed_store_is_restored_not_rerun(tmp_path,
     spec_file.write_text(json.dumps(changed))
     with pytest.raises(grid.GridError, match="steps"):
         grid.run(grid.load(spec_file), tmp_path / "g2", rows=["full"])
-    # more init states than stored: its weights are stored, so the row resumes (here: train is called)
+    # more init states than stored: its weights are stored, so the row is not retrained (no dataset needed)
+    # and its evaluation resumes in the store, from the 500 episodes there
     spec_file.write_text(json.dumps({**changed, "train": committed["train"],
                                      "eval": {**committed["eval"], "episodes": 60}}))
-    with pytest.raises(AssertionError, match="ran TrainConfig"):
+    with pytest.raises(AssertionError, match=r"ran EvalConfig\(checkpoint=.*g3/full.*store/full/eval"):
         grid.run(grid.load(spec_file), tmp_path / "g3", rows=["full"])
-    assert (tmp_path / "g3" / "full" / "eval" / "episodes.jsonl").is_file()  # restored to resume from
+    assert (tmp_path / "g3" / "full" / "model.safetensors").is_file()
+    assert not (tmp_path / "store" / "full" / "row.json").exists()  # no longer complete
     shutil.rmtree(tmp_path / "store")

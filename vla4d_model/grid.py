@@ -12,8 +12,9 @@ A grid is a JSON file (``benchmarks/grids/*.json``)::
      "tables": {"4D cues": ["full", "no4d", "spatial_only", "temporal_only"], ...}}
 
 A row's ``model`` overrides :class:`ModelConfig` fields, its ``train`` / ``eval`` the shared settings (a
-second seed: ``{"train": {"seed": 1}}``). Rows write ``<out>/<row>/`` (the policy) and ``<out>/<row>/eval/``;
-a row that is complete costs nothing on a rerun, so a killed grid is started again with the same command. Each
+second seed: ``{"train": {"seed": 1}}``). Rows write ``<out>/<row>/`` (the policy) and ``<out>/<row>/eval/``
+(with a store: ``<store>/<row>/eval/``); a row that is complete costs nothing on a rerun, so a killed grid is
+started again with the same command. Each
 table's first row is its reference. ``row.json`` records each row's measured cost (training wall seconds and
 the sum of its episodes' wall seconds), which ``--plan`` uses to say what is left.
 
@@ -22,16 +23,17 @@ committed folder that receives each finished row (``policy.json``, ``train_log.j
 checkpoint's hash and the data's fingerprint, ``eval/`` with the episode log, ``eval_run.json`` and results;
 the weights of the rows in ``"store_weights"``, the main rows). A row found complete in the store is restored
 into ``<out>`` and costs nothing, without the dataset at hand; a stored row trained with other options than
-the grid file's, or evaluated under another protocol, is refused with the keys that differ. A stored row whose
-episodes no longer cover the row's evaluation (more init states asked) resumes its evaluation from the stored
-episodes when its weights are stored, and is run again otherwise.
+the grid file's, or evaluated under another protocol, is refused with the keys that differ. A row's episodes
+are logged into the store as they finish, so a session's part of a long evaluation, committed, resumes on the
+next machine: from the stored weights (main rows) without the dataset, or after retraining by the same command
+(same ``<out>``), which gives the same bytes and so the checkpoint hash the episode log is keyed by.
 """
 
 from __future__ import annotations
 
 import json
 import shutil
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -117,12 +119,7 @@ def _stored_row(spec: dict[str, Any], name: str, train_cfg: TrainConfig, eval_cf
     if folder is None or not all((folder / f).is_file() for f in needed):
         return None
     record = json.loads((folder / ROW_FILE).read_text())
-    saved = json.loads((folder / POLICY_FILE).read_text()).get("provenance", {}).get("train_key") or {}
-    saved = comparable({k: v for k, v in saved.items() if k != "cache"})
-    diff = differing_keys(comparable(trajectory_key(train_cfg)), saved)
-    if diff:
-        raise GridError(f"{folder}: stored row {name!r} was trained with other options than "
-                        f"{spec['_path']} gives it ({', '.join(diff)} differ); delete {folder} to rerun it")
+    _check_training(spec, name, folder, train_cfg)
     sha = record.get("checkpoint_sha256")
     if (folder / WEIGHTS_FILE).is_file() and checkpoint_sha256(folder) != sha:
         raise GridError(f"{folder}: {ROW_FILE}'s checkpoint_sha256 is not its policy's; delete {folder}")
@@ -134,6 +131,30 @@ def _stored_row(spec: dict[str, Any], name: str, train_cfg: TrainConfig, eval_cf
     lines = (folder / "eval" / EPISODES_FILE).read_text().splitlines()
     have = {(e["task"], e["init_state"]) for e in map(json.loads, filter(str.strip, lines))}
     return "complete" if _wanted_episodes(eval_cfg) <= have else "partial"
+
+
+def _check_training(spec: dict[str, Any], name: str, folder: Path, train_cfg: TrainConfig) -> None:
+    """Refuses a stored policy trained with other options than the grid file gives the row."""
+    saved = json.loads((folder / POLICY_FILE).read_text()).get("provenance", {}).get("train_key") or {}
+    saved = comparable({k: v for k, v in saved.items() if k != "cache"})
+    diff = differing_keys(comparable(trajectory_key(train_cfg)), saved)
+    if diff:
+        raise GridError(f"{folder}: stored row {name!r} was trained with other options than "
+                        f"{spec['_path']} gives it ({', '.join(diff)} differ); delete {folder} to rerun it")
+
+
+def _stored_policy(spec: dict[str, Any], name: str, folder: Path, train_cfg: TrainConfig) -> dict | None:
+    """The stored row's trained policy (weights included) into ``folder`` when it is there and is the row's:
+    its training summary (an evaluation then needs no training and no dataset); None otherwise."""
+    src = store_of(spec) / name if store_of(spec) else None
+    if src is None or not all((src / f).is_file() for f in (POLICY_FILE, WEIGHTS_FILE, TRAIN_LOG)):
+        return None
+    _check_training(spec, name, src, train_cfg)
+    if not (folder / POLICY_FILE).is_file():
+        _copy_files(src, folder, [POLICY_FILE, WEIGHTS_FILE, TRAIN_LOG])
+    elif checkpoint_sha256(folder) != checkpoint_sha256(src):
+        return None  # another policy here: train() refuses or accepts it
+    return {**json.loads((folder / TRAIN_LOG).read_text())["summary"], "already_trained": True}
 
 
 def _copy_files(src: Path, dst: Path, names: tuple[str, ...] | list[str]) -> None:
@@ -153,16 +174,13 @@ def _restore(spec: dict[str, Any], name: str, folder: Path) -> None:
     _copy_files(src, folder, [ROW_FILE])
 
 
-def _store(spec: dict[str, Any], name: str, folder: Path, record: dict[str, Any]) -> None:
-    """A finished row into the store (its weights too when it is a main row), the row record last, so a
-    store interrupted while copying never reads as complete."""
+def _store_policy(spec: dict[str, Any], name: str, folder: Path) -> None:
+    """A trained row's policy into the store (its weights too when it is a main row), before its evaluation
+    starts there."""
     dst = store_of(spec) / name
     dst.mkdir(parents=True, exist_ok=True)
-    (dst / ROW_FILE).unlink(missing_ok=True)
     weights = [WEIGHTS_FILE] if name in spec.get("store_weights", []) else []
     _copy_files(folder, dst, [POLICY_FILE, TRAIN_LOG, *weights])
-    _copy_files(folder / "eval", dst / "eval", STORED_EVAL)
-    (dst / ROW_FILE).write_text(json.dumps(record, indent=1) + "\n")
 
 
 def adopt(spec: dict[str, Any], name: str, policy: str | Path, eval_dir: str | Path) -> dict[str, Any]:
@@ -225,14 +243,20 @@ def run(spec: dict[str, Any], out: str | Path, rows: list[str] | None = None) ->
         if name not in spec["rows"]:
             raise GridError(f"{spec['_path']}: no row {name!r}")
         train_cfg, eval_cfg = row_configs(spec, name, out)
-        stored = _stored_row(spec, name, train_cfg, eval_cfg)
-        if stored == "complete":
+        store = store_of(spec)
+        if store is not None:  # episodes are logged into the store as they finish: a committed part resumes
+            eval_cfg = replace(eval_cfg, out=store / name / "eval")
+        if _stored_row(spec, name, train_cfg, eval_cfg) == "complete":
             _restore(spec, name, out / name)
             done[name] = json.loads((out / name / ROW_FILE).read_text())
             continue
-        if stored == "partial" and (store_of(spec) / name / WEIGHTS_FILE).is_file():
-            _restore(spec, name, out / name)  # its evaluation resumes from the stored episodes
-        summary = train(train_cfg)
+        summary = _stored_policy(spec, name, out / name, train_cfg) or train(train_cfg)
+        here, there = out / name / "eval", store / name / "eval" if store is not None else None
+        if there is not None and (here / EPISODES_FILE).is_file() and not (there / EPISODES_FILE).is_file():
+            _copy_files(here, there, STORED_EVAL)  # e.g. `make ablation`'s evaluation: resumed, not rerun
+        if store is not None:
+            (store / name / ROW_FILE).unlink(missing_ok=True)  # not complete until the record is written
+            _store_policy(spec, name, out / name)
         result = evaluate(eval_cfg)
         record = {
             "row": name,
@@ -242,14 +266,16 @@ def run(spec: dict[str, Any], out: str | Path, rows: list[str] | None = None) ->
             "success_rate": result["summary"]["overall"]["success_rate"],
         }
         old = out / name / ROW_FILE
-        if record["train_wall_s"] is None and old.is_file():  # keep the cost measured when it trained
-            record["train_wall_s"] = json.loads(old.read_text()).get("train_wall_s")
+        if record["train_wall_s"] is None:  # keep the cost measured when it trained
+            record["train_wall_s"] = summary.get("wall_s") if summary.get("already_trained") else None
+            if old.is_file():
+                record["train_wall_s"] = json.loads(old.read_text()).get("train_wall_s")
         policy = json.loads((out / name / POLICY_FILE).read_text())
         record["checkpoint_sha256"] = checkpoint_sha256(out / name)
         record["dataset_fingerprint"] = policy.get("provenance", {}).get("dataset_fingerprint")
         old.write_text(json.dumps(record, indent=1) + "\n")
-        if store_of(spec) is not None:
-            _store(spec, name, out / name, record)
+        if store is not None:
+            (store / name / ROW_FILE).write_text(json.dumps(record, indent=1) + "\n")  # last: complete
         done[name] = record
     return done
 
