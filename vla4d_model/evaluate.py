@@ -266,17 +266,29 @@ def load_done(out: Path, key: dict[str, Any]) -> dict[tuple[int, int], Episode]:
     done: dict[tuple[int, int], Episode] = {}
     if log.exists():
         lines = log.read_text().splitlines(keepends=True)
-        good = []
-        for line in lines:
-            try:
-                ep = Episode(**json.loads(line))
-            except (json.JSONDecodeError, TypeError):
-                break  # a line torn by a kill mid-write: it and anything after it are rerun
-            good.append(line if line.endswith("\n") else line + "\n")
-            done[(ep.task, ep.init_state)] = ep
+        good, episodes = _parse_log(lines)
+        done = {(ep.task, ep.init_state): ep for ep in episodes}
         if len(good) != len(lines):
             log.write_text("".join(good))
     return done
+
+
+def _parse_log(lines: list[str]) -> tuple[list[str], list[Episode]]:
+    """An episode log's lines up to the first torn one, newline-terminated, and their episodes."""
+    good, episodes = [], []
+    for line in lines:
+        try:
+            ep = Episode(**json.loads(line))
+        except (json.JSONDecodeError, TypeError):
+            break  # a line torn by a kill mid-write: it and anything after it are rerun
+        good.append(line if line.endswith("\n") else line + "\n")
+        episodes.append(ep)
+    return good, episodes
+
+
+def logged_episodes(log: Path) -> list[Episode]:
+    """The episodes of an evaluation's ``episodes.jsonl`` as a resume reads them (up to a torn last line)."""
+    return _parse_log(log.read_text().splitlines(keepends=True))[1]
 
 
 def _append(log: Path, ep: Episode) -> None:

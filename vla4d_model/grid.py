@@ -41,7 +41,15 @@ import numpy as np
 
 from vla4d_model.compare import compare, format_markdown
 from vla4d_model.config import ModelConfig, differing_keys
-from vla4d_model.evaluate import EPISODES_FILE, RUN_FILE, EvalConfig, checkpoint_sha256, evaluate, run_key
+from vla4d_model.evaluate import (
+    EPISODES_FILE,
+    RUN_FILE,
+    EvalConfig,
+    checkpoint_sha256,
+    evaluate,
+    logged_episodes,
+    run_key,
+)
 from vla4d_model.policy import POLICY_FILE, WEIGHTS_FILE
 from vla4d_model.train import TrainConfig, comparable, train, trajectory_key
 
@@ -128,8 +136,7 @@ def _stored_row(spec: dict[str, Any], name: str, train_cfg: TrainConfig, eval_cf
     if diff:
         raise GridError(f"{folder}/eval: stored row {name!r} was evaluated otherwise than "
                         f"{spec['_path']} asks ({', '.join(diff)} differ); delete {folder} to rerun it")
-    lines = (folder / "eval" / EPISODES_FILE).read_text().splitlines()
-    have = {(e["task"], e["init_state"]) for e in map(json.loads, filter(str.strip, lines))}
+    have = {(e.task, e.init_state) for e in logged_episodes(folder / "eval" / EPISODES_FILE)}
     return "complete" if _wanted_episodes(eval_cfg) <= have else "partial"
 
 
@@ -146,7 +153,8 @@ def _check_training(spec: dict[str, Any], name: str, folder: Path, train_cfg: Tr
 def _stored_policy(spec: dict[str, Any], name: str, folder: Path, train_cfg: TrainConfig) -> dict | None:
     """The stored row's trained policy (weights included) into ``folder`` when it is there and is the row's:
     its training summary (an evaluation then needs no training and no dataset); None otherwise."""
-    src = store_of(spec) / name if store_of(spec) else None
+    store = store_of(spec)
+    src = store / name if store else None
     if src is None or not all((src / f).is_file() for f in (POLICY_FILE, WEIGHTS_FILE, TRAIN_LOG)):
         return None
     _check_training(spec, name, src, train_cfg)
@@ -174,13 +182,17 @@ def _restore(spec: dict[str, Any], name: str, folder: Path) -> None:
     _copy_files(src, folder, [ROW_FILE])
 
 
+def _stored_weights(spec: dict[str, Any], name: str) -> list[str]:
+    """The weights file when row ``name`` is a main row (``store_weights``), else nothing."""
+    return [WEIGHTS_FILE] if name in spec.get("store_weights", []) else []
+
+
 def _store_policy(spec: dict[str, Any], name: str, folder: Path) -> None:
     """A trained row's policy into the store (its weights too when it is a main row), before its evaluation
     starts there."""
     dst = store_of(spec) / name
     dst.mkdir(parents=True, exist_ok=True)
-    weights = [WEIGHTS_FILE] if name in spec.get("store_weights", []) else []
-    _copy_files(folder, dst, [POLICY_FILE, TRAIN_LOG, *weights])
+    _copy_files(folder, dst, [POLICY_FILE, TRAIN_LOG, *_stored_weights(spec, name)])
 
 
 def adopt(spec: dict[str, Any], name: str, policy: str | Path, eval_dir: str | Path) -> dict[str, Any]:
@@ -199,13 +211,13 @@ def adopt(spec: dict[str, Any], name: str, policy: str | Path, eval_dir: str | P
         raise GridError(f"{eval_dir / RUN_FILE}: episodes of another checkpoint than {policy}")
     log_dir = policy if (policy / TRAIN_LOG).is_file() else eval_dir
     log = json.loads((log_dir / TRAIN_LOG).read_text())
-    episodes = [json.loads(x) for x in (eval_dir / EPISODES_FILE).read_text().splitlines() if x.strip()]
+    episodes = logged_episodes(eval_dir / EPISODES_FILE)
     prov = json.loads((policy / POLICY_FILE).read_text()).get("provenance", {})
     overall = json.loads((eval_dir / "results.json").read_text())["summary"]["overall"]
     record = {
         "row": name,
         "train_wall_s": log["summary"].get("wall_s"),
-        "eval_wall_s": round(sum(e["wall_s"] for e in episodes), 1),
+        "eval_wall_s": round(sum(e.wall_s for e in episodes), 1),
         "episodes": len(episodes),
         "success_rate": overall["success_rate"],
         "checkpoint_sha256": sha,
@@ -215,8 +227,7 @@ def adopt(spec: dict[str, Any], name: str, policy: str | Path, eval_dir: str | P
     dst = store_of(spec) / name
     staging = dst.with_name(f".{name}.adopting")
     shutil.rmtree(staging, ignore_errors=True)
-    weights = [WEIGHTS_FILE] if name in spec.get("store_weights", []) else []
-    _copy_files(policy, staging, [POLICY_FILE, *weights])
+    _copy_files(policy, staging, [POLICY_FILE, *_stored_weights(spec, name)])
     _copy_files(log_dir, staging, [TRAIN_LOG])
     _copy_files(eval_dir, staging / "eval", STORED_EVAL)
     (staging / ROW_FILE).write_text(json.dumps(record, indent=1) + "\n")
@@ -251,25 +262,23 @@ def run(spec: dict[str, Any], out: str | Path, rows: list[str] | None = None) ->
             done[name] = json.loads((out / name / ROW_FILE).read_text())
             continue
         summary = _stored_policy(spec, name, out / name, train_cfg) or train(train_cfg)
-        here, there = out / name / "eval", store / name / "eval" if store is not None else None
-        if there is not None and (here / EPISODES_FILE).is_file() and not (there / EPISODES_FILE).is_file():
-            _copy_files(here, there, STORED_EVAL)  # e.g. `make ablation`'s evaluation: resumed, not rerun
         if store is not None:
+            here, there = out / name / "eval", eval_cfg.out
+            if (here / EPISODES_FILE).is_file() and not (there / EPISODES_FILE).is_file():
+                _copy_files(here, there, STORED_EVAL)  # e.g. `make ablation`'s evaluation: resumed, not rerun
             (store / name / ROW_FILE).unlink(missing_ok=True)  # not complete until the record is written
             _store_policy(spec, name, out / name)
         result = evaluate(eval_cfg)
         record = {
             "row": name,
-            "train_wall_s": summary["wall_s"] if not summary.get("already_trained") else None,
+            "train_wall_s": summary.get("wall_s"),
             "eval_wall_s": round(sum(e["wall_s"] for e in result["episodes"]), 1),
             "episodes": len(result["episodes"]),
             "success_rate": result["summary"]["overall"]["success_rate"],
         }
         old = out / name / ROW_FILE
-        if record["train_wall_s"] is None:  # keep the cost measured when it trained
-            record["train_wall_s"] = summary.get("wall_s") if summary.get("already_trained") else None
-            if old.is_file():
-                record["train_wall_s"] = json.loads(old.read_text()).get("train_wall_s")
+        if summary.get("already_trained") and old.is_file():  # keep the cost measured when it trained
+            record["train_wall_s"] = json.loads(old.read_text()).get("train_wall_s")
         policy = json.loads((out / name / POLICY_FILE).read_text())
         record["checkpoint_sha256"] = checkpoint_sha256(out / name)
         record["dataset_fingerprint"] = policy.get("provenance", {}).get("dataset_fingerprint")
