@@ -108,9 +108,15 @@ eval: setup
 # (the same demos as the first 20 of 50: attempts are seeded) into data/vla4d_<suite>_64nr_d20. Every BASE_DEMOS
 # shares one work folder (shards are keyed by their file and demos' content, as `make render`'s subsets are), so
 # a later 50-demo build reuses a 20-demo build's shards, the first two of each task.
+# BASE_LAYOUT_SCALE=1.75 samples the demos' initial layouts in BDDL regions widened 1.75x about their centres (the
+# spread of LIBERO's benchmark init states, benchmarks/layout_spread.py) into $(DEMOS)_w1.75 and
+# data/vla4d_<suite>_64nr_w1.75.
 BASE_RENDER    ?= --height 64 --width 64 --no-reflection
 BASE_DEMOS     ?= 50
-BASE_DATA      ?= data/vla4d_$(SUITE)_64nr$(if $(filter-out 50,$(BASE_DEMOS)),_d$(BASE_DEMOS))
+BASE_LAYOUT_SCALE ?= 1
+BASE_WIDE      := $(if $(filter-out 1 1.0,$(BASE_LAYOUT_SCALE)),_w$(BASE_LAYOUT_SCALE))
+BASE_DEMOS_DIR ?= $(DEMOS)$(BASE_WIDE)
+BASE_DATA      ?= data/vla4d_$(SUITE)_64nr$(if $(filter-out 50,$(BASE_DEMOS)),_d$(BASE_DEMOS))$(BASE_WIDE)
 BASE_WORK      ?= data/vla4d_$(SUITE)_64nr.work
 BASE_POLICY    ?= data/grid_$(SUITE)/full
 # The published libero_spatial model's training (models/vla4d_libero_spatial): 7,500 steps x 32, ~3.5 epochs of
@@ -122,10 +128,14 @@ BASELINE_TRAIN ?= --steps 7500 --batch-size 32 --val-episodes 10 --val-pick spre
 BASELINE_EVAL  ?= --episodes 50 --workers 0 --video 1
 baseline-data: setup
 ifeq ($(RENDER_INPUT),$(DEMOS))
-	$(VENV)/bin/vla4d demos generate --out $(DEMOS) --suite $(SUITE) --num $(BASE_DEMOS) --workers $(WORKERS)
-endif
+	$(VENV)/bin/vla4d demos generate --out $(BASE_DEMOS_DIR) --suite $(SUITE) --num $(BASE_DEMOS) --workers $(WORKERS) \
+		--layout-scale $(BASE_LAYOUT_SCALE)
+	$(VENV)/bin/vla4d build --input $(BASE_DEMOS_DIR) --suite $(SUITE) --demos-per-task $(BASE_DEMOS) --shard-size 10 \
+		--work-dir $(BASE_WORK) --output $(BASE_DATA) --workers $(WORKERS) $(BASE_RENDER)
+else
 	$(VENV)/bin/vla4d build --input $(RENDER_INPUT) --suite $(SUITE) --demos-per-task $(BASE_DEMOS) --shard-size 10 \
 		--work-dir $(BASE_WORK) --output $(BASE_DATA) --workers $(WORKERS) $(BASE_RENDER)
+endif
 	test -f $(BASE_DATA)_chunked/meta/info.json || $(VENV)/bin/annotate chunk $(BASE_DATA) --out $(BASE_DATA)_chunked
 baseline-train: baseline-data
 	$(VENV)/bin/vla4d-model train $(BASE_DATA)_chunked --out $(BASE_POLICY) $(BASELINE_TRAIN)

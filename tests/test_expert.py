@@ -81,6 +81,36 @@ def test_object_layout_perturbation_varies_target():
         env.close()
 
 
+def test_region_scale_widens_the_layouts_about_the_region_centre():
+    """`vla4d demos generate --layout-scale 1.75`: the plate of libero_spatial task 4 spreads wider than in
+    the BDDL rect, centred as before, inside the widened rect; scale 1 is the rect itself."""
+    from vla4d_data import sim
+    from vla4d_data.sources.expert.layout import prepare_layout, region_rects, scaled_rect
+
+    rect = np.array([0.0, 0.2, 0.02, 0.24])
+    np.testing.assert_allclose(scaled_rect(rect, 1.0), rect)
+    np.testing.assert_allclose(scaled_rect(rect, 2.0), [-0.01, 0.18, 0.03, 0.26])
+    with pytest.raises(ValueError, match="region_scale must be > 0"):
+        prepare_layout(None, 0, np.random.default_rng(0), region_scale=0)
+    env = sim.LiberoSim(sim.get_task("libero_spatial", 4), sim.SimConfig(render=False))
+    try:
+        _, plate_rect = region_rects(env)["plate_1"]
+        spread = {}
+        for scale in (1.0, 1.75):
+            xy = []
+            for seed in range(8):
+                info = prepare_layout(env, seed, np.random.default_rng([seed, 0x5EED]), region_scale=scale)
+                assert "plate_1" in info["perturbed"] and info.get("region_scale", 1.0) == scale
+                xy.append(info["object_positions"]["plate_1"][:2])
+            xy = np.asarray(xy)
+            wide = scaled_rect(plate_rect, scale)
+            assert np.all(xy > wide[:2] - 0.013) and np.all(xy < wide[2:] + 0.013)  # + settling
+            spread[scale] = xy.std(axis=0).mean()
+        assert spread[1.75] > 1.3 * spread[1.0]
+    finally:
+        env.close()
+
+
 def test_plan_orders_steps_and_gives_slots_on_a_shared_region():
     from vla4d_data.sources.expert.goals import plan_from_goal
 

@@ -489,6 +489,14 @@ def test_compare_pairs_episodes_and_tests_the_difference(tmp_path):
 
     with pytest.raises(ValueError, match="layout_seed 0 is the demos' base seed"):
         EvalConfig(checkpoint=a, layout_seed=0)
+    with pytest.raises(ValueError, match="layout_scale widens vla4d's own layouts: give a layout_seed"):
+        EvalConfig(checkpoint=a, layout_scale=1.75)
+    from vla4d_model.evaluate import run_key
+
+    # widened own layouts are other episodes again: their own run key, never paired with the narrow ones
+    narrow = run_key(EvalConfig(checkpoint=a, layout_seed=1), sha256="x")
+    wide = run_key(EvalConfig(checkpoint=a, layout_seed=1, layout_scale=1.75), sha256="x")
+    assert narrow["starts"] == "layouts seed 1" and wide["starts"] == "layouts seed 1, regions x1.75"
 
 
 # -- slow: the real thing on a tiny rendered dataset -------------------------------------------------
@@ -1189,6 +1197,12 @@ def test_published_commands_name_the_dataset_the_checkpoint_was_trained_on():
     assert data_command("data/vla4d_libero_10_chunked", "libero_10").startswith("# ")
     d20 = make_util.make_value("BASE_DATA", SUITE="libero_goal", BASE_DEMOS="20")
     assert d20 == "data/vla4d_libero_goal_64nr_d20"
+    assert data_command("data/vla4d_libero_spatial_64nr_w1.75_chunked", "libero_spatial") == \
+        "make baseline-data SUITE=libero_spatial BASE_LAYOUT_SCALE=1.75"
+    wide = make_util.make_value("BASE_DATA", SUITE="libero_spatial", BASE_LAYOUT_SCALE="1.75")
+    assert wide == "data/vla4d_libero_spatial_64nr_w1.75"
+    assert make_util.make_value("BASE_DEMOS_DIR", BASE_LAYOUT_SCALE="1.75") == "data/demos_w1.75"
+    assert make_util.make_value("BASE_DEMOS_DIR") == "data/demos"
 
 
 def test_the_published_train_command_trains_the_same_run(monkeypatch):

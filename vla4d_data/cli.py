@@ -181,6 +181,13 @@ def demos_generate(
     seed: Annotated[int, typer.Option(help="Base seed")] = 0,
     workers: Annotated[int, typer.Option(help="Worker processes (0 = one per core)")] = 0,
     max_attempts: Annotated[int | None, typer.Option(help="Attempts per task (default 2*num+10)")] = None,
+    layout_scale: Annotated[
+        float,
+        typer.Option(
+            help="Widen the BDDL regions the initial layouts are sampled in, about their centres (1.75: "
+            "spread as LIBERO's benchmark init states, measured by benchmarks/layout_spread.py)"
+        ),
+    ] = 1.0,
 ) -> None:
     """Generate demos with the scripted expert, in parallel, resumably; prints and writes a per-task
     report."""
@@ -197,6 +204,7 @@ def demos_generate(
             seed=seed,
             workers=workers,
             max_attempts=max_attempts,
+            layout_scale=layout_scale,
         )
         demos.select_tasks(cfg)
     except (ValueError, sim.SimError) as err:

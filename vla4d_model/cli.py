@@ -156,6 +156,13 @@ def evaluate(
             "of the benchmark's init states: model selection without the test"
         ),
     ] = None,
+    layout_scale: Annotated[
+        float,
+        typer.Option(
+            help="With --layout-seed: widen the BDDL regions the layouts are sampled in (1.75: spread as the "
+            "benchmark's init states, benchmarks/layout_spread.py)"
+        ),
+    ] = 1.0,
 ) -> None:
     """Closed-loop evaluation in LIBERO: success rate and completion time per task."""
     from vla4d_data import sim  # lazy: fast CLI start
@@ -176,6 +183,7 @@ def evaluate(
                 video=video,
                 workers=workers,
                 layout_seed=layout_seed,
+                layout_scale=layout_scale,
             )
         )
     except (ValueError, FileNotFoundError, IndexError, sim.SimError) as err:

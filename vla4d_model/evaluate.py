@@ -68,6 +68,9 @@ class EvalConfig:
     # None: the benchmark's init states (the test). An int S: held-out layouts of vla4d's own, seeded from
     # base seed S as the demos are from theirs (`make demos` uses 0), for model selection without the test.
     layout_seed: int | None = None
+    # own layouts only: their BDDL regions widened about their centres (prepare_layout's region_scale; 1.75 =
+    # the benchmark init states' spread), to compare policies on layouts spread as the test's are
+    layout_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -81,6 +84,11 @@ class EvalConfig:
         if self.layout_seed is not None and self.layout_seed == DEMO_BASE_SEED:
             raise ValueError(f"layout_seed {self.layout_seed} is the demos' base seed: those layouts are the "
                              "training data; give another")
+        if not self.layout_scale > 0:
+            raise ValueError(f"layout_scale must be > 0, got {self.layout_scale}")
+        if self.layout_scale != 1.0 and self.layout_seed is None:
+            raise ValueError("layout_scale widens vla4d's own layouts: give a layout_seed too (the "
+                             "benchmark's init states are fixed)")
 
 
 @dataclass
@@ -119,14 +127,17 @@ def plan_hold(dt: float, horizon: int, max_hold: int, use_dt: bool) -> int:
     return int(np.clip(round(dt * FPS), 1, cap))
 
 
-def start_episode(env: sim.LiberoSim, init: int, layout_seed: int | None = None) -> None:
+def start_episode(
+    env: sim.LiberoSim, init: int, layout_seed: int | None = None, layout_scale: float = 1.0
+) -> None:
     """The protocol's episode start: a reset seeded by the init state (see ``EVAL_SEED``), benchmark init
     state ``init``, ``SETTLE_STEPS`` no-op steps, then a forward so that poses are those of the state reached
     (as training frames were rendered: set_state + forward).
 
     With ``layout_seed`` S, episode ``init`` starts instead from a layout of vla4d's own, made as the demos'
     are (``prepare_layout``: seeded reset, perturbation within the BDDL regions, settling; then the model
-    rebuilt from its own XML), from the seed the demos' attempt ``init`` would have with base seed S."""
+    rebuilt from its own XML), from the seed the demos' attempt ``init`` would have with base seed S, in
+    regions widened ``layout_scale`` times."""
     if layout_seed is not None:
         from vla4d_data.sources.demos import attempt_seed
         from vla4d_data.sources.expert.layout import prepare_layout
@@ -134,7 +145,7 @@ def start_episode(env: sim.LiberoSim, init: int, layout_seed: int | None = None)
 
         seed = attempt_seed(layout_seed, env.task.suite, env.task.index, init)
         rng = np.random.default_rng([seed, 0x5EED])
-        prepare_layout(env, seed, rng, perturb=env.task.suite in PERTURB_SUITES)
+        prepare_layout(env, seed, rng, perturb=env.task.suite in PERTURB_SUITES, region_scale=layout_scale)
         env.reset_from_xml(env.model_xml(), env.get_state())
         env.forward()
         return
@@ -155,6 +166,7 @@ def run_episode(
     max_hold: int,
     video: list[np.ndarray] | None = None,
     layout_seed: int | None = None,
+    layout_scale: float = 1.0,
 ) -> Episode:
     """One closed-loop episode from benchmark init state ``init``. With ``video`` (a list), a frame is
     appended
@@ -168,7 +180,7 @@ def run_episode(
         spent[part] += time.perf_counter() - t
         return out
 
-    timed("physics", start_episode, env, init, layout_seed)
+    timed("physics", start_episode, env, init, layout_seed, layout_scale)
     policy.reset()
     every_step = policy.cfg.history > 1
     steps = queries = 0
@@ -246,8 +258,15 @@ def run_key(cfg: EvalConfig, sha256: str | None = None) -> dict[str, Any]:
         "max_hold": cfg.max_hold,
         "settle_steps": SETTLE_STEPS,
         "reset_seed": f"{EVAL_SEED} + init state",
-        "starts": "benchmark init states" if cfg.layout_seed is None else f"layouts seed {cfg.layout_seed}",
+        "starts": _starts(cfg),
     }
+
+
+def _starts(cfg: EvalConfig) -> str:
+    if cfg.layout_seed is None:
+        return "benchmark init states"
+    wide = f", regions x{cfg.layout_scale:g}" if cfg.layout_scale != 1.0 else ""
+    return f"layouts seed {cfg.layout_seed}{wide}"
 
 
 def load_done(out: Path, key: dict[str, Any]) -> dict[tuple[int, int], Episode]:
@@ -327,9 +346,10 @@ class Runner:
         max_steps: int | None,
         max_hold: int,
         layout_seed: int | None = None,
+        layout_scale: float = 1.0,
     ) -> None:
         self.policy = load_policy(checkpoint)
-        self.layout_seed = layout_seed
+        self.layout_seed, self.layout_scale = layout_seed, layout_scale
         self.size = self.policy.provenance.get("observation_size", [128, 128])
         # rendered as the training frames were (a policy.json from before this field: LIBERO's look, on)
         self.reflection = bool(self.policy.provenance.get("render_reflection", True))
@@ -361,6 +381,7 @@ class Runner:
             self.max_hold,
             video,
             self.layout_seed,
+            self.layout_scale,
         )
         if video_dir is not None:
             video_dir.mkdir(parents=True, exist_ok=True)
@@ -434,7 +455,7 @@ def evaluate(cfg: EvalConfig) -> dict[str, Any]:
         )
         bar.update(1)
 
-    args = (cfg.checkpoint, cfg.suite, cfg.max_steps, cfg.max_hold, cfg.layout_seed)
+    args = (cfg.checkpoint, cfg.suite, cfg.max_steps, cfg.max_hold, cfg.layout_seed, cfg.layout_scale)
     workers = min(cfg.workers or procs.cpu_count(), max(len(todo), 1))
     if workers <= 1:
         import torch

@@ -99,6 +99,8 @@ def publish(
         eval_argv += ["--max-hold", str(cfg["max_hold"])]
     if cfg.get("layout_seed") is not None:
         eval_argv += ["--layout-seed", str(cfg["layout_seed"])]
+    if cfg.get("layout_scale", 1.0) != 1.0:
+        eval_argv += ["--layout-scale", f"{cfg['layout_scale']:g}"]
     train_hours = log["summary"]["wall_s"] / 3600 * (prov.get("train_config", {}).get("threads") or 1)
     eval_hours = sum(e["wall_s"] for e in result["episodes"]) / 3600
     overall = result["summary"]["overall"]
@@ -156,10 +158,15 @@ def dataset_path(prov: dict[str, Any], suite: str) -> str:
 
 def data_command(dataset: str, suite: str) -> str:
     """The make command that builds ``dataset`` (the Makefile's names): `make baseline-data` for the
-    model's own 64 px render (BASE_DEMOS when not 50), otherwise a comment saying where it comes from."""
-    m = re.fullmatch(rf"data/vla4d_{re.escape(suite)}_64nr(?:_d(\d+))?_chunked", dataset)
+    model's own 64 px render (BASE_DEMOS when not 50, BASE_LAYOUT_SCALE when not 1), otherwise a comment
+    saying where it comes from."""
+    m = re.fullmatch(rf"data/vla4d_{re.escape(suite)}_64nr(?:_d(\d+))?(?:_w([0-9.]+))?_chunked", dataset)
     if m:
-        return f"make baseline-data SUITE={suite}" + (f" BASE_DEMOS={m[1]}" if m[1] else "")
+        return (
+            f"make baseline-data SUITE={suite}"
+            + (f" BASE_DEMOS={m[1]}" if m[1] else "")
+            + (f" BASE_LAYOUT_SCALE={m[2]}" if m[2] else "")
+        )
     return f"# {dataset}: `make render`'s {suite} frames, chunked with `annotate chunk`"
 
 

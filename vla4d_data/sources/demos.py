@@ -41,6 +41,7 @@ class DemosConfig:
     max_attempts: int | None = None  # per task; default 2 * num + 10
     workers: int = 0  # worker processes; 0 = one per core
     max_steps: int | None = None  # per demo; default: the expert's own limit
+    layout_scale: float = 1.0  # widens the BDDL regions the layouts are sampled in (prepare_layout)
 
     def __post_init__(self) -> None:
         for s in self.suites:
@@ -52,6 +53,8 @@ class DemosConfig:
             raise ValueError(f"max_attempts ({self.max_attempts}) must be >= num ({self.num})")
         if self.workers < 0:
             raise ValueError(f"workers must be >= 0 (0 = one per core), got {self.workers}")
+        if not self.layout_scale > 0:
+            raise ValueError(f"layout_scale must be > 0, got {self.layout_scale}")
 
     @property
     def attempts_limit(self) -> int:
@@ -70,6 +73,7 @@ class TaskReport:
     kept: int = 0
     lengths: list[int] = field(default_factory=list)  # kept demos' lengths (steps)
     seeds: list[int] = field(default_factory=list)  # kept demos' seeds, in demo order
+    layout_scale: float = 1.0  # the region scale the layouts were sampled with
     failures: dict[str, int] = field(default_factory=dict)  # reason -> count
     seconds: float = 0.0
     file: str = ""
@@ -100,8 +104,9 @@ def shard_paths(out: Path, task: sim.TaskSpec) -> tuple[Path, Path]:
     return folder / f"{task.name}_demo.hdf5", folder / f"{task.name}_report.json"
 
 
-def is_complete(out: Path, task: sim.TaskSpec, num: int) -> bool:
-    """A shard is complete when its report exists, names its file, and the file holds ``num`` demos."""
+def is_complete(out: Path, task: sim.TaskSpec, num: int, layout_scale: float = 1.0) -> bool:
+    """A shard is complete when its report exists, names its file, the file holds ``num`` demos, and its
+    layouts were sampled with ``layout_scale``."""
     h5, report = shard_paths(out, task)
     if not (h5.exists() and report.exists()):
         return False
@@ -109,7 +114,12 @@ def is_complete(out: Path, task: sim.TaskSpec, num: int) -> bool:
         data = json.loads(report.read_text())
     except json.JSONDecodeError:
         return False
-    return data.get("version") == REPORT_VERSION and data.get("kept") == num and data.get("file") == h5.name
+    return (
+        data.get("version") == REPORT_VERSION
+        and data.get("kept") == num
+        and data.get("file") == h5.name
+        and float(data.get("layout_scale", 1.0)) == float(layout_scale)
+    )
 
 
 def _env_args(task: sim.TaskSpec) -> dict:
@@ -135,7 +145,12 @@ def generate_task(task: sim.TaskSpec, cfg: DemosConfig, progress=None) -> TaskRe
     h5_path, report_path = shard_paths(cfg.out, task)
     h5_path.parent.mkdir(parents=True, exist_ok=True)
     report = TaskReport(
-        suite=task.suite, task=task.name, index=task.index, file=h5_path.name, platform=platform_info()
+        suite=task.suite,
+        task=task.name,
+        index=task.index,
+        file=h5_path.name,
+        platform=platform_info(),
+        layout_scale=float(cfg.layout_scale),
     )
     t0 = time.perf_counter()
     env = sim.LiberoSim(task, sim.SimConfig(render=False))
@@ -144,7 +159,7 @@ def generate_task(task: sim.TaskSpec, cfg: DemosConfig, progress=None) -> TaskRe
         while report.kept < cfg.num and report.attempts < cfg.attempts_limit:
             seed = attempt_seed(cfg.seed, task.suite, task.index, report.attempts)
             report.attempts += 1
-            result = rollout(env, seed=seed, max_steps=cfg.max_steps)
+            result = rollout(env, seed=seed, max_steps=cfg.max_steps, layout_scale=cfg.layout_scale)
             if not result.success:
                 reason = str(result.info.get("failure", "no success at the end"))
                 report.failures[reason] = report.failures.get(reason, 0) + 1
@@ -165,6 +180,7 @@ def generate_task(task: sim.TaskSpec, cfg: DemosConfig, progress=None) -> TaskRe
         "generator": GENERATOR,
         "base_seed": cfg.seed,
         "seeds": {f"demo_{i}": s for i, s in enumerate(report.seeds)},
+        "layout_scale": float(cfg.layout_scale),
         "versions": sim.versions(),
     }
     problem_info = {
@@ -219,7 +235,7 @@ def run(cfg: DemosConfig, on_event=None) -> dict:
         on_event: optional callback ``(kind, payload)`` for progress ("start", "attempt", "done").
     """
     tasks = select_tasks(cfg)
-    todo = [t for t in tasks if not is_complete(cfg.out, t, cfg.num)]
+    todo = [t for t in tasks if not is_complete(cfg.out, t, cfg.num, cfg.layout_scale)]
     skipped = [t for t in tasks if t not in todo]
     if on_event:
         on_event(

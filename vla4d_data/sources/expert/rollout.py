@@ -30,12 +30,13 @@ class ExpertResult:
         return int(self.actions.shape[0])
 
 
-def rollout(env, seed: int, max_steps: int | None = None) -> ExpertResult:
-    """Produces one demo: seeded (perturbed, settled) layout, then the scripted expert until success."""
+def rollout(env, seed: int, max_steps: int | None = None, layout_scale: float = 1.0) -> ExpertResult:
+    """Produces one demo: seeded (perturbed, settled) layout, then the scripted expert until success.
+    ``layout_scale`` widens the regions the layout is sampled in (``prepare_layout``'s ``region_scale``)."""
     suite = env.task.suite
     max_steps = int(max_steps or DEFAULT_MAX_STEPS.get(suite, 300))
     rng = np.random.default_rng([int(seed), 0x5EED])
-    layout = prepare_layout(env, seed, rng, perturb=suite in PERTURB_SUITES)
+    layout = prepare_layout(env, seed, rng, perturb=suite in PERTURB_SUITES, region_scale=layout_scale)
     model_xml = env.model_xml()
     # Record in the model rebuilt from its own XML, exactly as a replay restores it (the saved MJCF does not
     # round-trip the BDDL-built model bit for bit, and reset_from_xml zeroes robosuite's gripper command
