@@ -9,6 +9,8 @@ range (beyond 1.73 standard deviations in x or y, the half-width of a uniform) a
 
     .venv/bin/python benchmarks/layout_spread.py --tasks 4 6 9 --object plate_1 \\
         --episodes benchmarks/results/policy/libero_spatial/episodes.jsonl --json data/layout_spread.json
+
+``--layout-scale 1.75`` measures the widened layouts (``make baseline-data BASE_LAYOUT_SCALE=1.75``) instead.
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ def main() -> None:
     ap.add_argument("--bench", type=int, default=50, help="benchmark init states per task")
     ap.add_argument("--own", type=int, default=20, help="own layouts per task")
     ap.add_argument("--layout-seed", type=int, default=1)
+    ap.add_argument("--layout-scale", type=float, default=1.0,
+                    help="own layouts in BDDL regions widened this much (demos generate --layout-scale)")
     ap.add_argument("--episodes", type=Path, default=None, help="an evaluation's episodes.jsonl (successes)")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
@@ -40,7 +44,8 @@ def main() -> None:
             if line.strip():
                 e = json.loads(line)
                 success[(e["task"], e["init_state"])] = bool(e["success"])
-    out = {"suite": args.suite, "object": args.object, "layout_seed": args.layout_seed, "tasks": {}}
+    out = {"suite": args.suite, "object": args.object, "layout_seed": args.layout_seed,
+           "layout_scale": args.layout_scale, "tasks": {}}
     for t in args.tasks:
         cfg = sim.SimConfig(cameras=("agentview",), height=32, width=32)
         env = sim.LiberoSim(sim.get_task(args.suite, t), cfg)
@@ -48,7 +53,7 @@ def main() -> None:
             body = env.object_bodies()[args.object]
             own = []
             for k in range(args.own):
-                start_episode(env, k, layout_seed=args.layout_seed)
+                start_episode(env, k, layout_seed=args.layout_seed, layout_scale=args.layout_scale)
                 own.append(env.body_pose(body)[0][:2].copy())
             bench = []
             for k in range(args.bench):
