@@ -10,7 +10,9 @@ range (beyond 1.73 standard deviations in x or y, the half-width of a uniform) a
     .venv/bin/python benchmarks/layout_spread.py --tasks 4 6 9 --object plate_1 \\
         --episodes benchmarks/results/policy/libero_spatial/episodes.jsonl --json data/layout_spread.json
 
-``--layout-scale 1.75`` measures the widened layouts (``make baseline-data BASE_LAYOUT_SCALE=1.75``) instead.
+``--resets N`` adds N plain ``env.reset(seed)`` layouts, LIBERO's own placement sampler before vla4d's
+perturbation replaces its draw (``--bench 0`` leaves the test's init states out). ``--layout-scale 1.75``
+measures the widened layouts (``make baseline-data BASE_LAYOUT_SCALE=1.75``) instead.
 """
 
 from __future__ import annotations
@@ -35,6 +37,9 @@ def main() -> None:
     ap.add_argument("--layout-seed", type=int, default=1)
     ap.add_argument("--layout-scale", type=float, default=1.0,
                     help="own layouts in BDDL regions widened this much (demos generate --layout-scale)")
+    ap.add_argument("--resets", type=int, default=0,
+                    help="also N plain env.reset(seed) layouts (LIBERO's own placement sampler, seeds "
+                         "5000+k, no perturbation): the spread LIBERO itself samples, test states aside")
     ap.add_argument("--episodes", type=Path, default=None, help="an evaluation's episodes.jsonl (successes)")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
@@ -55,6 +60,10 @@ def main() -> None:
             for k in range(args.own):
                 start_episode(env, k, layout_seed=args.layout_seed, layout_scale=args.layout_scale)
                 own.append(env.body_pose(body)[0][:2].copy())
+            resets = []
+            for k in range(args.resets):
+                env.reset(seed=5000 + k)
+                resets.append(env.body_pose(body)[0][:2].copy())
             bench = []
             for k in range(args.bench):
                 start_episode(env, k)
@@ -63,10 +72,14 @@ def main() -> None:
             env.close()
         own_a, bench_a = np.array(own), np.array(bench)
         mu, sd = own_a.mean(0), own_a.std(0)
-        row = {"own_std_mm": (sd * 1000).round(1).tolist(),
-               "bench_std_mm": (bench_a.std(0) * 1000).round(1).tolist(),
-               "own_mean": mu.round(4).tolist(), "bench_mean": bench_a.mean(0).round(4).tolist()}
-        if success:
+        row = {"own_std_mm": (sd * 1000).round(1).tolist(), "own_mean": mu.round(4).tolist()}
+        if args.bench:
+            row.update({"bench_std_mm": (bench_a.std(0) * 1000).round(1).tolist(),
+                        "bench_mean": bench_a.mean(0).round(4).tolist()})
+        if resets:
+            row.update({"reset_std_mm": (np.std(resets, axis=0) * 1000).round(1).tolist(),
+                        "reset_mean": np.mean(resets, axis=0).round(4).tolist()})
+        if success and args.bench:
             ok = np.array([success[(t, k)] for k in range(args.bench)])
             outside = np.abs((bench_a - mu) / sd).max(1) > 1.73
             row.update({"outside_own_range": int(outside.sum()),

@@ -17,9 +17,13 @@ SETTLE_STEPS = 20
 MAX_SETTLE_SHIFT = 0.012  # m an object may move horizontally while settling
 MAX_PENETRATION = 0.003  # m of allowed object-object penetration right after the perturbation
 NOOP = np.array([0, 0, 0, 0, 0, 0, -1.0])
-# The region scale that makes our layouts spread as LIBERO's benchmark init states do: libero_spatial's plate
-# has std ~9 mm over the 50 init states of tasks 4, 6 and 9 vs 4.5-6.7 mm in layouts sampled in the BDDL rects
-# (benchmarks/layout_spread.py). A distribution-level statistic of the test states, declared where it is used.
+# The region scale that makes our layouts spread (at least) as LIBERO's benchmark init states do: the
+# libero_spatial plate has std ~9 mm over the 50 init states of tasks 4, 6 and 9 vs 4.5-6.7 mm in layouts
+# sampled in the BDDL rects (benchmarks/layout_spread.py). The cause is LIBERO's own placement sampler:
+# TableRegionSampler has ensure_object_boundary_in_range=True, so it draws x in uniform(x0 + r, x1 - r) with
+# r the object's horizontal radius (0.025 m for the plate, bowls, ramekin, cookie box) on 0.02 m wide regions:
+# numpy's uniform(low > high) samples the reversed interval, 2r - w = 0.03 m wide (std 8.7 mm), 1.5x the rect.
+# 1.75 (std 10.1 mm) was chosen from the test states' spread before that cause was found.
 LIBERO_SPREAD_SCALE = 1.75
 
 
