@@ -105,8 +105,10 @@ def shard_paths(out: Path, task: sim.TaskSpec) -> tuple[Path, Path]:
 
 
 def is_complete(out: Path, task: sim.TaskSpec, num: int, layout_scale: float = 1.0) -> bool:
-    """A shard is complete when its report exists, names its file, the file holds ``num`` demos, and its
-    layouts were sampled with ``layout_scale``."""
+    """A shard is complete when its report exists, names its file, the file holds at least ``num`` demos (a
+    task's attempts are seeded and the first successes kept, so the first ``num`` of more are the ones ``num``
+    would generate: `vla4d build --demos-per-task` reads those), and its layouts were sampled with
+    ``layout_scale``."""
     h5, report = shard_paths(out, task)
     if not (h5.exists() and report.exists()):
         return False
@@ -116,7 +118,7 @@ def is_complete(out: Path, task: sim.TaskSpec, num: int, layout_scale: float = 1
         return False
     return (
         data.get("version") == REPORT_VERSION
-        and data.get("kept") == num
+        and int(data.get("kept") or 0) >= num
         and data.get("file") == h5.name
         and float(data.get("layout_scale", 1.0)) == float(layout_scale)
     )
