@@ -107,7 +107,8 @@ eval: setup
 # BASE_RENDER= renders as `make render`. BASE_DEMOS=20 generates and renders the first 20 demos of each task
 # (the same demos as the first 20 of 50: attempts are seeded) into data/vla4d_<suite>_64nr_d20. Every BASE_DEMOS
 # shares one work folder (shards are keyed by their file and demos' content, as `make render`'s subsets are), so
-# a later 50-demo build reuses a 20-demo build's shards, the first two of each task.
+# a later 50-demo build reuses a 20-demo build's shards, the first two of each task; a BASE_DEMOS below the count
+# a demos folder already holds renders that folder's first BASE_DEMOS per task without regenerating them.
 # BASE_LAYOUT_SCALE=1.75 samples the demos' initial layouts in BDDL regions widened 1.75x about their centres (the
 # spread of LIBERO's benchmark init states, benchmarks/layout_spread.py) into $(DEMOS)_w1.75 and
 # data/vla4d_<suite>_64nr_w1.75.
