@@ -117,6 +117,7 @@ BASE_DEMOS     ?= 50
 BASE_LAYOUT_SCALE ?= 1
 BASE_WIDE      := $(if $(filter-out 1 1.0,$(BASE_LAYOUT_SCALE)),_w$(BASE_LAYOUT_SCALE))
 BASE_DEMOS_DIR ?= $(DEMOS)$(BASE_WIDE)
+BASE_INPUT     := $(if $(filter $(DEMOS),$(RENDER_INPUT)),$(BASE_DEMOS_DIR),$(RENDER_INPUT))
 BASE_DATA      ?= data/vla4d_$(SUITE)_64nr$(if $(filter-out 50,$(BASE_DEMOS)),_d$(BASE_DEMOS))$(BASE_WIDE)
 BASE_WORK      ?= data/vla4d_$(SUITE)_64nr.work
 BASE_POLICY    ?= data/grid_$(SUITE)/full
@@ -131,12 +132,9 @@ baseline-data: setup
 ifeq ($(RENDER_INPUT),$(DEMOS))
 	$(VENV)/bin/vla4d demos generate --out $(BASE_DEMOS_DIR) --suite $(SUITE) --num $(BASE_DEMOS) --workers $(WORKERS) \
 		--layout-scale $(BASE_LAYOUT_SCALE)
-	$(VENV)/bin/vla4d build --input $(BASE_DEMOS_DIR) --suite $(SUITE) --demos-per-task $(BASE_DEMOS) --shard-size 10 \
-		--work-dir $(BASE_WORK) --output $(BASE_DATA) --workers $(WORKERS) $(BASE_RENDER)
-else
-	$(VENV)/bin/vla4d build --input $(RENDER_INPUT) --suite $(SUITE) --demos-per-task $(BASE_DEMOS) --shard-size 10 \
-		--work-dir $(BASE_WORK) --output $(BASE_DATA) --workers $(WORKERS) $(BASE_RENDER)
 endif
+	$(VENV)/bin/vla4d build --input $(BASE_INPUT) --suite $(SUITE) --demos-per-task $(BASE_DEMOS) --shard-size 10 \
+		--work-dir $(BASE_WORK) --output $(BASE_DATA) --workers $(WORKERS) $(BASE_RENDER)
 	test -f $(BASE_DATA)_chunked/meta/info.json || $(VENV)/bin/annotate chunk $(BASE_DATA) --out $(BASE_DATA)_chunked
 baseline-train: baseline-data
 	$(VENV)/bin/vla4d-model train $(BASE_DATA)_chunked --out $(BASE_POLICY) $(BASELINE_TRAIN)

@@ -3,7 +3,7 @@
 The perturbation is part of producing the initial state (the only place the expert sets a state): after
 ``env.reset(seed)`` every object that BDDL puts on a region with ranges (and whatever is stacked on it) is
 moved to a uniform random xy inside that region (``region_scale`` widens every region about its centre:
-1.75 makes the layouts spread as LIBERO's benchmark init states do, see ``LIBERO_SPREAD_SCALE``); the
+1.75 makes the layouts spread as LIBERO's benchmark init states do, see ``scaled_rect``); the
 layout is rejected and resampled when objects then penetrate each other or move more than
 ``MAX_SETTLE_SHIFT`` while settling. The ``SETTLE_STEPS`` no-op steps (arm still, gripper open) run before
 the demo's recorded part: a demo's states[0] is the settled state.
@@ -17,14 +17,24 @@ SETTLE_STEPS = 20
 MAX_SETTLE_SHIFT = 0.012  # m an object may move horizontally while settling
 MAX_PENETRATION = 0.003  # m of allowed object-object penetration right after the perturbation
 NOOP = np.array([0, 0, 0, 0, 0, 0, -1.0])
-# The region scale that makes our layouts spread (at least) as LIBERO's benchmark init states do: the
-# libero_spatial plate has std ~9 mm over the 50 init states of tasks 4, 6 and 9 vs 4.5-6.7 mm in layouts
-# sampled in the BDDL rects (benchmarks/layout_spread.py). The cause is LIBERO's own placement sampler:
-# TableRegionSampler has ensure_object_boundary_in_range=True, so it draws x in uniform(x0 + r, x1 - r) with
-# r the object's horizontal radius (0.025 m for the plate, bowls, ramekin, cookie box) on 0.02 m wide regions:
-# numpy's uniform(low > high) samples the reversed interval, 2r - w = 0.03 m wide (std 8.7 mm), 1.5x the rect.
-# 1.75 (std 10.1 mm) was chosen from the test states' spread before that cause was found.
-LIBERO_SPREAD_SCALE = 1.75
+
+
+def scaled_rect(rect: np.ndarray, scale: float) -> np.ndarray:
+    """``rect`` ([x0, y0, x1, y1]) widened (scale > 1) or narrowed about its centre; scale 1 returns it as is
+    (bit for bit: the default demos keep their bytes).
+
+    The scale that makes our layouts spread (at least) as LIBERO's benchmark init states do: the
+    libero_spatial plate has std ~9 mm over the 50 init states of tasks 4, 6 and 9 vs 4.5-6.7 mm in layouts
+    sampled in the BDDL rects (benchmarks/layout_spread.py). The cause is LIBERO's own placement sampler:
+    TableRegionSampler has ensure_object_boundary_in_range=True, so it draws x in uniform(x0 + r, x1 - r)
+    with r the object's horizontal radius (0.025 m for the plate, bowls, ramekin, cookie box) on 0.02 m wide
+    regions: numpy's uniform(low > high) samples the reversed interval, 2r - w = 0.03 m wide (std 8.7 mm),
+    1.5x the rect. 1.75 (std 10.1 mm) was chosen from the test states' spread before that cause was found."""
+    if scale == 1.0:
+        return rect
+    c = (rect[:2] + rect[2:]) / 2
+    h = (rect[2:] - rect[:2]) / 2 * float(scale)
+    return np.concatenate([c - h, c + h])
 
 
 def _free_qpos_adr(env, body: str) -> int | None:
@@ -86,13 +96,6 @@ def stacked_on(env) -> dict[str, list[str]]:
     return out
 
 
-def scaled_rect(rect: np.ndarray, scale: float) -> np.ndarray:
-    """``rect`` ([x0, y0, x1, y1]) widened (scale > 1) or narrowed about its centre."""
-    c = (rect[:2] + rect[2:]) / 2
-    h = (rect[2:] - rect[:2]) / 2 * float(scale)
-    return np.concatenate([c - h, c + h])
-
-
 def prepare_layout(
     env,
     seed: int,
@@ -126,7 +129,7 @@ def prepare_layout(
                 cur = state[1 + adr : 1 + adr + 2]
                 if np.any(cur < rect[:2] - 0.03) or np.any(cur > rect[2:] + 0.03):
                     continue  # the region's frame does not match the reset's placement: leave it
-                r = scaled_rect(rect, region_scale) if region_scale != 1.0 else rect
+                r = scaled_rect(rect, region_scale)
                 new = np.array([rng.uniform(r[0], r[2]), rng.uniform(r[1], r[3])])
                 delta = new - cur
                 moved = [name, *stacks.get(name, [])]
