@@ -12,7 +12,8 @@ range (beyond 1.73 standard deviations in x or y, the half-width of a uniform) a
 
 ``--resets N`` adds N plain ``env.reset(seed)`` layouts, LIBERO's own placement sampler before vla4d's
 perturbation replaces its draw (``--bench 0`` leaves the test's init states out). ``--layout-scale 1.75``
-measures the widened layouts (``make baseline-data BASE_LAYOUT_SCALE=1.75``) instead.
+measures the widened layouts (``make baseline-data BASE_LAYOUT_SCALE=1.75``) instead. ``--json`` is rewritten
+after every task; ``"complete": true`` once the last one is in.
 """
 
 from __future__ import annotations
@@ -50,8 +51,9 @@ def main() -> None:
                 e = json.loads(line)
                 success[(e["task"], e["init_state"])] = bool(e["success"])
     out = {"suite": args.suite, "object": args.object, "layout_seed": args.layout_seed,
-           "layout_scale": args.layout_scale, "tasks": {}}
-    for t in args.tasks:
+           "layout_scale": args.layout_scale, "own": args.own, "bench": args.bench, "resets": args.resets,
+           "complete": False, "tasks": {}}
+    for i, t in enumerate(args.tasks):
         cfg = sim.SimConfig(cameras=("agentview",), height=32, width=32)
         env = sim.LiberoSim(sim.get_task(args.suite, t), cfg)
         try:
@@ -87,8 +89,11 @@ def main() -> None:
                         "success_inside": round(float(ok[~outside].mean()), 3) if (~outside).any() else None})
         out["tasks"][t] = row
         print(f"task {t}: {json.dumps(row)}", flush=True)
-    if args.json:
-        args.json.write_text(json.dumps(out, indent=1) + "\n")
+        out["complete"] = i == len(args.tasks) - 1
+        if args.json:  # after every task: a killed run keeps the tasks it finished ("complete": false)
+            tmp = args.json.with_name(args.json.name + ".partial")
+            tmp.write_text(json.dumps(out, indent=1) + "\n")
+            tmp.replace(args.json)
 
 
 if __name__ == "__main__":
