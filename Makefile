@@ -111,14 +111,19 @@ eval: setup
 # a demos folder already holds renders that folder's first BASE_DEMOS per task without regenerating them.
 # BASE_LAYOUT_SCALE=1.75 samples the demos' initial layouts in BDDL regions widened 1.75x about their centres (the
 # spread of LIBERO's benchmark init states, benchmarks/layout_spread.py) into $(DEMOS)_w1.75 and
-# data/vla4d_<suite>_64nr_w1.75.
+# data/vla4d_<suite>_64nr_w1.75. BASE_ACTION_NOISE=0.2 injects noise into the demos' executed actions (DART; the
+# expert's own commands are the labels, `vla4d demos generate --action-noise`), up to NOISY_MAX_STEPS steps per
+# demo, into $(DEMOS)_n0.2 and data/vla4d_<suite>_64nr_n0.2.
 BASE_RENDER    ?= --height 64 --width 64 --no-reflection
 BASE_DEMOS     ?= 50
 BASE_LAYOUT_SCALE ?= 1
 BASE_WIDE      := $(if $(filter-out 1 1.0,$(BASE_LAYOUT_SCALE)),_w$(BASE_LAYOUT_SCALE))
-BASE_DEMOS_DIR ?= $(DEMOS)$(BASE_WIDE)
+BASE_ACTION_NOISE ?= 0
+BASE_NOISY     := $(if $(filter-out 0 0.0,$(BASE_ACTION_NOISE)),_n$(BASE_ACTION_NOISE))
+NOISY_MAX_STEPS ?= 300
+BASE_DEMOS_DIR ?= $(DEMOS)$(BASE_WIDE)$(BASE_NOISY)
 BASE_INPUT     := $(if $(filter $(DEMOS),$(RENDER_INPUT)),$(BASE_DEMOS_DIR),$(RENDER_INPUT))
-BASE_DATA      ?= data/vla4d_$(SUITE)_64nr$(if $(filter-out 50,$(BASE_DEMOS)),_d$(BASE_DEMOS))$(BASE_WIDE)
+BASE_DATA      ?= data/vla4d_$(SUITE)_64nr$(if $(filter-out 50,$(BASE_DEMOS)),_d$(BASE_DEMOS))$(BASE_WIDE)$(BASE_NOISY)
 BASE_WORK      ?= data/vla4d_$(SUITE)_64nr.work
 BASE_POLICY    ?= data/grid_$(SUITE)/full
 # The published libero_spatial model's training (models/vla4d_libero_spatial): 7,500 steps x 32, ~3.5 epochs of
@@ -131,7 +136,7 @@ BASELINE_EVAL  ?= --episodes 50 --workers 0 --video 1
 baseline-data: setup
 ifeq ($(RENDER_INPUT),$(DEMOS))
 	$(VENV)/bin/vla4d demos generate --out $(BASE_DEMOS_DIR) --suite $(SUITE) --num $(BASE_DEMOS) --workers $(WORKERS) \
-		--layout-scale $(BASE_LAYOUT_SCALE)
+		--layout-scale $(BASE_LAYOUT_SCALE) $(if $(BASE_NOISY),--action-noise $(BASE_ACTION_NOISE) --max-steps $(NOISY_MAX_STEPS))
 endif
 	$(VENV)/bin/vla4d build --input $(BASE_INPUT) --suite $(SUITE) --demos-per-task $(BASE_DEMOS) --shard-size 10 \
 		--work-dir $(BASE_WORK) --output $(BASE_DATA) --workers $(WORKERS) $(BASE_RENDER)

@@ -47,6 +47,7 @@ def test_incomplete_shard_is_not_complete(tmp_path):
     report.write_text(json.dumps({"version": demos.REPORT_VERSION, "kept": 50, "file": h5.name}))
     assert demos.is_complete(tmp_path, task, 20)  # the first 20 of 50 seeded demos are the 20 asked for
     assert not demos.is_complete(tmp_path, task, 20, layout_scale=1.75)  # other layouts: regenerated
+    assert not demos.is_complete(tmp_path, task, 20, action_noise=0.2)  # noise-injected demos: regenerated
 
 
 @pytest.mark.slow

@@ -63,6 +63,36 @@ def test_open_loop_replay_reaches_success(spatial_env, spatial_demo):
     assert env.check_success()
 
 
+def test_noise_injection_keeps_the_layout_records_the_labels_and_replays(spatial_env, spatial_demo):
+    """``action_noise`` (DART): the seed's layout is the noiseless demo's; the executed actions are the
+    expert's plus a position offset drawn every NOISE_HOLD steps and scaled by the distance to the servo's
+    target (none close to it: grasps stay precise), rotation and gripper untouched; the expert's own commands
+    come back as ``expert_actions``; and the executed actions still replay the recorded states."""
+    from vla4d_data.sources.expert import rollout
+    from vla4d_data.sources.expert.primitives import NOISE_HOLD
+
+    env, clean = spatial_env, spatial_demo
+    assert clean.expert_actions is None
+    r = rollout(env, seed=7, action_noise=0.2)
+    np.testing.assert_array_equal(r.states[0], clean.states[0])
+    assert r.expert_actions.shape == r.actions.shape
+    np.testing.assert_array_equal(r.actions[:, 3:], r.expert_actions[:, 3:])
+    offset = r.actions[:, :3] - r.expert_actions[:, :3]
+    size = np.linalg.norm(offset, axis=1)
+    free = np.all(np.abs(r.actions[:, :3]) < 1.0, axis=1) & (size > 1e-9)  # noised, not bent by clipping
+    for start in range(0, len(r), NOISE_HOLD):  # one direction per draw, only its gain changes
+        unit = offset[start : start + NOISE_HOLD][free[start : start + NOISE_HOLD]]
+        unit = unit / np.linalg.norm(unit, axis=1, keepdims=True)
+        np.testing.assert_allclose(unit, np.broadcast_to(unit[:1], unit.shape), atol=1e-9)
+    assert free.sum() > len(r) / 4 and (size == 0).sum() > 10  # noise in transit, none near the targets
+    assert 0.1 < size.max() < 1.0
+    assert np.abs(r.actions).max() <= 1.0
+    env.reset_from_xml(r.model_xml, r.states[0])
+    for t in range(40):
+        np.testing.assert_array_equal(env.get_state(), r.states[t], err_msg=f"step {t}")
+        env.step(r.actions[t])
+
+
 def test_object_layout_perturbation_varies_target():
     from vla4d_data import sim
     from vla4d_data.sources.expert.layout import prepare_layout

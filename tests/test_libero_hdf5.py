@@ -534,3 +534,38 @@ def test_unreadable_action_bytes_are_a_broken_file_for_the_renderer(tmp_path: Pa
     kinds = {d["demo"]: d["kind"] for d in report.dropped}
     assert kinds == {"demo_1": "corrupt_demo", "demo_2": "invalid_actions"}
     assert [e["demo"] for e in report.errors] == ["demo_1"] and report.invalid_actions_rejected == 1
+
+
+def test_expert_actions_round_trip_and_enter_the_hash_only_when_recorded(tmp_path: Path) -> None:
+    """Noise-injected demos keep LIBERO's meaning of ``actions`` (what was executed) and carry the expert's
+    own commands as ``expert_actions`` (the labels); files without them read and hash as before."""
+    plain, noisy = tmp_path / "plain.hdf5", tmp_path / "noisy.hdf5"
+    demo = make_demo(0)
+    labels = np.clip(demo["actions"] * 0.5, -1, 1)
+    with DemoWriter(plain, **FILE_KWARGS) as writer:
+        writer.add_demo(**demo)
+    with DemoWriter(noisy, **FILE_KWARGS) as writer:
+        writer.add_demo(**demo, expert_actions=labels)
+    with open_demo_file(plain) as f:
+        p = f["demo_0"]
+    with open_demo_file(noisy) as f:
+        n = f["demo_0"]
+    with h5py.File(noisy, "r") as h:  # right after the actions they label
+        keys = list(h["data/demo_0"].keys())
+    assert keys.index("expert_actions") == keys.index("actions") + 1
+    assert p.expert_actions is None and p.labels is p.actions
+    np.testing.assert_array_equal(n.actions, demo["actions"])
+    np.testing.assert_array_equal(n.expert_actions, labels)
+    np.testing.assert_array_equal(n.labels, labels)
+    assert not n.expert_actions.flags.writeable
+    # a plain demo hashes as before expert_actions existed: as the noisy file's demo without them
+    assert demo_content_hash(p) == demo_content_hash(dataclasses.replace(n, expert_actions=None))
+    assert demo_content_hash(n) != demo_content_hash(p)
+
+    with pytest.raises(DemoFormatError) as err, DemoWriter(tmp_path / "bad.hdf5", **FILE_KWARGS) as writer:
+        writer.add_demo(**demo, expert_actions=labels[:-1])
+    assert err.value.key == "expert_actions" and "rows" in err.value.reason
+    mutate(noisy, set_element("data/demo_0/expert_actions", (1, 2), 3.0))
+    with open_demo_file(noisy) as f, pytest.raises(DemoFormatError) as err:
+        f.load_demo("demo_0")
+    assert (err.value.demo, err.value.key, err.value.values) == ("demo_0", "expert_actions", True)

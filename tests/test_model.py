@@ -1201,6 +1201,11 @@ def test_published_commands_name_the_dataset_the_checkpoint_was_trained_on():
         "make baseline-data SUITE=libero_spatial BASE_LAYOUT_SCALE=1.75"
     wide = make_util.make_value("BASE_DATA", SUITE="libero_spatial", BASE_LAYOUT_SCALE="1.75")
     assert wide == "data/vla4d_libero_spatial_64nr_w1.75"
+    assert data_command("data/vla4d_libero_spatial_64nr_n0.2_chunked", "libero_spatial") == \
+        "make baseline-data SUITE=libero_spatial BASE_ACTION_NOISE=0.2"
+    noisy = make_util.make_value("BASE_DATA", SUITE="libero_spatial", BASE_ACTION_NOISE="0.2")
+    assert noisy == "data/vla4d_libero_spatial_64nr_n0.2"
+    assert make_util.make_value("BASE_DEMOS_DIR", BASE_ACTION_NOISE="0.2").endswith("demos_n0.2")
     assert make_util.make_value("BASE_DEMOS_DIR", BASE_LAYOUT_SCALE="1.75") == "data/demos_w1.75"
     assert make_util.make_value("BASE_DEMOS_DIR") == "data/demos"
 

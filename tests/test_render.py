@@ -435,3 +435,30 @@ def test_actions_replay_flags_or_drops_a_drifting_demo(expert_demo_path, tmp_pat
     assert (
         drop["kind"] == "replay_diverged" and drop["step"] == 1 and "> max_state_error 0.01" in drop["reason"]
     )
+
+
+@pytest.mark.slow
+def test_a_noise_injected_demo_renders_its_labels_and_replays_what_was_executed(expert_demo_path, tmp_path):
+    """With ``expert_actions`` (``vla4d demos generate --action-noise``) the action column, its no-op rule
+    and its composition follow the expert's labels; physics (an actions replay) runs the executed actions."""
+    import dataclasses
+
+    from vla4d_data.render.renderer import render_demo
+
+    with open_demo_file(expert_demo_path) as f:
+        demo = f["demo_0"]
+    labels = np.array(demo.actions)
+    labels[:, :3] *= 0.5  # stand-in labels: a replay of these would not reproduce the recorded states
+    labels[5] = [0, 0, 0, 0, 0, 0, labels[4, 6]]  # a no-op in the labels only
+    noisy = dataclasses.replace(demo, expert_actions=labels)
+    cfg = RenderConfig(inputs=(expert_demo_path,), output=tmp_path / "out", repo_id="test/noisy",
+                       cameras=("agentview",), height=32, width=32, depth=False, replay="actions",
+                       progress=False)
+    task = sim.get_task("libero_spatial", 0)
+    with sim.LiberoSim(task, sim.SimConfig(cameras=cfg.cameras, height=32, width=32, depth=False)) as env:
+        ep = render_demo(env, noisy, cfg)
+    plan = plan_frames(labels, cfg.stride, cfg.drop_noops)
+    expected, _ = compose_actions(labels, plan.windows)
+    assert 5 not in ep.source_steps.tolist() and ep.num_noops >= 1
+    np.testing.assert_array_equal(ep.action, expected)
+    assert ep.replay_success and float(ep.state_error.max()) == 0.0  # the executed actions replay bit-exact

@@ -188,6 +188,18 @@ def demos_generate(
             "spread as LIBERO's benchmark init states, measured by benchmarks/layout_spread.py)"
         ),
     ] = 1.0,
+    action_noise: Annotated[
+        float,
+        typer.Option(
+            help="Inject noise into the executed actions (DART: Gaussian std in action units, held 10 "
+            "steps); the expert's own commands are recorded as expert_actions, the labels the renderer writes"
+        ),
+    ] = 0.0,
+    max_steps: Annotated[
+        int | None,
+        typer.Option(help="Steps per demo (default: the suite's evaluation limit; noise-injected demos "
+                     "are longer: 300 for libero_spatial at --action-noise 0.2)"),
+    ] = None,
 ) -> None:
     """Generate demos with the scripted expert, in parallel, resumably; prints and writes a per-task
     report."""
@@ -205,6 +217,8 @@ def demos_generate(
             workers=workers,
             max_attempts=max_attempts,
             layout_scale=layout_scale,
+            action_noise=action_noise,
+            max_steps=max_steps,
         )
         demos.select_tasks(cfg)
     except (ValueError, sim.SimError) as err:

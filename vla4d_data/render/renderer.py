@@ -111,17 +111,19 @@ def render_demo(env: sim.LiberoSim, demo: Demo, cfg: RenderConfig) -> RenderedEp
             end in success.
         ValueError / sim.SimError: the demo does not fit the scene (wrong state size, broken model).
     """
+    # The action column, its no-ops and its composition come from the demo's labels (``Demo.labels``: the
+    # expert's own commands in noise-injected demos, else the executed actions); physics replays the executed.
     substeps = None
     if cfg.substeps_per_frame is not None:  # above the control rate: frames at physics substeps
         splan = plan_substep_frames(
-            demo.actions, cfg.substeps_per_frame, env.substeps_per_control, cfg.drop_noops
+            demo.labels, cfg.substeps_per_frame, env.substeps_per_control, cfg.drop_noops
         )
         frame_steps, substeps, num_noops = splan.steps, splan.substeps, splan.num_noops
-        action, clipped = np.asarray(demo.actions, dtype=np.float32)[frame_steps], 0  # the action in force
+        action, clipped = np.asarray(demo.labels, dtype=np.float32)[frame_steps], 0  # the action in force
     else:
-        plan = plan_frames(demo.actions, cfg.stride, cfg.drop_noops)
+        plan = plan_frames(demo.labels, cfg.stride, cfg.drop_noops)
         frame_steps, num_noops = plan.steps, plan.num_noops
-        action, clipped = compose_actions(demo.actions, plan.windows)
+        action, clipped = compose_actions(demo.labels, plan.windows)
     if len(frame_steps) == 0:
         raise DemoDropped("all_noops", f"all {demo.num_samples} steps are no-ops")
     if cfg.depth and len(frame_steps) < lerobot_io.MIN_DEPTH_FRAMES:

@@ -24,6 +24,7 @@ from vla4d_data import procs, sim
 from vla4d_data.provenance import platform_info
 from vla4d_data.sources import libero_hdf5
 from vla4d_data.sources.expert import rollout
+from vla4d_data.sources.expert.primitives import NOISE_HOLD
 
 REPORT_VERSION = 1
 GENERATOR = "vla4d scripted expert"
@@ -42,6 +43,7 @@ class DemosConfig:
     workers: int = 0  # worker processes; 0 = one per core
     max_steps: int | None = None  # per demo; default: the expert's own limit
     layout_scale: float = 1.0  # widens the BDDL regions the layouts are sampled in (prepare_layout)
+    action_noise: float = 0.0  # noise injected into the executed actions (expert.primitives.Context)
 
     def __post_init__(self) -> None:
         for s in self.suites:
@@ -55,6 +57,8 @@ class DemosConfig:
             raise ValueError(f"workers must be >= 0 (0 = one per core), got {self.workers}")
         if not self.layout_scale > 0:
             raise ValueError(f"layout_scale must be > 0, got {self.layout_scale}")
+        if not 0 <= self.action_noise < 1:
+            raise ValueError(f"action_noise must be in [0, 1) (std in action units), got {self.action_noise}")
 
     @property
     def attempts_limit(self) -> int:
@@ -74,6 +78,7 @@ class TaskReport:
     lengths: list[int] = field(default_factory=list)  # kept demos' lengths (steps)
     seeds: list[int] = field(default_factory=list)  # kept demos' seeds, in demo order
     layout_scale: float = 1.0  # the region scale the layouts were sampled with
+    action_noise: float = 0.0  # the noise injected into the executed actions
     failures: dict[str, int] = field(default_factory=dict)  # reason -> count
     seconds: float = 0.0
     file: str = ""
@@ -104,11 +109,13 @@ def shard_paths(out: Path, task: sim.TaskSpec) -> tuple[Path, Path]:
     return folder / f"{task.name}_demo.hdf5", folder / f"{task.name}_report.json"
 
 
-def is_complete(out: Path, task: sim.TaskSpec, num: int, layout_scale: float = 1.0) -> bool:
+def is_complete(
+    out: Path, task: sim.TaskSpec, num: int, layout_scale: float = 1.0, action_noise: float = 0.0
+) -> bool:
     """A shard is complete when its report exists, names its file, the file holds at least ``num`` demos (a
     task's attempts are seeded and the first successes kept, so the first ``num`` of more are the ones ``num``
     would generate: `vla4d build --demos-per-task` reads those), and its layouts were sampled with
-    ``layout_scale``."""
+    ``layout_scale`` and its actions noised with ``action_noise``."""
     h5, report = shard_paths(out, task)
     if not (h5.exists() and report.exists()):
         return False
@@ -121,6 +128,7 @@ def is_complete(out: Path, task: sim.TaskSpec, num: int, layout_scale: float = 1
         and int(data.get("kept") or 0) >= num
         and data.get("file") == h5.name
         and float(data.get("layout_scale", 1.0)) == float(layout_scale)
+        and float(data.get("action_noise", 0.0)) == float(action_noise)
     )
 
 
@@ -153,6 +161,7 @@ def generate_task(task: sim.TaskSpec, cfg: DemosConfig, progress=None) -> TaskRe
         file=h5_path.name,
         platform=platform_info(),
         layout_scale=float(cfg.layout_scale),
+        action_noise=float(cfg.action_noise),
     )
     t0 = time.perf_counter()
     env = sim.LiberoSim(task, sim.SimConfig(render=False))
@@ -161,7 +170,8 @@ def generate_task(task: sim.TaskSpec, cfg: DemosConfig, progress=None) -> TaskRe
         while report.kept < cfg.num and report.attempts < cfg.attempts_limit:
             seed = attempt_seed(cfg.seed, task.suite, task.index, report.attempts)
             report.attempts += 1
-            result = rollout(env, seed=seed, max_steps=cfg.max_steps, layout_scale=cfg.layout_scale)
+            result = rollout(env, seed=seed, max_steps=cfg.max_steps, layout_scale=cfg.layout_scale,
+                             action_noise=cfg.action_noise)
             if not result.success:
                 reason = str(result.info.get("failure", "no success at the end"))
                 report.failures[reason] = report.failures.get(reason, 0) + 1
@@ -182,9 +192,14 @@ def generate_task(task: sim.TaskSpec, cfg: DemosConfig, progress=None) -> TaskRe
         "generator": GENERATOR,
         "base_seed": cfg.seed,
         "seeds": {f"demo_{i}": s for i, s in enumerate(report.seeds)},
-        "layout_scale": float(cfg.layout_scale),
         "versions": sim.versions(),
     }
+    # Only when not the default, so that default demos keep the bytes of the files made before these options
+    if cfg.layout_scale != 1:
+        env_info["layout_scale"] = float(cfg.layout_scale)
+    if cfg.action_noise:
+        env_info["action_noise"] = {"std": float(cfg.action_noise), "hold_steps": NOISE_HOLD,
+                                    "labels": "expert_actions"}
     problem_info = {
         "problem_name": task.scene,
         "domain_name": "robosuite",
@@ -200,7 +215,8 @@ def generate_task(task: sim.TaskSpec, cfg: DemosConfig, progress=None) -> TaskRe
         overwrite=True,
     ) as writer:
         for r in kept:
-            writer.add_demo(actions=r.actions, states=r.states, model_xml=r.model_xml)
+            writer.add_demo(actions=r.actions, states=r.states, model_xml=r.model_xml,
+                            expert_actions=r.expert_actions)
     report.content_hash = libero_hdf5.content_hash(h5_path)
     report.seconds = round(time.perf_counter() - t0, 2)
     tmp = report_path.with_suffix(".tmp")
@@ -237,7 +253,7 @@ def run(cfg: DemosConfig, on_event=None) -> dict:
         on_event: optional callback ``(kind, payload)`` for progress ("start", "attempt", "done").
     """
     tasks = select_tasks(cfg)
-    todo = [t for t in tasks if not is_complete(cfg.out, t, cfg.num, cfg.layout_scale)]
+    todo = [t for t in tasks if not is_complete(cfg.out, t, cfg.num, cfg.layout_scale, cfg.action_noise)]
     skipped = [t for t in tasks if t not in todo]
     if on_event:
         on_event(

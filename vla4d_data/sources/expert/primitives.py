@@ -31,6 +31,10 @@ class PrimitiveFailed(Exception):
     pass
 
 
+NOISE_HOLD = 10  # control steps each noise offset is held (0.5 s at 20 Hz)
+NOISE_NEAR, NOISE_FAR = 0.01, 0.05  # m from the servo's target: no noise within NEAR, full beyond FAR
+
+
 @dataclass
 class Context:
     env: object
@@ -45,10 +49,20 @@ class Context:
     grip_cmd: float = OPEN
     speed_scale: float = 1.0
     plan: list = field(default_factory=list)  # the episode's plan steps (goals.Step), for look-ahead
+    # Noise injection (DART, Laskey et al. 2017): the executed action is the expert's plus a Gaussian offset
+    # on the 3 position dims (std ``action_noise`` in action units; rotation and gripper untouched),
+    # redrawn every ``NOISE_HOLD`` steps and scaled by the distance to the servo's target (NOISE_NEAR to
+    # NOISE_FAR), so that the hand drifts off the expert's path and the closed-loop servo steers back;
+    # ``actions`` record what was executed, ``expert_actions`` the expert's own commands (the labels).
+    action_noise: float = 0.0
+    noise_rng: np.random.Generator | None = None
+    expert_actions: list = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.scene = Scene(self.env)
         self._open_steps = 0
+        self._noise = np.zeros(6)
+        self._noise_gain = 0.0
 
     @property
     def t(self) -> int:
@@ -68,8 +82,16 @@ class Context:
     def step(self, action: np.ndarray) -> None:
         if self.t >= self.max_steps:
             raise EpisodeDone("max_steps")
+        action = np.asarray(action, dtype=np.float64)
+        if self.action_noise > 0:
+            if self.t % NOISE_HOLD == 0:
+                self._noise = np.concatenate([self.noise_rng.normal(0.0, self.action_noise, 3), np.zeros(3)])
+            self.expert_actions.append(action)
+            action = action.copy()
+            action[:6] = np.clip(action[:6] + self._noise_gain * self._noise, -1.0, 1.0)
+            self._noise_gain = 0.0  # set again by the next servo step; other steps run noiseless
         self.states.append(self.env.get_state())
-        self.actions.append(np.asarray(action, dtype=np.float64))
+        self.actions.append(action)
         self.env.step(action)
         self._open_steps = self._open_steps + 1 if action[6] < 0 else 0
         if self.env.check_success():
@@ -86,7 +108,12 @@ class Context:
         v = None if vmax is None else vmax * self.speed_scale
         if v is None:
             v = self.servo.limits.vmax * self.speed_scale
-        a = self.servo.action(sc.eef_pos(), sc.hand_R(), target_pos, target_R, self.grip_cmd, vmax=v)
+        pos = sc.eef_pos()
+        a = self.servo.action(pos, sc.hand_R(), target_pos, target_R, self.grip_cmd, vmax=v)
+        # noise in transit only: full beyond NOISE_FAR of the target, none within NOISE_NEAR (the expert's
+        # fine approach, grasp and release stay as precise as without noise)
+        dist = float(np.linalg.norm(np.asarray(target_pos, dtype=np.float64) - pos))
+        self._noise_gain = float(np.clip((dist - NOISE_NEAR) / (NOISE_FAR - NOISE_NEAR), 0.0, 1.0))
         self.step(a)
 
     def current_yaw(self) -> float:

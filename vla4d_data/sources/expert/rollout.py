@@ -25,14 +25,19 @@ class ExpertResult:
     model_xml: str
     init_layout_info: dict = field(default_factory=dict)
     info: dict = field(default_factory=dict)
+    expert_actions: np.ndarray | None = None  # (T, 7) the expert's commands, with noise injection only
 
     def __len__(self) -> int:
         return int(self.actions.shape[0])
 
 
-def rollout(env, seed: int, max_steps: int | None = None, layout_scale: float = 1.0) -> ExpertResult:
+def rollout(
+    env, seed: int, max_steps: int | None = None, layout_scale: float = 1.0, action_noise: float = 0.0
+) -> ExpertResult:
     """Produces one demo: seeded (perturbed, settled) layout, then the scripted expert until success.
-    ``layout_scale`` widens the regions the layout is sampled in (``prepare_layout``'s ``region_scale``)."""
+    ``layout_scale`` widens the regions the layout is sampled in (``prepare_layout``'s ``region_scale``);
+    ``action_noise`` > 0 injects noise into the executed actions (``primitives.Context``) from its own seeded
+    generator, so the layout and the expert's other draws are those of the noiseless demo with the seed."""
     suite = env.task.suite
     max_steps = int(max_steps or DEFAULT_MAX_STEPS.get(suite, 300))
     rng = np.random.default_rng([int(seed), 0x5EED])
@@ -42,7 +47,8 @@ def rollout(env, seed: int, max_steps: int | None = None, layout_scale: float = 
     # round-trip the BDDL-built model bit for bit, and reset_from_xml zeroes robosuite's gripper command
     # level): an open-loop replay from model_xml + states[0] then reproduces the demo.
     env.reset_from_xml(model_xml, env.get_state())
-    ctx = P.Context(env=env, rng=rng, max_steps=max_steps)
+    ctx = P.Context(env=env, rng=rng, max_steps=max_steps, action_noise=float(action_noise),
+                    noise_rng=np.random.default_rng([int(seed), 0xDA27]))
     ctx.speed_scale = float(rng.uniform(0.9, 1.1))
     steps = plan_from_goal(env.goal(), env)
     ctx.plan = list(steps)
@@ -71,4 +77,5 @@ def rollout(env, seed: int, max_steps: int | None = None, layout_scale: float = 
         model_xml=model_xml,
         init_layout_info=layout,
         info=info,
+        expert_actions=np.asarray(ctx.expert_actions, np.float64).reshape(T, 7) if ctx.action_noise else None,
     )

@@ -119,6 +119,9 @@ class Demo:
         dones: (T,) 0/1 done flags.
         robot_states: (T, k) proprioceptive vector (k = 9 in LIBERO), or None.
         obs: Observation arrays by name; empty unless requested at load time.
+        expert_actions: (T, 7) the expert's own commands where they differ from the executed ``actions``
+            (vla4d's noise-injected demos, ``vla4d demos generate --action-noise``: the labels a policy
+            learns), or None (LIBERO's files: the executed actions are the labels).
     """
 
     key: str
@@ -131,14 +134,20 @@ class Demo:
     dones: np.ndarray
     robot_states: np.ndarray | None = None
     obs: Mapping[str, np.ndarray] = field(default_factory=dict)
+    expert_actions: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        for name in ("actions", "states", "init_state", "rewards", "dones", "robot_states"):
+        for name in ("actions", "states", "init_state", "rewards", "dones", "robot_states", "expert_actions"):
             value = getattr(self, name)
             if value is not None:
                 object.__setattr__(self, name, _read_only(value))
         frozen_obs = {name: _read_only(array) for name, array in self.obs.items()}
         object.__setattr__(self, "obs", MappingProxyType(frozen_obs))
+
+    @property
+    def labels(self) -> np.ndarray:
+        """(T, 7) the actions a policy should learn: ``expert_actions`` when recorded, else ``actions``."""
+        return self.actions if self.expert_actions is None else self.expert_actions
 
     @property
     def state_dim(self) -> int:
@@ -178,20 +187,26 @@ def _check_rows(where: _Where, key: str, array: np.ndarray, ndim: int, num_steps
         raise where.error(key, f"has {array.shape[0]} rows, expected {num_steps} (one per action)")
 
 
-def _check_actions(where: _Where, actions: np.ndarray) -> int:
-    """Validates the (T, 7) action array and returns T."""
+def _check_actions(where: _Where, actions: np.ndarray, key: str = "actions") -> int:
+    """Validates a (T, 7) action array (``actions`` or ``expert_actions``) and returns T."""
     if actions.ndim != 2 or actions.shape[1] != ACTION_DIM:
-        raise where.error("actions", f"expected shape (T, {ACTION_DIM}), got {actions.shape}")
+        raise where.error(key, f"expected shape (T, {ACTION_DIM}), got {actions.shape}")
     if actions.shape[0] == 0:
-        raise where.error("actions", "demo has no steps")
-    _check_float(where, "actions", actions)
-    _check_finite(where, "actions", actions)
+        raise where.error(key, "demo has no steps")
+    _check_float(where, key, actions)
+    _check_finite(where, key, actions)
     outside = np.abs(actions) > 1.0 + ACTION_TOLERANCE
     if outside.any():
         row, col = np.argwhere(outside)[0]
         reason = f"value {actions[row, col]!r} at row {row}, column {col} is outside [-1, 1]"
-        raise where.error("actions", reason, values=True)
+        raise where.error(key, reason, values=True)
     return int(actions.shape[0])
+
+
+def _check_expert_actions(where: _Where, expert_actions: np.ndarray, num_steps: int) -> None:
+    if _check_actions(where, expert_actions, "expert_actions") != num_steps:
+        reason = f"{expert_actions.shape[0]} rows, expected {num_steps} (one per executed action)"
+        raise where.error("expert_actions", reason)
 
 
 def _check_states(where: _Where, states: np.ndarray, num_steps: int, expected_state_dim: int | None) -> None:

@@ -73,6 +73,8 @@ def _update_demo_hash(digest: _Digest, demo: Demo) -> None:
     _hash_field(digest, "model_xml", canonical_model_xml(demo.model_xml).encode("utf-8"))
     for name in sorted(demo.obs):
         _hash_array(digest, f"obs/{name}", demo.obs[name])
+    if demo.expert_actions is not None:  # only when recorded: LIBERO-format demos keep their hashes
+        _hash_array(digest, "expert_actions", demo.expert_actions)
 
 
 def demo_content_hash(demo: Demo) -> str:

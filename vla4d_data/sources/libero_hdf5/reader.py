@@ -24,6 +24,7 @@ from vla4d_data.sources.libero_hdf5.format import (
     OnError,
     _check_actions,
     _check_dones,
+    _check_expert_actions,
     _check_init_state,
     _check_model_xml,
     _check_num_samples,
@@ -282,6 +283,11 @@ class DemoFile:
         if "robot_states" in group:
             robot_states = _read_dataset(where, "robot_states", _get_dataset(where, group, "robot_states"))
             _check_robot_states(where, robot_states, num_steps)
+        expert_actions = None
+        if "expert_actions" in group:
+            dataset = _get_dataset(where, group, "expert_actions")
+            expert_actions = _read_dataset(where, "expert_actions", dataset)
+            _check_expert_actions(where, expert_actions, num_steps)
         model_xml = _check_model_xml(where, _read_attr(where, group, "model_file"))
         init_state = np.asarray(_read_attr(where, group, "init_state"))
         _check_init_state(where, init_state, states.shape[1])
@@ -298,6 +304,7 @@ class DemoFile:
             dones=dones,
             robot_states=robot_states,
             obs=obs,
+            expert_actions=expert_actions,
         )
 
     def _obs_group(self, where: _Where, group: h5py.Group) -> h5py.Group | None:

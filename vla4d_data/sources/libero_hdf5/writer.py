@@ -17,6 +17,7 @@ from vla4d_data.sources.libero_hdf5.format import (
     REQUIRED_PROBLEM_INFO_KEYS,
     _check_actions,
     _check_dones,
+    _check_expert_actions,
     _check_init_state,
     _check_model_xml,
     _check_obs,
@@ -146,6 +147,7 @@ class DemoWriter:
         dones: np.ndarray | None = None,
         robot_states: np.ndarray | None = None,
         obs: Mapping[str, np.ndarray] | None = None,
+        expert_actions: np.ndarray | None = None,
     ) -> str:
         """Validates and appends one demo as ``data/demo_<n>``.
 
@@ -161,6 +163,9 @@ class DemoWriter:
             dones: (T,) 0/1 flags; defaults to 1 at the last step only.
             robot_states: Optional (T, k) proprioception.
             obs: Optional observation arrays with first dim T, written to ``obs/``.
+            expert_actions: Optional (T, 7) labels where they differ from the executed ``actions`` (noise
+                injection), written as ``expert_actions``; ``actions`` stay what was executed, so an
+                open-loop replay still reproduces ``states``.
 
         Returns:
             The new demo's key, e.g. ``"demo_0"``.
@@ -182,6 +187,7 @@ class DemoWriter:
             dones,
             robot_states,
             obs,
+            expert_actions,
         )
         self._write_demo(key, arrays, model_xml)
         self._num_demos += 1
@@ -199,6 +205,7 @@ class DemoWriter:
         dones: np.ndarray | None,
         robot_states: np.ndarray | None,
         obs: Mapping[str, np.ndarray] | None,
+        expert_actions: np.ndarray | None = None,
     ) -> dict[str, Any]:
         # Validate everything before creating any HDF5 object, so a rejected
         # demo leaves no half-written group behind.
@@ -215,6 +222,9 @@ class DemoWriter:
         if robot_states is not None:
             robot_states = np.ascontiguousarray(robot_states)
             _check_robot_states(where, robot_states, num_steps)
+        if expert_actions is not None:
+            expert_actions = np.ascontiguousarray(expert_actions)
+            _check_expert_actions(where, expert_actions, num_steps)
         _check_model_xml(where, model_xml)
         obs_arrays = None
         if obs is not None:
@@ -229,6 +239,7 @@ class DemoWriter:
             "dones": dones,
             "robot_states": robot_states,
             "obs": obs_arrays,
+            "expert_actions": expert_actions,
         }
 
     def _create_dataset(self, group: h5py.Group, name: str, array: np.ndarray) -> None:
@@ -242,6 +253,8 @@ class DemoWriter:
             for name, array in arrays["obs"].items():
                 self._create_dataset(obs_group, name, array)
         self._create_dataset(group, "actions", arrays["actions"])
+        if arrays["expert_actions"] is not None:
+            self._create_dataset(group, "expert_actions", arrays["expert_actions"])
         self._create_dataset(group, "states", arrays["states"])
         if arrays["robot_states"] is not None:
             self._create_dataset(group, "robot_states", arrays["robot_states"])
