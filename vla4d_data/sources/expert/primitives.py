@@ -61,7 +61,7 @@ class Context:
     def __post_init__(self) -> None:
         self.scene = Scene(self.env)
         self._open_steps = 0
-        self._noise = np.zeros(6)
+        self._noise = np.zeros(3)
         self._noise_gain = 0.0
 
     @property
@@ -85,10 +85,10 @@ class Context:
         action = np.asarray(action, dtype=np.float64)
         if self.action_noise > 0:
             if self.t % NOISE_HOLD == 0:
-                self._noise = np.concatenate([self.noise_rng.normal(0.0, self.action_noise, 3), np.zeros(3)])
+                self._noise = self.noise_rng.normal(0.0, self.action_noise, 3)
             self.expert_actions.append(action)
             action = action.copy()
-            action[:6] = np.clip(action[:6] + self._noise_gain * self._noise, -1.0, 1.0)
+            action[:3] = np.clip(action[:3] + self._noise_gain * self._noise, -1.0, 1.0)
             self._noise_gain = 0.0  # set again by the next servo step; other steps run noiseless
         self.states.append(self.env.get_state())
         self.actions.append(action)

@@ -204,9 +204,8 @@ def _check_actions(where: _Where, actions: np.ndarray, key: str = "actions") -> 
 
 
 def _check_expert_actions(where: _Where, expert_actions: np.ndarray, num_steps: int) -> None:
-    if _check_actions(where, expert_actions, "expert_actions") != num_steps:
-        reason = f"{expert_actions.shape[0]} rows, expected {num_steps} (one per executed action)"
-        raise where.error("expert_actions", reason)
+    _check_actions(where, expert_actions, "expert_actions")
+    _check_rows(where, "expert_actions", expert_actions, 2, num_steps)
 
 
 def _check_states(where: _Where, states: np.ndarray, num_steps: int, expected_state_dim: int | None) -> None:
