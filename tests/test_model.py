@@ -839,8 +839,12 @@ def test_closed_loop_episode_in_libero(chunked, tmp_path):
     ] <= 8
     if not ep["success"]:
         assert ep["steps"] == 8 and ep["completion_time_s"] is None
+    (placed,) = ep["placements"]  # how far the bowl got (8 steps: not lifted, the summary says so)
+    assert (placed["object"], placed["target"]) == ("akita_black_bowl_1", "plate_1")
+    assert placed["rise_m"] < 0.03
     s = result["summary"]["overall"]
     assert s["episodes"] == 2 and s["success_rate"] in (0.0, 50.0, 100.0)
+    assert s["failures"]["not_lifted"] == 2 - round(s["success_rate"] / 50)
     for e in (ep, ep1):  # where the time went: each part measured, together within the episode's wall time
         parts = [e["physics_s"], e["render_s"], e["inference_s"]]
         assert all(x > 0 for x in parts) and sum(parts) <= e["wall_s"] + 0.01
@@ -927,6 +931,69 @@ def test_validation_episodes_start_from_held_out_layouts_made_as_the_demos_are()
         env.close()
 
 
+@pytest.mark.slow
+def test_episodes_record_how_far_the_goal_object_got_read_from_the_simulator():
+    """Each episode records, per placement of the goal (libero_spatial: the bowl on the plate), how high the
+    object rose above its start and how far its centre ended from the target's, horizontally; the summary
+    sorts failures into not lifted / lifted / at target by it. Checked by moving the real bowl in the real
+    scene: up 10 cm, then over the plate's centre."""
+    from vla4d_data import sim
+    from vla4d_model.evaluate import PlacementTracker, start_episode
+    from vla4d_model.results import AT_TARGET_M, failure_stage
+
+    env = sim.LiberoSim(sim.get_task("libero_spatial", 0), sim.SimConfig(render=False))
+    try:
+        start_episode(env, 0)
+        tracker = PlacementTracker(env)
+        start = tracker.summary()
+        assert [(p["object"], p["target"]) for p in start] == [("akita_black_bowl_1", "plate_1")]
+        assert start[0]["rise_m"] == 0.0 and start[0]["end_xy_m"] > AT_TARGET_M
+        assert failure_stage(start) == "not_lifted"
+        bowl = env.object_bodies()["akita_black_bowl_1"]
+        plate_xy = env.body_pose(env.object_bodies()["plate_1"])[0][:2]
+        adr = 1 + int(env.model.jnt_qposadr[env.model.body_jntadr[env.body_id(bowl)]])  # its free joint
+        state = env.get_state()
+        state[adr + 2] += 0.10
+        env.set_state(state)
+        tracker.update()
+        lifted = tracker.summary()[0]
+        assert lifted["rise_m"] == pytest.approx(0.10, abs=1e-4)
+        assert lifted["end_xy_m"] == start[0]["end_xy_m"]
+        assert failure_stage([lifted]) == "lifted"
+        state[adr : adr + 2] = plate_xy
+        state[adr + 2] -= 0.05
+        env.set_state(state)
+        tracker.update()
+        over = tracker.summary()[0]
+        assert over["rise_m"] == pytest.approx(0.10, abs=1e-4)  # the highest it got, not where it is
+        assert over["end_xy_m"] < 0.01 and failure_stage([over]) == "at_target"
+    finally:
+        env.close()
+
+
+def test_the_summary_sorts_failures_by_how_far_they_got():
+    from vla4d_model.evaluate import Episode
+    from vla4d_model.results import format_markdown, summarize
+
+    def ep(task, success, rise=None, xy=None):
+        placements = None if rise is None else [{"object": "b", "target": "p", "rise_m": rise,
+                                                  "end_xy_m": xy}]
+        return Episode(task, 0, success, 100 if success else 220, 5.0 if success else None, 10, 1.0,
+                       placements=placements)
+
+    eps = [ep(0, True, 0.1, 0.0), ep(0, False, 0.01, 0.2), ep(0, False, 0.1, 0.2), ep(1, False, 0.12, 0.04),
+           ep(1, False, 0.12, 0.06)]
+    s = summarize(eps)
+    assert s["tasks"]["0"]["failures"] == {"not_lifted": 1, "lifted": 1, "at_target": 0}
+    assert s["tasks"]["1"]["failures"] == {"not_lifted": 0, "lifted": 1, "at_target": 1}
+    assert s["overall"]["failures"] == {"not_lifted": 1, "lifted": 2, "at_target": 1}
+    md = format_markdown({"summary": s, "config": {"checkpoint": "c", "suite": "libero_spatial"}})
+    assert "| all | 4 | 1 | 2 | 1 |" in md
+    old = summarize([ep(0, False)])  # a log from before placements were recorded: no breakdown
+    assert "failures" not in old["overall"]
+    assert "not lifted" not in format_markdown({"summary": old, "config": {"checkpoint": "c", "suite": "s"}})
+
+
 class _ProtocolEnv:
     """A stand-in for LiberoSim that records the calls of the evaluation loop and succeeds at a given step."""
 
@@ -959,6 +1026,18 @@ class _ProtocolEnv:
         from types import SimpleNamespace
 
         return SimpleNamespace(state=lambda: np.zeros(9))
+
+    def goal(self):  # no placement to follow (PlacementTracker records none)
+        return []
+
+    def object_bodies(self):
+        return {}
+
+    def fixture_bodies(self):
+        return {}
+
+    def site_names(self):
+        return []
 
 
 class _ProtocolPolicy:

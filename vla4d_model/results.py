@@ -8,6 +8,9 @@ from typing import Any
 
 import numpy as np
 
+LIFTED_M = 0.03  # an object that rose this far above its start was picked up
+AT_TARGET_M = 0.05  # an object whose centre ended this close (horizontally) to its target's got there
+
 
 def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     """Exact binomial confidence interval (percent) for k successes in n episodes."""
@@ -19,6 +22,24 @@ def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     return round(100 * lo, 1), round(100 * hi, 1)
 
 
+FAILURE_STAGES = ("not_lifted", "lifted", "at_target")
+
+
+def failure_stage(placements: list[dict[str, Any]] | None) -> str | None:
+    """How far a failed episode got, from its first placement (``Episode.placements``): ``"not_lifted"``
+    (the object never rose ``LIFTED_M`` above its start), ``"lifted"`` (picked up, ended away from the
+    target) or ``"at_target"`` (its centre ended within ``AT_TARGET_M`` of the target's, horizontally: a
+    timeout over the plate, or a release off its middle); None when the episode recorded no placement."""
+    if not placements:
+        return None
+    p = placements[0]
+    if p["rise_m"] < LIFTED_M:
+        return "not_lifted"
+    if p["end_xy_m"] is not None and p["end_xy_m"] <= AT_TARGET_M:
+        return "at_target"
+    return "lifted"
+
+
 def summarize(episodes: list[Any]) -> dict[str, Any]:
     """Per task and overall, from episodes with ``task``, ``success``, ``completion_time_s`` and ``queries``
     (``vla4d_model.evaluate.Episode``)."""
@@ -26,13 +47,17 @@ def summarize(episodes: list[Any]) -> dict[str, Any]:
     def block(eps: list[Any]) -> dict[str, Any]:
         ct = [e.completion_time_s for e in eps if e.success]
         k = sum(e.success for e in eps)
-        return {
+        out = {
             "episodes": len(eps),
             "success_rate": round(100.0 * k / len(eps), 2),
             "success_rate_ci95": list(clopper_pearson(k, len(eps))),
             "completion_time_s": round(float(np.mean(ct)), 3) if ct else None,
             "queries_per_episode": round(float(np.mean([e.queries for e in eps])), 2),
         }
+        stages = [failure_stage(getattr(e, "placements", None)) for e in eps if not e.success]
+        if any(s is not None for s in stages):  # episodes that recorded how far they got
+            out["failures"] = {name: stages.count(name) for name in FAILURE_STAGES}
+        return out
 
     tasks = sorted({e.task for e in episodes})
     per_task = {str(t): block([e for e in episodes if e.task == t]) for t in tasks}
@@ -61,6 +86,23 @@ def format_markdown(result: dict[str, Any]) -> str:
             f"| {t} | {b['episodes']} | {b['success_rate']} | {lo}-{hi} | {b['completion_time_s']} | "
             f"{b['queries_per_episode']} |"
         )
+    if "failures" in s["overall"]:
+        lines += [
+            "",
+            (
+                "Failures by how far they got (the goal's first placement, read from the simulator):"
+                f" not lifted (the object rose < {LIFTED_M * 100:g} cm), lifted (ended away from the target),"
+                f" at target (its centre ended within {AT_TARGET_M * 100:g} cm of the target's, horizontally)"
+            ),
+            "",
+            "| task | failures | not lifted | lifted | at target |",
+            "|---|---|---|---|---|",
+        ]
+        for t, b in rows:
+            f = b.get("failures")
+            if f is not None:
+                n = sum(f.values())
+                lines.append(f"| {t} | {n} | {f['not_lifted']} | {f['lifted']} | {f['at_target']} |")
     return "\n".join(lines) + "\n"
 
 
