@@ -173,6 +173,18 @@ def test_card_from_provenance(dataset):
     assert f"{1:064x}" in body and "manifest digest" in body
     assert "upright" in body  # the conventions section (constants.py's module docstring)
     assert "world point cloud" not in body  # that recipe needs depth and camera matrices (tested on a render)
+    assert "Noise-injected" not in body  # the action column is the executed actions
+
+
+def test_card_says_when_the_action_column_is_the_experts_labels_not_the_executed_actions(dataset, tmp_path):
+    """Episodes rendered from noise-injected demos (their sidecar's ``action_source``): the card says their
+    action column is the expert's commands, which an open-loop replay does not retrace."""
+    copy = tmp_path / "noisy"
+    shutil.copytree(dataset, copy)
+    sidecar = min((copy / C.EPISODE_META_DIR).glob("episode_*.json"))
+    sidecar.write_text(json.dumps({**json.loads(sidecar.read_text()), C.EP_ACTION_SOURCE: "expert_actions"}))
+    body = card.build_card(copy, "me/tiny")
+    assert f"in 1 of the {EPISODES} episodes the `action` column is the expert's own commands" in body
 
 
 def test_card_convention_of_camera_keys():

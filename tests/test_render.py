@@ -462,3 +462,8 @@ def test_a_noise_injected_demo_renders_its_labels_and_replays_what_was_executed(
     assert 5 not in ep.source_steps.tolist() and ep.num_noops >= 1
     np.testing.assert_array_equal(ep.action, expected)
     assert ep.replay_success and float(ep.state_error.max()) == 0.0  # the executed actions replay bit-exact
+    # the episode's sidecar says where its action column came from; a noiseless demo's keeps its bytes
+    from vla4d_data.render.renderer import _provenance
+
+    assert _provenance(cfg, expert_demo_path, noisy, ep, {})[C.EP_ACTION_SOURCE] == "expert_actions"
+    assert C.EP_ACTION_SOURCE not in _provenance(cfg, expert_demo_path, demo, ep, {})

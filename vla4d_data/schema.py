@@ -89,6 +89,10 @@ EPISODE_MODEL_FILE = EPISODE_META_DIR + "/episode_{index:06d}.xml.gz"  # the sou
 EP_SOURCE_FILE = "source_file"  # path of the LIBERO HDF5 file
 EP_SOURCE_DEMO = "source_demo"  # demo group, e.g. "demo_3" (or a generator seed for generated data)
 EP_SOURCE_HASH = "source_content_hash"  # libero_hdf5.demo_content_hash of the source demo
+# noise-injected source demos only (``vla4d demos generate --action-noise``): "expert_actions", the source's
+# dataset the action column was taken from (the expert's own commands; the executed, noised actions are the
+# source's ``actions``). Absent: the action column is the executed ``actions`` (LIBERO's files)
+EP_ACTION_SOURCE = "action_source"
 EP_INIT_STATE = "init_state"  # states[0] of the source demo: the flattened MuJoCo state to restore
 EP_MODEL_FILE = "model_xml_file"  # sidecar file holding the source demo's model_xml (relative to the root)
 EP_SOURCE_STEPS = "source_steps"  # index into the source demo of every stored frame (its control step)

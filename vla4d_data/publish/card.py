@@ -252,9 +252,10 @@ def _episodes_section(root: Path) -> str:
     files = sorted((root / C.EPISODE_META_DIR).glob("episode_*.json"))
     if not files:
         return ""
-    rows, digest = [], hashlib.sha256()
+    rows, digest, labelled = [], hashlib.sha256(), 0
     for f in files:
         rec = json.loads(f.read_text())
+        labelled += rec.get(C.EP_ACTION_SOURCE) == "expert_actions"
         index = int(f.stem.split("_")[-1])
         h = rec.get(C.EP_SOURCE_HASH, "")
         digest.update(
@@ -268,6 +269,13 @@ def _episodes_section(root: Path) -> str:
         f"## Source demos\n\n{len(files)} episode sidecars (`{C.EPISODE_META_DIR}/`); manifest digest "
         f"(sha256 over index, file, demo, content hash lines): `{digest.hexdigest()}`\n\n"
     )
+    if labelled:
+        out += (
+            f"**Noise-injected demos:** in {labelled} of the {len(files)} episodes the `{C.ACTION}` "
+            "column is the expert's own commands (the source demo's `expert_actions`, the labels), not the "
+            "actions that were executed (the source's `actions`, the expert's command plus injected noise): "
+            f"replaying the `{C.ACTION}` column open loop does not retrace those episodes' frames.\n\n"
+        )
     out += _table(("episode", "source file", "demo", "source content hash"), rows)
     return out + (f"\n... {len(files) - MAX_ROWS} more episodes\n" if len(files) > MAX_ROWS else "")
 

@@ -294,6 +294,8 @@ def _provenance(cfg: RenderConfig, path: Path, demo: Demo, ep: RenderedEpisode, 
         C.EP_VERSIONS: versions,
         C.EP_RENDER_CONFIG: cfg.to_dict(),
     }
+    if demo.expert_actions is not None:
+        record[C.EP_ACTION_SOURCE] = "expert_actions"  # the labels (Demo.labels), not the executed actions
     if ep.source_substeps is not None:
         record[C.EP_SOURCE_SUBSTEPS] = ep.source_substeps.tolist()
     if ep.state_error is not None:
