@@ -938,8 +938,8 @@ def test_episodes_record_how_far_the_goal_object_got_read_from_the_simulator():
     sorts failures into not lifted / lifted / at target by it. Checked by moving the real bowl in the real
     scene: up 10 cm, then over the plate's centre."""
     from vla4d_data import sim
-    from vla4d_model.evaluate import PlacementTracker, start_episode
-    from vla4d_model.results import AT_TARGET_M, failure_stage
+    from vla4d_model.evaluate import start_episode
+    from vla4d_model.placements import AT_TARGET_M, PlacementTracker, failure_stage
 
     env = sim.LiberoSim(sim.get_task("libero_spatial", 0), sim.SimConfig(render=False))
     try:

@@ -41,6 +41,7 @@ from vla4d_data.render.lerobot_io import write_json
 from vla4d_data.schema import CONTROL_FREQ_HZ
 from vla4d_model.config import ACTION_CONVENTION, differing_keys
 from vla4d_model.lerobot_policy import LeRobotPolicy, is_lerobot_checkpoint
+from vla4d_model.placements import PlacementTracker
 from vla4d_model.policy import Policy
 from vla4d_model.results import format_markdown, plot, summarize
 
@@ -107,58 +108,11 @@ class Episode:
     physics_s: float | None = None  # reset, settling, control steps, success checks
     render_s: float | None = None  # the cameras' renders
     inference_s: float | None = None  # the policy: preprocessing of observations and the network
-    # how far the episode got toward each placement of the goal (``PlacementTracker.summary``; None in logs
+    # how far the episode got toward each placement of the goal (``placements.PlacementTracker``; None in logs
     # from before it was recorded): read from the simulator for failure analysis, never shown to the policy
     placements: list[dict[str, Any]] | None = None
 
 TIMING_FIELDS = ("wall_s", "physics_s", "render_s", "inference_s")
-
-
-class PlacementTracker:
-    """Follows the objects the goal moves, for telling failures apart: for every ``on`` / ``in`` goal
-    predicate whose first argument is a movable object, the highest the object rose above where it started
-    (``rise_m``; ~0 if it was never picked up) and, at the end, the horizontal distance between its centre and
-    its target's (``end_xy_m``; the target is an object, a fixture or a site of the scene). A timeout that
-    carried the bowl to the plate reads rise 0.1, xy 0.02; one that never picked it up, rise 0.0 (see
-    :func:`vla4d_model.results.failure_stage`). Simulator state, read after each control step; the policy
-    never sees it."""
-
-    def __init__(self, env: sim.LiberoSim) -> None:
-        self.env = env
-        bodies = {**env.fixture_bodies(), **env.object_bodies()}
-        objects, sites = env.object_bodies(), set(env.site_names())
-        self.items: list[tuple[str, str, str, str]] = []  # (object, its body, target, "body:"/"site:" name)
-        for pred in env.goal():
-            if len(pred) != 3 or pred[0].lower() not in ("on", "in") or pred[1] not in objects:
-                continue
-            target = pred[2]
-            where = f"site:{target}" if target in sites else ""
-            if target in bodies:
-                where = f"body:{bodies[target]}"
-            self.items.append((pred[1], objects[pred[1]], target, where))
-        self.z0 = [float(env.body_pose(b)[0][2]) for _, b, _, _ in self.items]
-        self.top = list(self.z0)
-
-    def update(self) -> None:
-        for i, (_, body, _, _) in enumerate(self.items):
-            self.top[i] = max(self.top[i], float(self.env.body_pose(body)[0][2]))
-
-    def _target_xy(self, where: str) -> np.ndarray | None:
-        kind, _, name = where.partition(":")
-        if kind == "body":
-            return self.env.body_pose(name)[0][:2]
-        if kind == "site":
-            return np.asarray(self.env.site_info(name)["pos"])[:2]
-        return None
-
-    def summary(self) -> list[dict[str, Any]]:
-        out = []
-        for (obj, body, target, where), z0, top in zip(self.items, self.z0, self.top, strict=True):
-            xy = self._target_xy(where)
-            end = None if xy is None else float(np.linalg.norm(self.env.body_pose(body)[0][:2] - xy))
-            out.append({"object": obj, "target": target, "rise_m": round(top - z0, 4),
-                        "end_xy_m": None if end is None else round(end, 4)})
-        return out
 
 
 def _video_frame(frames: dict[str, sim.CameraFrame], caption: str) -> np.ndarray:

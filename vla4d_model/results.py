@@ -8,8 +8,7 @@ from typing import Any
 
 import numpy as np
 
-LIFTED_M = 0.03  # an object that rose this far above its start was picked up
-AT_TARGET_M = 0.05  # an object whose centre ended this close (horizontally) to its target's got there
+from vla4d_model.placements import AT_TARGET_M, FAILURE_STAGES, LIFTED_M, failure_stage
 
 
 def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
@@ -20,24 +19,6 @@ def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     lo = 0.0 if k == 0 else float(beta.ppf(a / 2, k, n - k + 1))
     hi = 1.0 if k == n else float(beta.ppf(1 - a / 2, k + 1, n - k))
     return round(100 * lo, 1), round(100 * hi, 1)
-
-
-FAILURE_STAGES = ("not_lifted", "lifted", "at_target")
-
-
-def failure_stage(placements: list[dict[str, Any]] | None) -> str | None:
-    """How far a failed episode got, from its first placement (``Episode.placements``): ``"not_lifted"``
-    (the object never rose ``LIFTED_M`` above its start), ``"lifted"`` (picked up, ended away from the
-    target) or ``"at_target"`` (its centre ended within ``AT_TARGET_M`` of the target's, horizontally: a
-    timeout over the plate, or a release off its middle); None when the episode recorded no placement."""
-    if not placements:
-        return None
-    p = placements[0]
-    if p["rise_m"] < LIFTED_M:
-        return "not_lifted"
-    if p["end_xy_m"] is not None and p["end_xy_m"] <= AT_TARGET_M:
-        return "at_target"
-    return "lifted"
 
 
 def summarize(episodes: list[Any]) -> dict[str, Any]:
