@@ -84,3 +84,41 @@ def test_the_published_checkpoint_drives_the_arm_in_libero_for_a_few_steps():
         assert np.linalg.norm(end - start) > 0.01  # the arm moved more than a centimetre
     finally:
         runner.close()
+
+
+CANDIDATE = ROOT / "models" / "candidates" / "vla4d_libero_spatial_n02"
+
+
+def test_the_noise_injected_candidate_is_small_and_make_rebuilds_its_data_and_training(monkeypatch):
+    """The committed candidate (the published configuration trained on 500 noise-injected demos,
+    `BASE_ACTION_NOISE=0.2`) loads from its files alone, within the 50 MB rule, renders as trained (64 px, no
+    reflections), and `make baseline-train BASE_ACTION_NOISE=0.2` trains its configuration on the dataset make
+    builds."""
+    import shlex
+    from dataclasses import asdict
+
+    from typer.testing import CliRunner
+
+    from vla4d_model import cli
+    from vla4d_model import train as train_mod
+    from vla4d_model.policy import Policy
+
+    assert (CANDIDATE / "model.safetensors").stat().st_size < 50e6
+    policy = Policy.load(CANDIDATE)
+    prov = policy.provenance
+    assert prov["observation_size"] == [64, 64] and prov["render_reflection"] is False
+    assert not policy.cfg.proprio
+    data = make_util.make_value("BASE_DATA", SUITE="libero_spatial", BASE_ACTION_NOISE="0.2") + "_chunked"
+    assert Path(data) == Path(prov["dataset"])
+    seen, done = [], {"first_loss": 0, "final_loss": 0}
+    monkeypatch.setattr(train_mod, "train", lambda cfg: seen.append(cfg) or done)
+    for argv in (["train", data, "--out", "x", *shlex.split(make_util.make_value("BASELINE_TRAIN"))],
+                 cli.train_command(prov, prov["dataset"], "x")[1:]):
+        res = CliRunner().invoke(cli.app, argv)
+        assert res.exit_code == 0, res.output
+
+    def trajectory(c):
+        return {k: v for k, v in asdict(c).items() if k not in ("out", "progress")}
+
+    make_cfg, recorded_cfg = seen
+    assert trajectory(make_cfg) == trajectory(recorded_cfg)
