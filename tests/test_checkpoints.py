@@ -39,6 +39,18 @@ def test_make_baseline_trains_the_published_checkpoints_configuration(monkeypatc
     """`make baseline SUITE=libero_spatial` trains, on the dataset `make baseline-data` builds, the
     configuration the published checkpoint recorded (every option that changes the weights), and so does the
     train command that `publish` wrote beside it."""
+    from vla4d_model.policy import Policy
+
+    prov = Policy.load(PUBLISHED).provenance
+    data = make_util.make_value("BASE_DATA", SUITE="libero_spatial") + "_chunked"
+    assert Path(data) == Path(prov["dataset"])
+    _assert_make_and_recorded_command_train_alike(monkeypatch, data, prov)
+
+
+
+def _assert_make_and_recorded_command_train_alike(monkeypatch, data: str, prov: dict) -> None:
+    """`make`'s BASELINE_TRAIN options on ``data`` and the train command recorded in ``prov`` give the same
+    training (every option that changes the weights), run through the real CLI with training stubbed out."""
     import shlex
     from dataclasses import asdict
 
@@ -46,11 +58,7 @@ def test_make_baseline_trains_the_published_checkpoints_configuration(monkeypatc
 
     from vla4d_model import cli
     from vla4d_model import train as train_mod
-    from vla4d_model.policy import Policy
 
-    prov = Policy.load(PUBLISHED).provenance
-    data = make_util.make_value("BASE_DATA", SUITE="libero_spatial") + "_chunked"
-    assert Path(data) == Path(prov["dataset"])
     seen, done = [], {"first_loss": 0, "final_loss": 0}
     monkeypatch.setattr(train_mod, "train", lambda cfg: seen.append(cfg) or done)
     for argv in (["train", data, "--out", "x", *shlex.split(make_util.make_value("BASELINE_TRAIN"))],
@@ -61,8 +69,8 @@ def test_make_baseline_trains_the_published_checkpoints_configuration(monkeypatc
     def trajectory(c):
         return {k: v for k, v in asdict(c).items() if k not in ("out", "progress")}
 
-    make_cfg, published_cfg = seen
-    assert trajectory(make_cfg) == trajectory(published_cfg)
+    make_cfg, recorded_cfg = seen
+    assert trajectory(make_cfg) == trajectory(recorded_cfg)
 
 
 @pytest.mark.slow
@@ -94,13 +102,6 @@ def test_the_noise_injected_candidate_is_small_and_make_rebuilds_its_data_and_tr
     `BASE_ACTION_NOISE=0.2`) loads from its files alone, within the 50 MB rule, renders as trained (64 px, no
     reflections), and `make baseline-train BASE_ACTION_NOISE=0.2` trains its configuration on the dataset make
     builds."""
-    import shlex
-    from dataclasses import asdict
-
-    from typer.testing import CliRunner
-
-    from vla4d_model import cli
-    from vla4d_model import train as train_mod
     from vla4d_model.policy import Policy
 
     assert (CANDIDATE / "model.safetensors").stat().st_size < 50e6
@@ -110,15 +111,4 @@ def test_the_noise_injected_candidate_is_small_and_make_rebuilds_its_data_and_tr
     assert not policy.cfg.proprio
     data = make_util.make_value("BASE_DATA", SUITE="libero_spatial", BASE_ACTION_NOISE="0.2") + "_chunked"
     assert Path(data) == Path(prov["dataset"])
-    seen, done = [], {"first_loss": 0, "final_loss": 0}
-    monkeypatch.setattr(train_mod, "train", lambda cfg: seen.append(cfg) or done)
-    for argv in (["train", data, "--out", "x", *shlex.split(make_util.make_value("BASELINE_TRAIN"))],
-                 cli.train_command(prov, prov["dataset"], "x")[1:]):
-        res = CliRunner().invoke(cli.app, argv)
-        assert res.exit_code == 0, res.output
-
-    def trajectory(c):
-        return {k: v for k, v in asdict(c).items() if k not in ("out", "progress")}
-
-    make_cfg, recorded_cfg = seen
-    assert trajectory(make_cfg) == trajectory(recorded_cfg)
+    _assert_make_and_recorded_command_train_alike(monkeypatch, data, prov)
