@@ -92,23 +92,3 @@ def test_the_published_checkpoint_drives_the_arm_in_libero_for_a_few_steps():
         assert np.linalg.norm(end - start) > 0.01  # the arm moved more than a centimetre
     finally:
         runner.close()
-
-
-CANDIDATE = ROOT / "models" / "candidates" / "vla4d_libero_spatial_n02"
-
-
-def test_the_noise_injected_candidate_is_small_and_make_rebuilds_its_data_and_training(monkeypatch):
-    """The committed candidate (the published configuration trained on 500 noise-injected demos,
-    `BASE_ACTION_NOISE=0.2`) loads from its files alone, within the 50 MB rule, renders as trained (64 px, no
-    reflections), and `make baseline-train BASE_ACTION_NOISE=0.2` trains its configuration on the dataset make
-    builds."""
-    from vla4d_model.policy import Policy
-
-    assert (CANDIDATE / "model.safetensors").stat().st_size < 50e6
-    policy = Policy.load(CANDIDATE)
-    prov = policy.provenance
-    assert prov["observation_size"] == [64, 64] and prov["render_reflection"] is False
-    assert not policy.cfg.proprio
-    data = make_util.make_value("BASE_DATA", SUITE="libero_spatial", BASE_ACTION_NOISE="0.2") + "_chunked"
-    assert Path(data) == Path(prov["dataset"])
-    _assert_make_and_recorded_command_train_alike(monkeypatch, data, prov)

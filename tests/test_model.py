@@ -456,9 +456,7 @@ def test_compare_pairs_episodes_and_tests_the_difference(tmp_path):
         6,
         0,
     )
-    assert (
-        pair["mcnemar_p"] == round(2 / 2**6, 4) and mcnemar_exact(0, 0) == 1.0 and mcnemar_exact(3, 3) == 1.0
-    )
+    assert pair["mcnemar_p"] == 0.0312 and mcnemar_exact(0, 0) == 1.0 and mcnemar_exact(3, 3) == 1.0
     res = CliRunner().invoke(app, ["compare", str(a), str(b), "--out", str(tmp_path / "cmp")])
     assert res.exit_code == 0, res.output
     assert "| fusion=none | 20 | 20.0 |" in res.output and "p = 0.0312" in res.output
@@ -468,7 +466,8 @@ def test_compare_pairs_episodes_and_tests_the_difference(tmp_path):
     # A run of fewer episodes (e.g. an ablation row on 19 init states) is paired on the ones it shares.
     fewer = _eval_folder(tmp_path, "c", "libero_spatial", {k: True for k in keys[:-1]})
     part = compare([a, fewer])["paired"][0]
-    assert part["paired_episodes"] == 19 and part["both"] == 10 and part["mcnemar_p"] == round(2 / 2**9, 4)
+    # p = 2 / 2**9 kept to three significant figures (rounding to 4 decimals read small p as 0.0)
+    assert part["paired_episodes"] == 19 and part["both"] == 10 and part["mcnemar_p"] == 0.00391
     # Runs sharing no episode, of another suite, or without results are refused, naming the folder.
     other = _eval_folder(tmp_path, "e", "libero_spatial", {(5, 0): True})
     with pytest.raises(CompareError, match=r"policy_e/eval: no episode \(task, init state\) in common"):

@@ -128,7 +128,8 @@ def compare(folders: list[str | Path]) -> dict[str, Any]:
                 "neither": sum(not won0[k] and not won[k] for k in shared),
                 f"only {names[0]}": only_first,
                 f"only {n}": only_this,
-                "mcnemar_p": round(mcnemar_exact(only_first, only_this), 4),
+                # three significant figures: a small p reads as 2.43e-06, not 0.0
+                "mcnemar_p": float(f"{mcnemar_exact(only_first, only_this):.3g}"),
                 # completion time of this run minus the first's, on the episodes both solved
                 "completion_time_diff_s": bootstrap_mean_diff(
                     [ep[k].completion_time_s - ep0[k].completion_time_s for k in both]
