@@ -965,6 +965,8 @@ def test_episodes_record_how_far_the_goal_object_got_read_from_the_simulator():
         tracker.update()
         over = tracker.summary()[0]
         assert over["rise_m"] == pytest.approx(0.10, abs=1e-4)  # the highest it got, not where it is
+        assert over["end_rise_m"] == pytest.approx(0.05, abs=1e-4)  # where it is: held 5 cm up
+        assert start[0]["end_rise_m"] == 0.0 and lifted["end_rise_m"] == pytest.approx(0.10, abs=1e-4)
         assert over["end_xy_m"] < 0.01 and failure_stage([over]) == "at_target"
     finally:
         env.close()

@@ -18,10 +18,12 @@ AT_TARGET_M = 0.05  # an object whose centre ended this close (horizontally) to 
 class PlacementTracker:
     """Follows the objects the goal moves, for telling failures apart: for every ``on`` / ``in`` goal
     predicate whose first argument is a movable object, the highest the object rose above where it started
-    (``rise_m``; ~0 if it was never picked up) and, at the end, the horizontal distance between its centre and
-    its target's (``end_xy_m``; the target is an object, a fixture or a site of the scene). A timeout that
-    carried the bowl to the plate reads rise 0.1, xy 0.02; one that never picked it up, rise 0.0 (see
-    :func:`failure_stage`). Simulator state, read after each control step; the policy never sees it."""
+    (``rise_m``; ~0 if it was never picked up), how high above its start it is at the end (``end_rise_m``: a
+    bowl set down on the plate reads about the plate's thickness, one still held over it more) and the
+    horizontal distance between its centre and its target's at the end (``end_xy_m``; the target is an object,
+    a fixture or a site of the scene). A timeout that carried the bowl to the plate reads rise 0.1, xy 0.02;
+    one that never picked it up, rise 0.0 (see :func:`failure_stage`). Simulator state, read after each
+    control step; the policy never sees it."""
 
     def __init__(self, env: sim.LiberoSim) -> None:
         self.env = env
@@ -57,6 +59,7 @@ class PlacementTracker:
             xy = self._target_xy(where)
             end = None if xy is None else float(np.linalg.norm(self.env.body_pose(body)[0][:2] - xy))
             out.append({"object": obj, "target": target, "rise_m": round(top - z0, 4),
+                        "end_rise_m": round(float(self.env.body_pose(body)[0][2]) - z0, 4),
                         "end_xy_m": None if end is None else round(end, 4)})
         return out
 
