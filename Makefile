@@ -113,7 +113,10 @@ eval: setup
 # spread of LIBERO's benchmark init states, benchmarks/layout_spread.py) into $(DEMOS)_w1.75 and
 # data/vla4d_<suite>_64nr_w1.75. BASE_ACTION_NOISE=0.2 injects noise into the demos' executed actions (DART; the
 # expert's own commands are the labels, `vla4d demos generate --action-noise`), up to NOISY_MAX_STEPS steps per
-# demo, into $(DEMOS)_n0.2 and data/vla4d_<suite>_64nr_n0.2.
+# demo, into $(DEMOS)_n0.2 and data/vla4d_<suite>_64nr_n0.2. BASE_PLACE_DROP=0 has the expert set placed objects
+# down instead of releasing them 1 cm above the support's top (a plate's rim: the bowl drops and slides 1-2 cm
+# off-centre, where LIBERO's On allows 3 cm; benchmarks/expert_placement.py), into $(DEMOS)_p0 and
+# data/vla4d_<suite>_64nr_p0.
 BASE_RENDER    ?= --height 64 --width 64 --no-reflection
 BASE_DEMOS     ?= 50
 BASE_LAYOUT_SCALE ?= 1
@@ -121,9 +124,11 @@ BASE_WIDE      := $(if $(filter-out 1 1.0,$(BASE_LAYOUT_SCALE)),_w$(BASE_LAYOUT_
 BASE_ACTION_NOISE ?= 0
 BASE_NOISY     := $(if $(filter-out 0 0.0,$(BASE_ACTION_NOISE)),_n$(BASE_ACTION_NOISE))
 NOISY_MAX_STEPS ?= 300
-BASE_DEMOS_DIR ?= $(DEMOS)$(BASE_WIDE)$(BASE_NOISY)
+BASE_PLACE_DROP ?= 0.01
+BASE_DROP      := $(if $(filter-out 0.01,$(BASE_PLACE_DROP)),_p$(BASE_PLACE_DROP))
+BASE_DEMOS_DIR ?= $(DEMOS)$(BASE_WIDE)$(BASE_NOISY)$(BASE_DROP)
 BASE_INPUT     := $(if $(filter $(DEMOS),$(RENDER_INPUT)),$(BASE_DEMOS_DIR),$(RENDER_INPUT))
-BASE_DATA      ?= data/vla4d_$(SUITE)_64nr$(if $(filter-out 50,$(BASE_DEMOS)),_d$(BASE_DEMOS))$(BASE_WIDE)$(BASE_NOISY)
+BASE_DATA      ?= data/vla4d_$(SUITE)_64nr$(if $(filter-out 50,$(BASE_DEMOS)),_d$(BASE_DEMOS))$(BASE_WIDE)$(BASE_NOISY)$(BASE_DROP)
 BASE_WORK      ?= data/vla4d_$(SUITE)_64nr.work
 BASE_POLICY    ?= data/grid_$(SUITE)/full
 # The published libero_spatial model's training (models/vla4d_libero_spatial): 7,500 steps x 32, ~3.5 epochs of
@@ -136,7 +141,8 @@ BASELINE_EVAL  ?= --episodes 50 --workers 0 --video 1
 baseline-data: setup
 ifeq ($(RENDER_INPUT),$(DEMOS))
 	$(VENV)/bin/vla4d demos generate --out $(BASE_DEMOS_DIR) --suite $(SUITE) --num $(BASE_DEMOS) --workers $(WORKERS) \
-		--layout-scale $(BASE_LAYOUT_SCALE) $(if $(BASE_NOISY),--action-noise $(BASE_ACTION_NOISE) --max-steps $(NOISY_MAX_STEPS))
+		--layout-scale $(BASE_LAYOUT_SCALE) $(if $(BASE_NOISY),--action-noise $(BASE_ACTION_NOISE) --max-steps $(NOISY_MAX_STEPS)) \
+		$(if $(BASE_DROP),--place-drop $(BASE_PLACE_DROP))
 endif
 	$(VENV)/bin/vla4d build --input $(BASE_INPUT) --suite $(SUITE) --demos-per-task $(BASE_DEMOS) --shard-size 10 \
 		--work-dir $(BASE_WORK) --output $(BASE_DATA) --workers $(WORKERS) $(BASE_RENDER)

@@ -32,6 +32,8 @@ def test_config_errors_say_what_to_change(tmp_path):
         demos.DemosConfig(out=tmp_path, num=0)
     with pytest.raises(ValueError, match="max_attempts"):
         demos.DemosConfig(out=tmp_path, num=5, max_attempts=2)
+    with pytest.raises(ValueError, match=r"place_drop must be in \[-0.02, 0.05\] m, got 0.1"):
+        demos.DemosConfig(out=tmp_path, place_drop=0.1)  # 0.1 read as cm would drop from 10 cm
 
 
 def test_incomplete_shard_is_not_complete(tmp_path):
@@ -48,6 +50,14 @@ def test_incomplete_shard_is_not_complete(tmp_path):
     assert demos.is_complete(tmp_path, task, 20)  # the first 20 of 50 seeded demos are the 20 asked for
     assert not demos.is_complete(tmp_path, task, 20, layout_scale=1.75)  # other layouts: regenerated
     assert not demos.is_complete(tmp_path, task, 20, action_noise=0.2)  # noise-injected demos: regenerated
+    assert not demos.is_complete(tmp_path, task, 20, place_drop=0.0)  # set down, not dropped: regenerated
+    report.write_text(
+        json.dumps({"version": demos.REPORT_VERSION, "kept": 50, "file": h5.name, "place_drop": 0})
+    )
+    assert demos.is_complete(tmp_path, task, 20, place_drop=0.0) and not demos.is_complete(tmp_path, task, 20)
+    # a default report says nothing of the option (its bytes are those of the reports made before it)
+    assert "place_drop" not in demos.TaskReport("libero_spatial", task.name, 0).to_json()
+    assert demos.TaskReport("libero_spatial", task.name, 0, place_drop=0.0).to_json()["place_drop"] == 0.0
 
 
 @pytest.mark.slow

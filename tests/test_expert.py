@@ -111,6 +111,32 @@ def test_object_layout_perturbation_varies_target():
         env.close()
 
 
+def test_place_drop_zero_sets_the_bowl_down_near_the_plates_centre():
+    """With the default ``place_drop`` (1 cm above the plate's rim height) the bowl drops and slides ~2 cm
+    off the plate's centre on task 4, where LIBERO's ``On`` allows 3 cm; set down (``place_drop=0``) it stays
+    within 1 cm, the episode still a success. Read as LIBERO reads it, body centres, after the scene rests."""
+    from vla4d_data import sim
+    from vla4d_data.sources.expert import rollout
+
+    env = sim.LiberoSim(sim.get_task("libero_spatial", 4), sim.SimConfig(render=False))
+    bodies = env.object_bodies()
+
+    def offset(seed: int, drop: float) -> float:
+        r = rollout(env, seed=seed, place_drop=drop)
+        assert r.success, r.info
+        env.set_state(r.states[-1])
+        for _ in range(20):
+            env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
+        xy = env.body_pose(bodies["akita_black_bowl_1"])[0][:2] - env.body_pose(bodies["plate_1"])[0][:2]
+        return float(np.linalg.norm(xy))
+
+    try:
+        dropped, set_down = offset(2000, 0.01), offset(2000, 0.0)
+        assert dropped > 0.012 and set_down < 0.01 and set_down < dropped - 0.005, (dropped, set_down)
+    finally:
+        env.close()
+
+
 def test_region_scale_widens_the_layouts_about_the_region_centre():
     """`vla4d demos generate --layout-scale 1.75`: the plate of libero_spatial task 4 spreads wider than in
     the BDDL rect, centred as before, inside the widened rect; scale 1 is the rect itself."""

@@ -1286,6 +1286,13 @@ def test_published_commands_name_the_dataset_the_checkpoint_was_trained_on():
     noisy = make_util.make_value("BASE_DATA", SUITE="libero_spatial", BASE_ACTION_NOISE="0.2")
     assert noisy == "data/vla4d_libero_spatial_64nr_n0.2"
     assert make_util.make_value("BASE_DEMOS_DIR", BASE_ACTION_NOISE="0.2").endswith("demos_n0.2")
+    set_down = make_util.make_value("BASE_DATA", SUITE="libero_spatial", BASE_PLACE_DROP="0")
+    assert set_down == "data/vla4d_libero_spatial_64nr_p0"
+    assert make_util.make_value("BASE_DEMOS_DIR", BASE_PLACE_DROP="0") == "data/demos_p0"
+    assert (
+        data_command(set_down + "_chunked", "libero_spatial")
+        == "make baseline-data SUITE=libero_spatial BASE_PLACE_DROP=0"
+    )
     assert make_util.make_value("BASE_DEMOS_DIR", BASE_LAYOUT_SCALE="1.75") == "data/demos_w1.75"
     assert make_util.make_value("BASE_DEMOS_DIR") == "data/demos"
 

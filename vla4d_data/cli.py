@@ -195,6 +195,13 @@ def demos_generate(
             "steps); the expert's own commands are recorded as expert_actions, the labels the renderer writes"
         ),
     ] = 0.0,
+    place_drop: Annotated[
+        float,
+        typer.Option(
+            help="Height (m) above its support's top at which the expert releases a placed object (0.01 "
+            "drops a bowl onto a plate's rim height, where it slides 1-2 cm off-centre; 0 sets it down)"
+        ),
+    ] = 0.01,
     max_steps: Annotated[
         int | None,
         typer.Option(help="Steps per demo (default: the suite's evaluation limit; noise-injected demos "
@@ -218,6 +225,7 @@ def demos_generate(
             max_attempts=max_attempts,
             layout_scale=layout_scale,
             action_noise=action_noise,
+            place_drop=place_drop,
             max_steps=max_steps,
         )
         demos.select_tasks(cfg)

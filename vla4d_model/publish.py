@@ -159,9 +159,11 @@ def dataset_path(prov: dict[str, Any], suite: str) -> str:
 def data_command(dataset: str, suite: str) -> str:
     """The make command that builds ``dataset`` (the Makefile's names): `make baseline-data` for the
     model's own 64 px render (BASE_DEMOS when not 50, BASE_LAYOUT_SCALE when not 1, BASE_ACTION_NOISE when
-    not 0), otherwise a comment saying where it comes from."""
+    not 0, BASE_PLACE_DROP when not 0.01), otherwise a comment saying where it comes from."""
     m = re.fullmatch(
-        rf"data/vla4d_{re.escape(suite)}_64nr(?:_d(\d+))?(?:_w([0-9.]+))?(?:_n([0-9.]+))?_chunked", dataset
+        rf"data/vla4d_{re.escape(suite)}_64nr(?:_d(\d+))?(?:_w([0-9.]+))?(?:_n([0-9.]+))?(?:_p(-?[0-9.]+))?"
+        r"_chunked",
+        dataset,
     )
     if m:
         return (
@@ -169,6 +171,7 @@ def data_command(dataset: str, suite: str) -> str:
             + (f" BASE_DEMOS={m[1]}" if m[1] else "")
             + (f" BASE_LAYOUT_SCALE={m[2]}" if m[2] else "")
             + (f" BASE_ACTION_NOISE={m[3]}" if m[3] else "")
+            + (f" BASE_PLACE_DROP={m[4]}" if m[4] else "")
         )
     return f"# {dataset}: `make render`'s {suite} frames, chunked with `annotate chunk`"
 

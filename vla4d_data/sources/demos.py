@@ -24,7 +24,7 @@ from vla4d_data import procs, sim
 from vla4d_data.provenance import platform_info
 from vla4d_data.sources import libero_hdf5
 from vla4d_data.sources.expert import rollout
-from vla4d_data.sources.expert.primitives import NOISE_HOLD
+from vla4d_data.sources.expert.primitives import DEFAULT_PLACE_DROP, NOISE_HOLD
 
 REPORT_VERSION = 1
 GENERATOR = "vla4d scripted expert"
@@ -44,6 +44,7 @@ class DemosConfig:
     max_steps: int | None = None  # per demo; default: the expert's own limit
     layout_scale: float = 1.0  # widens the BDDL regions the layouts are sampled in (prepare_layout)
     action_noise: float = 0.0  # noise injected into the executed actions (expert.primitives.Context)
+    place_drop: float = DEFAULT_PLACE_DROP  # m above its support a placed object is released (Context)
 
     def __post_init__(self) -> None:
         for s in self.suites:
@@ -59,6 +60,8 @@ class DemosConfig:
             raise ValueError(f"layout_scale must be > 0, got {self.layout_scale}")
         if not 0 <= self.action_noise < 1:
             raise ValueError(f"action_noise must be in [0, 1) (std in action units), got {self.action_noise}")
+        if not -0.02 <= self.place_drop <= 0.05:
+            raise ValueError(f"place_drop must be in [-0.02, 0.05] m, got {self.place_drop}")
 
     @property
     def attempts_limit(self) -> int:
@@ -79,6 +82,7 @@ class TaskReport:
     seeds: list[int] = field(default_factory=list)  # kept demos' seeds, in demo order
     layout_scale: float = 1.0  # the region scale the layouts were sampled with
     action_noise: float = 0.0  # the noise injected into the executed actions
+    place_drop: float = DEFAULT_PLACE_DROP  # the release height above the support (m)
     failures: dict[str, int] = field(default_factory=dict)  # reason -> count
     seconds: float = 0.0
     file: str = ""
@@ -95,6 +99,8 @@ class TaskReport:
         d["mean_length"] = float(np.mean(self.lengths)) if self.lengths else 0.0
         d["max_length"] = int(max(self.lengths)) if self.lengths else 0
         d["version"] = REPORT_VERSION
+        if self.place_drop == DEFAULT_PLACE_DROP:
+            del d["place_drop"]  # default demos' reports keep the bytes of those made before the option
         return d
 
 
@@ -110,12 +116,18 @@ def shard_paths(out: Path, task: sim.TaskSpec) -> tuple[Path, Path]:
 
 
 def is_complete(
-    out: Path, task: sim.TaskSpec, num: int, layout_scale: float = 1.0, action_noise: float = 0.0
+    out: Path,
+    task: sim.TaskSpec,
+    num: int,
+    layout_scale: float = 1.0,
+    action_noise: float = 0.0,
+    place_drop: float = DEFAULT_PLACE_DROP,
 ) -> bool:
     """A shard is complete when its report exists, names its file, the file holds at least ``num`` demos (a
     task's attempts are seeded and the first successes kept, so the first ``num`` of more are the ones ``num``
     would generate: `vla4d build --demos-per-task` reads those), and its layouts were sampled with
-    ``layout_scale`` and its actions noised with ``action_noise``."""
+    ``layout_scale``, its actions noised with ``action_noise`` and its objects released ``place_drop`` above
+    their supports."""
     h5, report = shard_paths(out, task)
     if not (h5.exists() and report.exists()):
         return False
@@ -129,6 +141,7 @@ def is_complete(
         and data.get("file") == h5.name
         and float(data.get("layout_scale", 1.0)) == float(layout_scale)
         and float(data.get("action_noise", 0.0)) == float(action_noise)
+        and float(data.get("place_drop", DEFAULT_PLACE_DROP)) == float(place_drop)
     )
 
 
@@ -162,6 +175,7 @@ def generate_task(task: sim.TaskSpec, cfg: DemosConfig, progress=None) -> TaskRe
         platform=platform_info(),
         layout_scale=float(cfg.layout_scale),
         action_noise=float(cfg.action_noise),
+        place_drop=float(cfg.place_drop),
     )
     t0 = time.perf_counter()
     env = sim.LiberoSim(task, sim.SimConfig(render=False))
@@ -171,7 +185,7 @@ def generate_task(task: sim.TaskSpec, cfg: DemosConfig, progress=None) -> TaskRe
             seed = attempt_seed(cfg.seed, task.suite, task.index, report.attempts)
             report.attempts += 1
             result = rollout(env, seed=seed, max_steps=cfg.max_steps, layout_scale=cfg.layout_scale,
-                             action_noise=cfg.action_noise)
+                             action_noise=cfg.action_noise, place_drop=cfg.place_drop)
             if not result.success:
                 reason = str(result.info.get("failure", "no success at the end"))
                 report.failures[reason] = report.failures.get(reason, 0) + 1
@@ -200,6 +214,8 @@ def generate_task(task: sim.TaskSpec, cfg: DemosConfig, progress=None) -> TaskRe
     if cfg.action_noise:
         env_info["action_noise"] = {"std": float(cfg.action_noise), "hold_steps": NOISE_HOLD,
                                     "labels": "expert_actions"}
+    if cfg.place_drop != DEFAULT_PLACE_DROP:
+        env_info["place_drop"] = float(cfg.place_drop)
     problem_info = {
         "problem_name": task.scene,
         "domain_name": "robosuite",
@@ -253,7 +269,10 @@ def run(cfg: DemosConfig, on_event=None) -> dict:
         on_event: optional callback ``(kind, payload)`` for progress ("start", "attempt", "done").
     """
     tasks = select_tasks(cfg)
-    todo = [t for t in tasks if not is_complete(cfg.out, t, cfg.num, cfg.layout_scale, cfg.action_noise)]
+    todo = [
+        t for t in tasks
+        if not is_complete(cfg.out, t, cfg.num, cfg.layout_scale, cfg.action_noise, cfg.place_drop)
+    ]
     skipped = [t for t in tasks if t not in todo]
     if on_event:
         on_event(

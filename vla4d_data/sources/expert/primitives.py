@@ -33,6 +33,7 @@ class PrimitiveFailed(Exception):
 
 NOISE_HOLD = 10  # control steps each noise offset is held (0.5 s at 20 Hz)
 NOISE_NEAR, NOISE_FAR = 0.01, 0.05  # m from the servo's target: no noise within NEAR, full beyond FAR
+DEFAULT_PLACE_DROP = 0.01  # m, Context.place_drop (the demos made before the option keep their bytes)
 
 
 @dataclass
@@ -57,6 +58,11 @@ class Context:
     action_noise: float = 0.0
     noise_rng: np.random.Generator | None = None
     expert_actions: list = field(default_factory=list)
+    # How far above its support's top ``place`` releases a held object's bottom (m). The support's top is
+    # the highest geom box near the target's centre, so for a dish that is its rim: 0.01 drops a bowl
+    # ~1.5-2.5 cm onto a plate, where it slides 1-2 cm off-centre (benchmarks/expert_placement.py); 0.0
+    # lowers it to the rim and lets lower_until_supported stop on contact.
+    place_drop: float = DEFAULT_PLACE_DROP
 
     def __post_init__(self) -> None:
         self.scene = Scene(self.env)
@@ -509,14 +515,16 @@ def place(
     support_z: float,
     mode: str,
     exclude: tuple[str, ...],
-    drop: float = 0.01,
+    drop: float | None = None,
     min_z: float = -np.inf,
     region_half: np.ndarray | None = None,
 ) -> None:
     """Carries the held ``obj`` so its origin ends above ``xy`` and releases it with its bottom ``drop``
-    above ``support_z``. With ``region_half`` (the target box's world x/y half extents) the hand turns a
-    quarter turn on the way when that makes the object's footprint fit the box (a book into a slot)."""
+    above ``support_z`` (default ``ctx.place_drop``). With ``region_half`` (the target box's world x/y half
+    extents) the hand turns a quarter turn on the way when that makes the object's footprint fit the box (a
+    book into a slot)."""
     sc = ctx.scene
+    drop = ctx.place_drop if drop is None else drop
     yaw = ctx.current_yaw()
     if region_half is not None:
         _, ext, _, u = footprint(sc.points(obj))

@@ -32,12 +32,18 @@ class ExpertResult:
 
 
 def rollout(
-    env, seed: int, max_steps: int | None = None, layout_scale: float = 1.0, action_noise: float = 0.0
+    env,
+    seed: int,
+    max_steps: int | None = None,
+    layout_scale: float = 1.0,
+    action_noise: float = 0.0,
+    place_drop: float = P.DEFAULT_PLACE_DROP,
 ) -> ExpertResult:
     """Produces one demo: seeded (perturbed, settled) layout, then the scripted expert until success.
     ``layout_scale`` widens the regions the layout is sampled in (``prepare_layout``'s ``region_scale``);
     ``action_noise`` > 0 injects noise into the executed actions (``primitives.Context``) from its own seeded
-    generator, so the layout and the expert's other draws are those of the noiseless demo with the seed."""
+    generator, so the layout and the expert's other draws are those of the noiseless demo with the seed.
+    ``place_drop``: how far above its support a placed object is released (``primitives.Context``)."""
     suite = env.task.suite
     max_steps = int(max_steps or DEFAULT_MAX_STEPS.get(suite, 300))
     rng = np.random.default_rng([int(seed), 0x5EED])
@@ -48,7 +54,7 @@ def rollout(
     # level): an open-loop replay from model_xml + states[0] then reproduces the demo.
     env.reset_from_xml(model_xml, env.get_state())
     ctx = P.Context(env=env, rng=rng, max_steps=max_steps, action_noise=float(action_noise),
-                    noise_rng=np.random.default_rng([int(seed), 0xDA27]))
+                    noise_rng=np.random.default_rng([int(seed), 0xDA27]), place_drop=float(place_drop))
     ctx.speed_scale = float(rng.uniform(0.9, 1.1))
     steps = plan_from_goal(env.goal(), env)
     ctx.plan = list(steps)
