@@ -47,7 +47,6 @@ def test_make_baseline_trains_the_published_checkpoints_configuration(monkeypatc
     _assert_make_and_recorded_command_train_alike(monkeypatch, data, prov)
 
 
-
 def _assert_make_and_recorded_command_train_alike(monkeypatch, data: str, prov: dict) -> None:
     """`make`'s BASELINE_TRAIN options on ``data`` and the train command recorded in ``prov`` give the same
     training (every option that changes the weights), run through the real CLI with training stubbed out."""

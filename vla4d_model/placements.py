@@ -56,10 +56,10 @@ class PlacementTracker:
     def summary(self) -> list[dict[str, Any]]:
         out = []
         for (obj, body, target, where), z0, top in zip(self.items, self.z0, self.top, strict=True):
-            xy = self._target_xy(where)
-            end = None if xy is None else float(np.linalg.norm(self.env.body_pose(body)[0][:2] - xy))
+            pos, xy = self.env.body_pose(body)[0], self._target_xy(where)
+            end = None if xy is None else float(np.linalg.norm(pos[:2] - xy))
             out.append({"object": obj, "target": target, "rise_m": round(top - z0, 4),
-                        "end_rise_m": round(float(self.env.body_pose(body)[0][2]) - z0, 4),
+                        "end_rise_m": round(float(pos[2]) - z0, 4),
                         "end_xy_m": None if end is None else round(end, 4)})
         return out
 
