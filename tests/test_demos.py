@@ -60,6 +60,17 @@ def test_incomplete_shard_is_not_complete(tmp_path):
     assert demos.TaskReport("libero_spatial", task.name, 0, place_drop=0.0).to_json()["place_drop"] == 0.0
 
 
+def test_cli_place_drop_default_is_the_experts():
+    """`vla4d demos generate` imports the expert lazily, so it spells its default out: that must stay the
+    expert's (or a plain `generate` would write demos that `is_complete` calls foreign and regenerates)."""
+    import inspect
+
+    from vla4d_data.cli import demos_generate
+    from vla4d_data.sources.expert.primitives import DEFAULT_PLACE_DROP
+
+    assert inspect.signature(demos_generate).parameters["place_drop"].default == DEFAULT_PLACE_DROP
+
+
 @pytest.mark.slow
 def test_generate_resume_and_worker_independence(tmp_path):
     base = {"suites": ("libero_spatial",), "tasks": ("0", "1"), "num": 1, "seed": 7, "max_attempts": 4}
